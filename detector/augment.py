@@ -257,3 +257,67 @@ def augment(intensities, keypoints, boxes, mode: str, rng: np.random.Generator, 
     """
     params = draw_params(mode, rng, max_rotation_deg)
     return apply_params(intensities, keypoints, boxes, params, masks)
+
+
+def random_crop(aug: Augmented, size: int, rng: np.random.Generator, positive_fraction: float = 0.8,
+                min_visible: float = 0.5) -> Augmented:
+    """A ``size`` x ``size`` window of an augmented item, moving keypoints, boxes and masks.
+
+    Training on windows instead of whole frames keeps the markers at their full resolution
+    while each step costs a fraction of a frame (the network is convolutional, so it is
+    then run on whole frames). With probability ``positive_fraction`` the window is placed
+    to contain one randomly chosen instance's box whole (where it fits), else anywhere.
+
+    Parameters
+    ----------
+    aug : :class:`Augmented` with (C, H, W) intensities.
+    size : window side, px (clamped to the image's sides).
+    rng : ``numpy.random.Generator``.
+    min_visible : an instance is kept if its keypoint lies in the window and at least this
+        fraction of its mask pixels (or, without masks, of its box area) does.
+
+    Returns
+    -------
+    :class:`Augmented` of the window; ``keep`` indexes the *original* instances and
+    ``params["crop_xy"]`` holds the window's top-left pixel.
+
+    Convention: pixels
+        Integer window origin ``(x0, y0)``: a point ``(x, y)`` moves to ``(x - x0, y - y0)``.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator")
+    c, h, w = aug.intensities.shape
+    cw, ch = min(int(size), w), min(int(size), h)
+    n = len(aug.keep)
+    x0 = y0 = None
+    if n and rng.random() < positive_fraction:
+        b = aug.boxes[int(rng.integers(n))]
+        lo_x, hi_x = int(np.ceil(b[2] + 0.5 - cw)), int(np.floor(b[0] + 0.5))
+        lo_y, hi_y = int(np.ceil(b[3] + 0.5 - ch)), int(np.floor(b[1] + 0.5))
+        lo_x, hi_x = max(lo_x, 0), min(hi_x, w - cw)
+        lo_y, hi_y = max(lo_y, 0), min(hi_y, h - ch)
+        if lo_x <= hi_x and lo_y <= hi_y:
+            x0, y0 = int(rng.integers(lo_x, hi_x + 1)), int(rng.integers(lo_y, hi_y + 1))
+    if x0 is None:
+        x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+    img = aug.intensities[:, y0:y0 + ch, x0:x0 + cw]
+    kp = aug.keypoints - np.array([x0, y0], dtype=np.float64)
+    bx = aug.boxes - np.array([x0, y0, x0, y0], dtype=np.float64)
+    inside = (kp[:, 0] >= -0.5) & (kp[:, 0] < cw - 0.5) & (kp[:, 1] >= -0.5) & (kp[:, 1] < ch - 0.5)
+    masks = None
+    if aug.masks is not None:
+        masks = aug.masks[:, y0:y0 + ch, x0:x0 + cw]
+        total = aug.masks.reshape(n, -1).sum(1)
+        seen = masks.reshape(n, -1).sum(1)
+        visible = np.where(total > 0, seen / np.maximum(total, 1), 0.0)
+        for k in np.flatnonzero(seen > 0):  # the box of the visible part, exact
+            ys, xs = np.nonzero(masks[k])
+            bx[k] = (xs.min() - 0.5, ys.min() - 0.5, xs.max() + 0.5, ys.max() + 0.5)
+    else:
+        area = (bx[:, 2] - bx[:, 0]) * (bx[:, 3] - bx[:, 1])
+        bx[:, [0, 2]] = np.clip(bx[:, [0, 2]], -0.5, cw - 0.5)
+        bx[:, [1, 3]] = np.clip(bx[:, [1, 3]], -0.5, ch - 0.5)
+        visible = (bx[:, 2] - bx[:, 0]).clip(0) * (bx[:, 3] - bx[:, 1]).clip(0) / np.maximum(area, 1e-12)
+    sel = np.flatnonzero(inside & (visible >= min_visible))
+    return Augmented(np.ascontiguousarray(img), kp[sel], bx[sel], aug.keep[sel],
+                     None if masks is None else masks[sel], {**aug.params, "crop_xy": (x0, y0)})

@@ -28,9 +28,9 @@ import cv2
 import numpy as np
 import torch
 
-from detector.augment import MODES, augment
+from detector.augment import MODES, augment, random_crop
 from detector.capture import read_capture
-from detector.polarimetry import canonical_name, representation
+from detector.polarimetry import canonical_name, default_intensity_scale, representation
 from moldsim.conventions import POLARIZER_ANGLES, stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
 
@@ -110,12 +110,17 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
     image_size : longer side of the network input, px (None = per-angle resolution).
     seed : augmentation seed; split_seed, split_fractions : the split.
     demosaic : "superpixel" or "bilinear".
+    crop_size : if given, each item is a random ``crop_size`` px square window of the
+        resized, augmented image (:func:`detector.augment.random_crop`, mostly placed on a
+        marker); for training at full marker resolution at a fraction of a frame's cost.
+    cache : keep each resized image and its targets in memory after the first read (the
+        augmentation is still drawn per epoch); about C x H x W x 4 bytes per image.
     """
 
     def __init__(self, root, split: str = "train", representation: str = "dolp", augment: str = "none",
                  image_size: int | None = 800, seed: int = 0, split_seed: int = 0,
                  split_fractions=DEFAULT_SPLIT, demosaic: str = "superpixel", max_rotation_deg: float = 180.0,
-                 use_masks: bool = True):
+                 use_masks: bool = True, crop_size: int | None = None, cache: bool = False):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         if augment not in MODES:
@@ -125,6 +130,10 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         self.augment_mode, self.image_size, self.seed = augment, image_size, int(seed)
         self.demosaic, self.max_rotation_deg, self.use_masks = demosaic, float(max_rotation_deg), use_masks
         self.epoch = 0
+        if crop_size is not None and int(crop_size) < 32:
+            raise ValueError(f"crop_size must be >= 32 px, got {crop_size}")
+        self.crop_size = None if crop_size is None else int(crop_size)
+        self._cache: dict[int, tuple] | None = {} if cache else None
         self.manifest, self.coco = load_dataset_index(self.root)
         cats = sorted(self.coco["categories"], key=lambda c: c["id"])
         self.category_ids = [int(c["id"]) for c in cats]
@@ -182,21 +191,36 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
                 masks = np.moveaxis(mask_utils.decode([a["segmentation"] for a in anns]), -1, 0).astype(bool)
         return boxes, kps, labels, masks
 
-    def __getitem__(self, index: int):
+    def _resized(self, index: int):
+        """(stack float32 (4, H', W'), boxes, keypoints, labels, masks, scale) at image_size."""
+        if self._cache is not None and index in self._cache:
+            return self._cache[index]
         image = self.images[index]
         stack = self.load_intensities(image)
         boxes, kps, labels, masks = self._targets(image)
         scale = resize_scale(stack.shape[2], stack.shape[1], self.image_size)
-        stack = resize_stack(stack, scale)
+        stack = resize_stack(stack, scale).astype(np.float32)
         boxes, kps = scale_coords(boxes, scale), scale_coords(kps, scale)
         if masks is not None:
             # area-resize then "any coverage": thin bars survive a strong reduction
             masks = resize_stack(masks.astype(np.float32), scale) > 0 if len(masks) else \
                 np.zeros((0, *stack.shape[1:]), bool)
+        item = (stack, boxes, kps, labels, masks, scale)
+        if self._cache is not None:
+            self._cache[index] = item
+        return item
+
+    def __getitem__(self, index: int):
+        image = self.images[index]
+        stack, boxes, kps, labels, masks, scale = self._resized(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         aug = augment(stack, kps, boxes, self.augment_mode, rng, masks=masks, max_rotation_deg=self.max_rotation_deg)
+        # the intensity scale is the whole frame's, so that a window reads as it would in the frame
+        intensity_scale = default_intensity_scale(stokes_from_intensities(*aug.intensities)[0])
+        if self.crop_size is not None:
+            aug = random_crop(aug, self.crop_size, rng)
         s0, s1, s2 = stokes_from_intensities(*aug.intensities)
-        img = representation(self.representation, s0, s1, s2)
+        img = representation(self.representation, s0, s1, s2, intensity_scale=intensity_scale)
         n = len(aug.keep)
         kp3 = np.concatenate([aug.keypoints, np.full((n, 1), 2.0)], axis=1).reshape(n, 1, 3)
         b = aug.boxes
@@ -220,8 +244,9 @@ def collate_detection(batch):
 
 def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tuple[list[float], list[float]]:
     """Per-channel mean and std of the representation over up to ``max_images`` items
-    (without augmentation), for the network's input normalisation."""
+    (whole frames, without augmentation), for the network's input normalisation."""
     mode, dataset.augment_mode = dataset.augment_mode, "none"
+    crop, dataset.crop_size = dataset.crop_size, None
     try:
         total, total_sq, count = None, None, 0
         for k in range(min(len(dataset), max_images)):
@@ -231,7 +256,7 @@ def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tup
             total_sq = (flat ** 2).sum(1) if total_sq is None else total_sq + (flat ** 2).sum(1)
             count += flat.shape[1]
     finally:
-        dataset.augment_mode = mode
+        dataset.augment_mode, dataset.crop_size = mode, crop
     if not count:
         raise ConfigError(f"{dataset.root}: no images in the split to compute channel statistics")
     mean = total / count

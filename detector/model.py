@@ -96,7 +96,10 @@ def build_model(arch: str, num_classes: int, in_channels: int, image_mean, image
     num_classes : number of object classes, without background.
     in_channels : channels of the representation (1, 3 or 4).
     image_mean, image_std : per-channel normalisation (``in_channels`` values each).
-    image_size : longer side of the input, px (the transform's min_size = max_size).
+    image_size : longer side of the input, px (the transform's min_size = max_size). Inputs
+        come already resized (:mod:`detector.dataset`), so in training the transform does
+        not resize (torchvision's ``_skip_resize``: random windows keep their scale); in
+        inference its resize of a full frame at ``image_size`` is the identity.
     weights : optional local weights file (nothing is ever downloaded).
     detector_kwargs : passed to torchvision's ``FasterRCNN`` (e.g. ``rpn_post_nms_top_n_test``,
         ``box_batch_size_per_image``: on a CPU the box head's cost grows with the number
@@ -111,7 +114,7 @@ def build_model(arch: str, num_classes: int, in_channels: int, image_mean, image
     builder = getattr(det, ARCHITECTURES[arch])
     model = builder(weights=None, weights_backbone=None, num_classes=num_classes + 1,
                     image_mean=[float(v) for v in image_mean], image_std=[float(v) for v in image_std],
-                    min_size=int(image_size), max_size=int(image_size), **detector_kwargs)
+                    min_size=int(image_size), max_size=int(image_size), _skip_resize=True, **detector_kwargs)
     if weights is not None:
         load_local_weights(model, weights)
     adapt_first_conv(model, in_channels)

@@ -44,8 +44,31 @@ class TrainConfig:
     workers: int = 0
     device: str = "auto"
     max_steps_per_epoch: int | None = None
+    crop_size: int | None = None  # train on random windows of this side (px, network-input frame)
+    cache: bool = False  # keep resized training images in memory
+    schedule: str = "constant"  # or "cosine": linear warm-up, then cosine decay to 0 over all steps
+    warmup_steps: int = 100
     progress: bool = True
     detector_kwargs: dict = field(default_factory=dict)  # torchvision FasterRCNN options
+
+
+SCHEDULES = ("constant", "cosine")
+
+
+def lr_factor(step: int, total_steps: int, schedule: str, warmup_steps: int) -> float:
+    """Learning-rate multiplier at optimiser ``step`` (0-based) of ``total_steps``.
+
+    "constant": 1. "cosine": linear warm-up over ``warmup_steps``, then half a cosine from
+    1 to 0 at ``total_steps`` (from-scratch detectors are unstable at full rate early on).
+    """
+    import math
+
+    if schedule == "constant":
+        return 1.0
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    span = max(1, total_steps - warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - warmup_steps) / span)))
 
 
 def proposal_kwargs(proposals: int | None) -> dict:
@@ -80,8 +103,9 @@ def _datasets(cfg: TrainConfig):
 
     common = dict(representation=cfg.representation, image_size=cfg.image_size, seed=cfg.seed,
                   split_seed=cfg.split_seed, split_fractions=cfg.split_fractions, demosaic=cfg.demosaic)
-    train_ds = MoldsimDetectionDataset(cfg.dataset, "train", augment=cfg.augment, **common)
-    val_ds = MoldsimDetectionDataset(cfg.dataset, "val", augment="none", **common)
+    train_ds = MoldsimDetectionDataset(cfg.dataset, "train", augment=cfg.augment, crop_size=cfg.crop_size,
+                                       cache=cfg.cache, **common)
+    val_ds = MoldsimDetectionDataset(cfg.dataset, "val", augment="none", cache=cfg.cache, **common)
     if len(train_ds) == 0:
         raise ConfigError(f"{cfg.dataset}: the training split is empty ({len(train_ds.splits['all'])} images)")
     return train_ds, val_ds
@@ -100,6 +124,10 @@ def train(cfg: TrainConfig) -> dict:
 
     if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.image_size < 32 or not cfg.lr > 0:
         raise ConfigError("train: epochs and batch size must be >= 1, image size >= 32 px, lr > 0")
+    if cfg.crop_size is not None and cfg.crop_size < 32:
+        raise ConfigError(f"train: crop size must be >= 32 px, got {cfg.crop_size}")
+    if cfg.schedule not in SCHEDULES or cfg.warmup_steps < 0:
+        raise ConfigError(f"train: schedule must be one of {', '.join(SCHEDULES)} and warm-up steps >= 0")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)  # weight init and torchvision's RPN/RoI sampling
@@ -121,6 +149,9 @@ def train(cfg: TrainConfig) -> dict:
     optimiser = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     loader = DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=True, num_workers=cfg.workers,
                         collate_fn=collate_detection, generator=torch.Generator().manual_seed(cfg.seed))
+    steps_per_epoch = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimiser, lambda k: lr_factor(k, cfg.epochs * steps_per_epoch, cfg.schedule, cfg.warmup_steps))
     history, best = [], None
     for epoch in range(cfg.epochs):
         train_ds.set_epoch(epoch)
@@ -141,13 +172,14 @@ def train(cfg: TrainConfig) -> dict:
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
+            scheduler.step()
             losses.append(float(loss.detach()))
             if cfg.progress:
                 batches.set_postfix(loss=f"{losses[-1]:.3f}")
         train_s = time.perf_counter() - t0
         val_map = evaluate_dataset(model, meta, val_ds)["map50"] if len(val_ds) else None
         record = {"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else None, "val_map50": val_map,
-                  "train_seconds": train_s, "steps": len(losses)}
+                  "train_seconds": train_s, "steps": len(losses), "lr": float(optimiser.param_groups[0]["lr"])}
         history.append(record)
         if cfg.progress:
             print(f"epoch {epoch + 1}/{cfg.epochs}: loss {record['loss']:.4f}, val mAP50 "

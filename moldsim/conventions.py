@@ -139,6 +139,24 @@ def aolp_deg(s1, s2):
     return np.where(a >= 180.0, 0.0, a)
 
 
+AOLP_CONVENTIONS = ("image", "facing-source")
+
+
+def aolp_facing_source_deg(aolp_image_deg):
+    """AoLP counted counter-clockwise as seen by an observer *facing the light source*
+    (looking into the beam, the usual sense of a polarizer's angle mark), in ``[0, 180)``.
+
+    Convention: Stokes
+        The library's AoLP (Eq. 4) is counter-clockwise as seen by the viewer of the image,
+        who looks along the beam. Facing the beam reverses the sense of rotation while a
+        horizontal line stays horizontal, so ``AoLP_facing = -AoLP_image (mod 180)``. The
+        hand-labelled polarizer filters of the real IMX250MZR capture follow this sense
+        (docs/detector.md, tests/detector/test_real_captures.py).
+    """
+    a = np.mod(-np.asarray(aolp_image_deg, dtype=np.float64), 180.0)
+    return np.where(a >= 180.0, 0.0, a)
+
+
 def dolp(s0, s1, s2):
     """Equation 5: degree of linear polarization; NaN where ``S0 <= 0``."""
     s0 = np.asarray(s0, dtype=np.float64)

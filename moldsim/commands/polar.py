@@ -54,9 +54,15 @@ def write_previews(out, s0, dolp, aolp, invalid) -> list[str]:
                    "bilinear: all angles interpolated onto the superpixel centres.")
 @click.option("--format", "fmt", type=click.Choice(["exr", "tiff"]), default="exr", show_default=True,
               help="File format of the float32 images.")
-def command(capture, camera_path, out_dir, demosaic, fmt):
+@click.option("--aolp-convention", type=click.Choice(["image", "facing-source"]), default="image",
+              show_default=True,
+              help="image: AoLP counter-clockwise as the viewer of the image sees it (the library's, Mitsuba's); "
+                   "facing-source: counter-clockwise as seen looking into the beam, the sense of a "
+                   "polarizer's angle mark (= 180 - image).")
+def command(capture, camera_path, out_dir, demosaic, fmt, aolp_convention):
     """Write S0, S1, S2 (DN, black level removed), DoLP (fraction 0..1) and AoLP (degrees,
-    [0, 180), counter-clockwise as seen by the viewer) of CAPTURE as float32 images in the
+    [0, 180), counter-clockwise as seen by the viewer, or facing the source with
+    --aolp-convention facing-source) of CAPTURE as float32 images in the
     per-angle frame (one pixel per 2x2 superpixel), plus PNG previews and args.json.
 
     CAPTURE is a raw mosaic (PNG/TIFF), a burst folder (frames averaged) or a sample folder.
@@ -75,6 +81,10 @@ def command(capture, camera_path, out_dir, demosaic, fmt):
     s0, s1, s2 = cap.stokes(demosaic)
     invalid = invalid_mask(s0, s1, s2, saturated=cap.saturated_per_angle())
     dolp, aolp = safe_dolp(s0, s1, s2, invalid), safe_aolp(s0, s1, s2, invalid)
+    if aolp_convention == "facing-source":
+        from moldsim.conventions import aolp_facing_source_deg
+
+        aolp = np.where(invalid, 0.0, aolp_facing_source_deg(aolp))
     out.mkdir(parents=True, exist_ok=True)
     ext = "exr" if fmt == "exr" else "tiff"
     files = []
@@ -83,6 +93,7 @@ def command(capture, camera_path, out_dir, demosaic, fmt):
         files.append(f"{name}.{ext}")
     files += write_previews(out, s0, dolp, aolp, invalid)
     args = {"command": "polar", "capture": str(capture), "camera": camera_path, "demosaic": demosaic, "format": fmt,
+            "aolp_convention": aolp_convention,
             "out": str(out), "moldsim_version": __version__, "camera_used": cap.camera.model_dump(),
             "n_frames": cap.n_frames, "per_angle_size": [int(s0.shape[1]), int(s0.shape[0])],
             "saturated_superpixels": int(cap.saturated_per_angle().sum()), "invalid_pixels": int(invalid.sum()),

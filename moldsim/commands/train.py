@@ -30,6 +30,14 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
 @click.option("--proposals", type=click.IntRange(min=1), default=None,
               help="RPN proposals kept per image in training and inference (default: torchvision's 2000/1000); "
                    "fewer is much faster on a CPU, e.g. 128 for a few markers per image.")
+@click.option("--crop-size", type=click.IntRange(min=32), default=None,
+              help="Train on random square windows of this side, px of the network input (mostly on a marker); "
+                   "markers keep their resolution at a fraction of a frame's cost. Validation uses whole frames.")
+@click.option("--cache", is_flag=True, help="Keep the resized images in memory after the first epoch.")
+@click.option("--schedule", type=click.Choice(["constant", "cosine"]), default="constant", show_default=True,
+              help="Learning rate: constant, or linear warm-up (--warmup-steps) then cosine decay to 0.")
+@click.option("--warmup-steps", type=click.IntRange(min=0), default=100, show_default=True,
+              help="Optimiser steps of linear warm-up (cosine schedule).")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader workers.")
 @click.option("--device", default="auto", show_default=True,
               help="torch device: auto (CUDA if available, else CPU), cpu, cuda, cuda:N.")
@@ -37,13 +45,14 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
               help="Run folder: args.json, model.pt (best val mAP50), last.pt, history.json.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def command(dataset, representation, augment, arch, epochs, image_size, batch_size, lr, weights, seed, split_seed,
-            demosaic, proposals, workers, device, out_dir, no_progress):
+            demosaic, proposals, crop_size, cache, schedule, warmup_steps, workers, device, out_dir, no_progress):
     """Train a Faster R-CNN on DATASET's train split (validated on its val split)."""
     from detector.train import TrainConfig, proposal_kwargs, train
 
     cfg = TrainConfig(dataset=str(dataset), out=str(out_dir), representation=representation, augment=augment,
                       model=arch, epochs=epochs, image_size=image_size, batch_size=batch_size, lr=lr,
                       weights=weights, seed=seed, split_seed=split_seed, demosaic=demosaic, workers=workers,
-                      device=device, progress=not no_progress, detector_kwargs=proposal_kwargs(proposals))
+                      device=device, progress=not no_progress, detector_kwargs=proposal_kwargs(proposals),
+                      crop_size=crop_size, cache=cache, schedule=schedule, warmup_steps=warmup_steps)
     result = train(cfg)
     click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f})")

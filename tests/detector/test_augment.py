@@ -177,3 +177,54 @@ def test_augment_is_deterministic_for_a_seed(rng):
     none = augment(img, kp, box, "none", np.random.default_rng(7))
     np.testing.assert_allclose(none.intensities, img, atol=1e-6)
     np.testing.assert_allclose(none.keypoints, kp)
+
+
+def _crop_input(rng, with_masks):
+    from detector.augment import Augmented
+
+    h, w = 60, 80
+    img = rng.uniform(0, 1, (4, h, w)).astype(np.float32)
+    boxes = np.array([[9.5, 9.5, 19.5, 21.5], [49.5, 29.5, 69.5, 49.5]])
+    masks = np.zeros((2, h, w), bool)
+    for k, (x0, y0, x1, y1) in enumerate(boxes):
+        masks[k, int(y0 + 0.5):int(y1 + 0.5), int(x0 + 0.5):int(x1 + 0.5)] = True
+    kp = np.c_[(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2]
+    return Augmented(img, kp, boxes, np.array([0, 1]), masks if with_masks else None)
+
+
+@pytest.mark.parametrize("with_masks", [True, False])
+def test_random_crop_moves_targets_with_the_window(rng, with_masks):
+    from detector.augment import random_crop
+
+    src = _crop_input(rng, with_masks)
+    positives = 0
+    for _ in range(40):
+        out = random_crop(src, 32, rng)
+        x0, y0 = out.params["crop_xy"]
+        assert out.intensities.shape == (4, 32, 32)
+        np.testing.assert_array_equal(out.intensities, src.intensities[:, y0:y0 + 32, x0:x0 + 32])
+        np.testing.assert_allclose(out.keypoints, src.keypoints[out.keep] - [x0, y0])
+        for k, orig in enumerate(out.keep):
+            b = src.boxes[orig] - [x0, y0, x0, y0]
+            expected = np.r_[np.clip(b[[0, 1]], -0.5, 31.5), np.clip(b[[2, 3]], -0.5, 31.5)]
+            np.testing.assert_allclose(out.boxes[k], expected)  # the visible part's box
+            if with_masks:
+                np.testing.assert_array_equal(out.masks[k], src.masks[orig][y0:y0 + 32, x0:x0 + 32])
+        positives += len(out.keep) > 0
+    assert positives >= 25  # mostly placed on an instance (positive_fraction 0.8)
+
+
+def test_random_crop_keeps_only_mostly_visible_instances(rng):
+    from detector.augment import random_crop
+
+    src = _crop_input(rng, True)
+    for _ in range(60):
+        out = random_crop(src, 24, rng, positive_fraction=0.0)
+        x0, y0 = out.params["crop_xy"]
+        for orig in range(2):
+            seen = src.masks[orig][y0:y0 + 24, x0:x0 + 24].sum() / src.masks[orig].sum()
+            kx, ky = src.keypoints[orig] - [x0, y0]
+            centre_in = -0.5 <= kx < 23.5 and -0.5 <= ky < 23.5
+            assert (orig in out.keep) == (centre_in and seen >= 0.5)
+    # a window larger than the image is clamped to it
+    assert random_crop(src, 500, rng).intensities.shape == (4, 60, 80)

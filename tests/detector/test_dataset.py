@@ -94,3 +94,28 @@ def test_channel_stats_and_errors(tiny_dataset, tmp_path):
     (tmp_path / "bad" / "annotations.json").write_text('{"images": [], "annotations": [], "categories": []}')
     with pytest.raises(ConfigError, match="manifest.json: format"):
         MoldsimDetectionDataset(tmp_path / "bad")
+
+
+def test_cropped_items_are_windows_of_the_frame(tiny_dataset):
+    full = MoldsimDetectionDataset(tiny_dataset, "all", representation="s0", image_size=None)
+    crop = MoldsimDetectionDataset(tiny_dataset, "all", representation="s0", image_size=None, crop_size=48,
+                                   cache=True, seed=2)
+    on_marker = 0
+    for k in range(4):
+        (img_f, t_f), (img_c, t_c) = full[k], crop[k]
+        assert img_c.shape == (1, 48, 48)
+        # the window lies somewhere in the frame: find it by exact match
+        h, w = img_f.shape[1:]
+        hits = [(x, y) for y in range(h - 47) for x in range(w - 47)
+                if torch.equal(img_f[:, y:y + 48, x:x + 48], img_c)]
+        assert len(hits) >= 1
+        x0, y0 = hits[0]
+        kp_full = t_f["keypoints"][:, 0, :2].numpy() - [x0, y0]
+        for x, y, _ in t_c["keypoints"][:, 0].numpy():
+            assert np.min(np.hypot(*(kp_full - [x, y]).T)) < 1e-4
+        on_marker += len(t_c["boxes"]) > 0
+        assert torch.equal(crop[k][0], img_c)  # cached: the same item again
+    assert on_marker >= 2
+    mean_c, _ = channel_stats(crop)  # statistics are taken on whole frames
+    mean_f, _ = channel_stats(full)
+    assert mean_c == pytest.approx(mean_f, rel=1e-5)

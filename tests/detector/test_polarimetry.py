@@ -128,3 +128,9 @@ def test_polar_command_writes_float_images_previews_and_args(tmp_path):
     res = CliRunner().invoke(command, [str(raw), "--camera", str(cam), "--out", str(tmp_path / "t"),
                                        "--format", "tiff"])
     assert res.exit_code == 0 and (tmp_path / "t" / "aolp.tiff").is_file()
+    res = CliRunner().invoke(command, [str(raw), "--camera", str(cam), "--out", str(tmp_path / "f"),
+                                       "--aolp-convention", "facing-source"])
+    assert res.exit_code == 0, res.output
+    facing = OpenEXR.File(str(tmp_path / "f" / "aolp.exr")).channels()["Y"].pixels
+    np.testing.assert_allclose(facing, 180.0 - expected_aolp, atol=0.1)  # 63.4 deg -> 116.6 deg
+    assert json.loads((tmp_path / "f" / "args.json").read_text())["aolp_convention"] == "facing-source"

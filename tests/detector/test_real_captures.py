@@ -5,9 +5,10 @@ the viewer-counter-clockwise AoLP convention of :mod:`moldsim.conventions`:
 
 1. ``polarizer_IMX250MZR.png``: the four filters (the four high-DoLP regions, left to
    right, labelled 0, 45, 90, 135) read AoLPs 45 degrees apart in label order up to one
-   shared offset. Measured: they run *against* the labels (AoLP = c - label): the labels
-   are angles counted clockwise as the camera sees them, so this check fixes the layout
-   up to a mirror and the sign relation of the labels, not the handedness.
+   shared offset, with the AoLP counted counter-clockwise *facing the source*
+   (:func:`moldsim.conventions.aolp_facing_source_deg`, the sense of a polarizer's angle
+   mark): AoLP_facing = label + c. In the image convention they run against the labels
+   (AoLP = c' - label). This check fixes the layout up to a mirror, not the handedness.
 2. ``carps_IMX250MZR.png``: light reflected by the pond is polarized perpendicular to
    its plane of incidence (Fresnel), so across the frame the AoLP is perpendicular to
    the direction towards the nadir's vanishing point, and DoLP falls towards the
@@ -30,7 +31,7 @@ from scipy.optimize import least_squares
 
 from detector.camera import load_camera
 from detector.capture import read_capture
-from moldsim.conventions import aolp_deg
+from moldsim.conventions import aolp_deg, aolp_facing_source_deg
 
 CAPTURES = Path(os.environ.get("MOLDSIM_REAL_CAPTURES")
                 or Path(__file__).resolve().parents[2].parent / "shared" / "real-captures")
@@ -132,8 +133,14 @@ def test_polarizer_filters_read_their_labels_45_degrees_apart():
     print(f"AoLP = {c_rev:.2f} - label, residuals {np.round(resid_rev, 2).tolist()} deg; "
           f"same-order fit residuals {np.round(resid_fwd, 1).tolist()}")
     assert np.all(np.diff(xs) > 150) and np.all(dolps > 0.3)
-    assert np.max(np.abs(resid_rev)) < 5.0  # spacing and (reversed) order of the labels
-    assert np.max(np.abs(resid_fwd)) > 30.0  # ... and not in the labels' order
+    # the issue's check: facing the source, the four read their labels + one shared offset
+    c_face, resid_face = offset_fit(aolp_facing_source_deg(aolps), +1)
+    print(f"AoLP facing the source = {np.round(aolp_facing_source_deg(aolps), 2).tolist()} deg = label + "
+          f"{c_face:.2f}, residuals {np.round(resid_face, 2).tolist()} deg")
+    assert np.max(np.abs(resid_face)) < 5.0
+    np.testing.assert_allclose(np.abs(resid_face), np.abs(resid_rev), atol=1e-6)
+    assert abs((c_face + c_rev + 90) % 180 - 90) < 1e-6  # the same fit: c_face = -c_rev
+    assert np.max(np.abs(resid_fwd)) > 30.0  # in the image convention they run against the labels
     # with the mirrored layout the same filters follow the labels' order, same residuals
     aolps_m, _, _ = filter_aolps(*read_capture(_path("polarizer"), _camera(MIRRORED)).stokes())
     c_m, resid_m = offset_fit(aolps_m, +1)

@@ -130,3 +130,16 @@ def test_detect_markers_centre_function_is_swappable(tiny_dataset, tmp_path):
     net.roi_heads.score_thresh = 0.0
     dets = detect_markers((net, meta), tiny_dataset / "samples" / "000000", score_threshold=0.0, centre_fn=fixed)
     assert dets and all(d["keypoints"] == [1.0, 2.0, 2] for d in dets)
+
+
+def test_cosine_schedule_warms_up_then_decays_to_zero():
+    from detector.train import lr_factor
+
+    assert lr_factor(0, 100, "constant", 10) == lr_factor(99, 100, "constant", 10) == 1.0
+    warm = [lr_factor(k, 100, "cosine", 10) for k in range(10)]
+    assert warm == pytest.approx([(k + 1) / 10 for k in range(10)])
+    assert lr_factor(10, 100, "cosine", 10) == pytest.approx(1.0)
+    assert lr_factor(55, 100, "cosine", 10) == pytest.approx(0.5)
+    assert lr_factor(100, 100, "cosine", 10) == pytest.approx(0.0, abs=1e-12)
+    decay = [lr_factor(k, 100, "cosine", 10) for k in range(10, 101)]
+    assert all(a >= b for a, b in zip(decay, decay[1:]))

@@ -61,3 +61,16 @@ def test_mosaic_layout_and_frames():
     np.testing.assert_allclose(cv.mosaic_to_per_angle(x, y), (3, 5))
     with pytest.raises(ValueError):
         cv.check_layout([[0, 45], [90, 90]])
+
+
+def test_facing_source_aolp_is_the_mirror_image_angle(rng):
+    # a polarization line at image angle theta, seen from the far side of the image plane
+    # (facing the source): the observer's x axis is the image's -x, y still points down.
+    theta = rng.uniform(0, 180, 50)
+    dx, dy = cv.polarization_direction(theta)
+    seen = np.mod(np.rad2deg(np.arctan2(-dy, -dx)), 180.0)  # counter-clockwise as that observer sees it
+    diff = np.mod(cv.aolp_facing_source_deg(theta) - seen + 90, 180) - 90
+    np.testing.assert_allclose(diff, 0, atol=1e-9)
+    out = cv.aolp_facing_source_deg(np.array([0.0, 30.0, 90.0, 179.999]))
+    np.testing.assert_allclose(out, [0.0, 150.0, 90.0, 0.001], atol=1e-9)
+    assert np.all((out >= 0) & (out < 180))
