@@ -48,6 +48,7 @@ class TrainConfig:
     cache: bool = False  # keep resized training images in memory
     schedule: str = "constant"  # or "cosine": linear warm-up, then cosine decay to 0 over all steps
     warmup_steps: int = 100
+    val_every: int = 1  # validate (and pick model.pt) every this many epochs, and after the last
     progress: bool = True
     detector_kwargs: dict = field(default_factory=dict)  # torchvision FasterRCNN options
 
@@ -124,6 +125,8 @@ def train(cfg: TrainConfig) -> dict:
 
     if cfg.epochs < 1 or cfg.batch_size < 1 or cfg.image_size < 32 or not cfg.lr > 0:
         raise ConfigError("train: epochs and batch size must be >= 1, image size >= 32 px, lr > 0")
+    if cfg.val_every < 1:
+        raise ConfigError(f"train: val every must be >= 1 epoch, got {cfg.val_every}")
     if cfg.crop_size is not None and cfg.crop_size < 32:
         raise ConfigError(f"train: crop size must be >= 32 px, got {cfg.crop_size}")
     if cfg.schedule not in SCHEDULES or cfg.warmup_steps < 0:
@@ -177,7 +180,8 @@ def train(cfg: TrainConfig) -> dict:
             if cfg.progress:
                 batches.set_postfix(loss=f"{losses[-1]:.3f}")
         train_s = time.perf_counter() - t0
-        val_map = evaluate_dataset(model, meta, val_ds)["map50"] if len(val_ds) else None
+        validate = len(val_ds) and ((epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs)
+        val_map = evaluate_dataset(model, meta, val_ds)["map50"] if validate else None
         record = {"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else None, "val_map50": val_map,
                   "train_seconds": train_s, "steps": len(losses), "lr": float(optimiser.param_groups[0]["lr"])}
         history.append(record)
@@ -186,9 +190,11 @@ def train(cfg: TrainConfig) -> dict:
                   f"{'n/a' if val_map is None else f'{val_map:.3f}'}, {train_s:.1f} s")
         ckpt_meta = {**meta, "epoch": epoch + 1, "metrics": record}
         save_checkpoint(out / "last.pt", model, ckpt_meta)
-        score = -1.0 if val_map is None else val_map
-        if best is None or score > best or (val_map is None):
-            best = score
+        if not len(val_ds):  # nothing to choose by: the last epoch
+            best = -1.0
+            save_checkpoint(out / "model.pt", model, ckpt_meta)
+        elif val_map is not None and (best is None or val_map > best):
+            best = val_map
             save_checkpoint(out / "model.pt", model, ckpt_meta)
         (out / "history.json").write_text(json.dumps(history, indent=2))
     return {"model": str(out / "model.pt"), "history": history, "best_val_map50": best}

@@ -38,6 +38,8 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
               help="Learning rate: constant, or linear warm-up (--warmup-steps) then cosine decay to 0.")
 @click.option("--warmup-steps", type=click.IntRange(min=0), default=100, show_default=True,
               help="Optimiser steps of linear warm-up (cosine schedule).")
+@click.option("--val-every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Validate (val mAP50, best model.pt) every N epochs and after the last.")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader workers.")
 @click.option("--device", default="auto", show_default=True,
               help="torch device: auto (CUDA if available, else CPU), cpu, cuda, cuda:N.")
@@ -45,7 +47,7 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
               help="Run folder: args.json, model.pt (best val mAP50), last.pt, history.json.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def command(dataset, representation, augment, arch, epochs, image_size, batch_size, lr, weights, seed, split_seed,
-            demosaic, proposals, crop_size, cache, schedule, warmup_steps, workers, device, out_dir, no_progress):
+            demosaic, proposals, crop_size, cache, schedule, warmup_steps, val_every, workers, device, out_dir, no_progress):
     """Train a Faster R-CNN on DATASET's train split (validated on its val split)."""
     from detector.train import TrainConfig, proposal_kwargs, train
 
@@ -53,6 +55,7 @@ def command(dataset, representation, augment, arch, epochs, image_size, batch_si
                       model=arch, epochs=epochs, image_size=image_size, batch_size=batch_size, lr=lr,
                       weights=weights, seed=seed, split_seed=split_seed, demosaic=demosaic, workers=workers,
                       device=device, progress=not no_progress, detector_kwargs=proposal_kwargs(proposals),
-                      crop_size=crop_size, cache=cache, schedule=schedule, warmup_steps=warmup_steps)
+                      crop_size=crop_size, cache=cache, schedule=schedule, warmup_steps=warmup_steps,
+                      val_every=val_every)
     result = train(cfg)
     click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f})")

@@ -143,3 +143,24 @@ def test_cosine_schedule_warms_up_then_decays_to_zero():
     assert lr_factor(100, 100, "cosine", 10) == pytest.approx(0.0, abs=1e-12)
     decay = [lr_factor(k, 100, "cosine", 10) for k in range(10, 101)]
     assert all(a >= b for a, b in zip(decay, decay[1:]))
+
+
+def test_train_on_windows_with_cache_cosine_and_sparse_validation(tiny_dataset, tmp_path):
+    from moldsim.commands.train import command as train
+
+    run = tmp_path / "run"
+    res = CliRunner().invoke(train, [str(tiny_dataset), "--repr", "dolp", "--augment", "polar", "--model",
+                                     "mobilenet", "--epochs", "3", "--batch-size", "2", "--image-size", "128",
+                                     "--crop-size", "64", "--cache", "--schedule", "cosine", "--warmup-steps", "2",
+                                     "--val-every", "2", "--lr", "1e-3", "--proposals", "32", "--out", str(run),
+                                     "--no-progress"])
+    assert res.exit_code == 0, res.output
+    history = json.loads((run / "history.json").read_text())
+    # validated at epoch 2 and after the last one only
+    assert [h["val_map50"] is not None for h in history] == [False, True, True]
+    steps = sum(h["steps"] for h in history)
+    assert history[-1]["lr"] == pytest.approx(0.0, abs=1e-12) and steps == 9  # 5 train images, batch 2
+    ckpt = torch.load(run / "model.pt", weights_only=True)
+    assert ckpt["train_args"]["crop_size"] == 64 and ckpt["epoch"] in (2, 3)
+    res = CliRunner().invoke(train, [str(tiny_dataset), "--crop-size", "16", "--out", str(tmp_path / "x")])
+    assert res.exit_code == 2 and "16" in res.output
