@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from moldsim.conventions import rotate_stokes
+from moldsim.conventions import rotate_stokes, stokes_from_intensities
 
 #: AoLP' = AoLP + POLARIZATION_ROTATION_SIGN * phi when the image content rotates by phi
 #: (counter-clockwise as seen by the viewer). Derived in the module docstring; to be
@@ -307,8 +307,8 @@ def random_crop(aug: Augmented, size: int, rng: np.random.Generator, positive_fr
     masks = None
     if aug.masks is not None:
         masks = aug.masks[:, y0:y0 + ch, x0:x0 + cw]
-        total = aug.masks.reshape(n, -1).sum(1)
-        seen = masks.reshape(n, -1).sum(1)
+        total = aug.masks.reshape(n, h * w).sum(1)
+        seen = masks.reshape(n, ch * cw).sum(1)
         visible = np.where(total > 0, seen / np.maximum(total, 1), 0.0)
         for k in np.flatnonzero(seen > 0):  # the box of the visible part, exact
             ys, xs = np.nonzero(masks[k])
@@ -321,3 +321,101 @@ def random_crop(aug: Augmented, size: int, rng: np.random.Generator, positive_fr
     sel = np.flatnonzero(inside & (visible >= min_visible))
     return Augmented(np.ascontiguousarray(img), kp[sel], bx[sel], aug.keep[sel],
                      None if masks is None else masks[sel], {**aug.params, "crop_xy": (x0, y0)})
+
+
+DISTRACTOR_SHAPES = ("ellipse", "blob", "bar", "ring")
+
+
+def _distractor_mask(shape: str, rng: np.random.Generator, max_size: int) -> np.ndarray:
+    """A soft (h, w) float32 mask in [0, 1] of one random distractor shape."""
+    r = int(rng.integers(6, max(7, max_size // 2)))
+    size = 2 * r + 5
+    m = np.zeros((size, size), np.uint8)
+    c = (size // 2, size // 2)
+    angle = float(rng.uniform(0, 180))
+    if shape == "ellipse":
+        cv2.ellipse(m, c, (r, max(2, int(r * rng.uniform(0.2, 1.0)))), angle, 0, 360, 255, -1)
+    elif shape == "ring":
+        cv2.ellipse(m, c, (r, max(3, int(r * rng.uniform(0.5, 1.0)))), angle, 0, 360, 255,
+                    int(rng.integers(1, max(2, r // 3))))
+    elif shape == "bar":  # a single straight bar: one arm of a cross is not a cross
+        t = np.deg2rad(angle)
+        d = np.array([np.cos(t), np.sin(t)]) * r
+        p0, p1 = np.round(np.array(c) - d).astype(int), np.round(np.array(c) + d).astype(int)
+        cv2.line(m, tuple(int(v) for v in p0), tuple(int(v) for v in p1), 255, int(rng.integers(1, 4)))
+    else:  # blob: smoothed noise inside a disc, irregular like a highlight on a rough surface
+        noise = cv2.GaussianBlur(rng.standard_normal((size, size)).astype(np.float32), (0, 0), max(1.0, r / 4))
+        disc = np.zeros_like(m)
+        cv2.circle(disc, c, r, 255, -1)
+        m = ((noise > np.percentile(noise, 40)) & (disc > 0)).astype(np.uint8) * 255
+    return cv2.GaussianBlur(m.astype(np.float32) / 255.0, (0, 0), 0.7)
+
+
+def paste_distractors(intensities, rng: np.random.Generator, count: int, avoid_boxes=None,
+                      max_size: int = 120, angles_deg=(0.0, 45.0, 90.0, 135.0)) -> np.ndarray:
+    """Paste ``count`` random polarized non-marker shapes into a per-angle intensity stack.
+
+    Hard negatives for the detector: a frame of CFRP holds no bright, strongly polarized
+    blobs, bars or rings that are *not* markers, so a detector trained on it alone learns
+    "polarized = marker" and fires on a fruit's highlight (measured on the real captures).
+    Each shape (:data:`DISTRACTOR_SHAPES`) gets an S0 drawn from the frame's own range,
+    a DoLP in [0.1, 0.9] and either one AoLP or an AoLP perpendicular to its radius (as a
+    highlight on a convex body); its four intensities follow Eq. 2 and are blended in with
+    a soft mask. Shapes never overlap ``avoid_boxes`` (the markers' boxes, grown by 8 px),
+    so the labels stay true.
+
+    Parameters
+    ----------
+    intensities : (C, H, W) per-angle stack at ``angles_deg`` (C = 3 or 4).
+    rng : ``numpy.random.Generator``.
+    count : number of shapes to try to place.
+    avoid_boxes : (N, 4) xyxy boxes to keep clear, or None.
+    max_size : largest shape extent, px.
+
+    Returns
+    -------
+    (C, H, W) float32 copy with the shapes pasted.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator")
+    x = _check_stack(intensities).astype(np.float32, copy=True)
+    c, h, w = x.shape
+    t = np.deg2rad(np.asarray(angles_deg[:c], dtype=np.float64))
+    s0_frame = stokes_from_intensities(*x)[0] if c == 4 else x[0] + x[2]
+    finite = s0_frame[np.isfinite(s0_frame)]
+    lo, hi = (np.percentile(finite, [5, 99.5]) if finite.size else (0.0, 1.0))
+    avoid = np.zeros((0, 4)) if avoid_boxes is None else np.asarray(avoid_boxes, dtype=np.float64).reshape(-1, 4)
+    for _ in range(int(count)):
+        mask = _distractor_mask(DISTRACTOR_SHAPES[int(rng.integers(len(DISTRACTOR_SHAPES)))], rng, max_size)
+        mh, mw = mask.shape
+        if mh >= h or mw >= w:
+            continue
+        for _try in range(10):
+            x0, y0 = int(rng.integers(0, w - mw)), int(rng.integers(0, h - mh))
+            clear = ~((avoid[:, 0] - 8 < x0 + mw) & (avoid[:, 2] + 8 > x0) & (avoid[:, 1] - 8 < y0 + mh)
+                      & (avoid[:, 3] + 8 > y0))
+            if clear.all():
+                break
+        else:
+            continue
+        s0 = float(rng.uniform(lo, hi)) * float(rng.uniform(0.5, 2.0)) + 1e-6
+        d = float(rng.uniform(0.1, 0.9))
+        if rng.random() < 0.5:
+            aolp = np.full(mask.shape, np.deg2rad(rng.uniform(0, 180)))
+        else:
+            yy, xx = np.mgrid[0:mh, 0:mw]
+            aolp = np.arctan2(-(yy - (mh - 1) / 2), xx - (mw - 1) / 2) + np.pi / 2  # viewer-CCW, y down
+        def texture(strength):  # smooth relative variation at a random grain
+            grain = float(rng.uniform(0.7, 4.0))
+            return 1.0 + strength * cv2.GaussianBlur(rng.standard_normal(mask.shape).astype(np.float32), (0, 0), grain)
+
+        s0_map = s0 * np.clip(texture(float(rng.uniform(0.1, 0.6))), 0.1, None)
+        d_map = np.clip(d * texture(float(rng.uniform(0.1, 0.6))), 0.0, 1.0)
+        s1, s2 = s0_map * d_map * np.cos(2 * aolp), s0_map * d_map * np.sin(2 * aolp)
+        noise = float(rng.uniform(0.0, 0.1))  # per-channel grain, as a sensor's noise would be
+        patch = x[:, y0:y0 + mh, x0:x0 + mw]
+        for k in range(c):
+            shape_i = 0.5 * (s0_map + s1 * np.cos(2 * t[k]) + s2 * np.sin(2 * t[k]))
+            shape_i = shape_i * (1.0 + noise * rng.standard_normal(mask.shape))
+            patch[k] = patch[k] * (1 - mask) + np.clip(shape_i, 0, None).astype(np.float32) * mask
+    return x

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import torch
 
-from detector.augment import MODES, augment, random_crop
+from detector.augment import MODES, augment, paste_distractors, random_crop
 from detector.capture import read_capture
 from detector.polarimetry import canonical_name, default_intensity_scale, representation
 from moldsim.conventions import POLARIZER_ANGLES, stokes_from_intensities
@@ -113,6 +113,9 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
     crop_size : if given, each item is a random ``crop_size`` px square window of the
         resized, augmented image (:func:`detector.augment.random_crop`, mostly placed on a
         marker); for training at full marker resolution at a fraction of a frame's cost.
+    distractors : if > 0, paste 0..``distractors`` random polarized non-marker shapes into
+        each item after augmenting and cropping (:func:`detector.augment.paste_distractors`):
+        hard negatives, clear of the markers' boxes.
     cache : keep each resized image and its targets in memory after the first read (the
         augmentation is still drawn per epoch); about C x H x W x 4 bytes per image.
     """
@@ -120,7 +123,8 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
     def __init__(self, root, split: str = "train", representation: str = "dolp", augment: str = "none",
                  image_size: int | None = 800, seed: int = 0, split_seed: int = 0,
                  split_fractions=DEFAULT_SPLIT, demosaic: str = "superpixel", max_rotation_deg: float = 180.0,
-                 use_masks: bool = True, crop_size: int | None = None, cache: bool = False):
+                 use_masks: bool = True, crop_size: int | None = None, cache: bool = False,
+                 distractors: int = 0):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         if augment not in MODES:
@@ -133,6 +137,9 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         if crop_size is not None and int(crop_size) < 32:
             raise ValueError(f"crop_size must be >= 32 px, got {crop_size}")
         self.crop_size = None if crop_size is None else int(crop_size)
+        if int(distractors) < 0:
+            raise ValueError(f"distractors must be >= 0, got {distractors}")
+        self.distractors = int(distractors)
         self._cache: dict[int, tuple] | None = {} if cache else None
         self.manifest, self.coco = load_dataset_index(self.root)
         cats = sorted(self.coco["categories"], key=lambda c: c["id"])
@@ -219,6 +226,9 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         intensity_scale = default_intensity_scale(stokes_from_intensities(*aug.intensities)[0])
         if self.crop_size is not None:
             aug = random_crop(aug, self.crop_size, rng)
+        if self.distractors:  # into the window (or frame) itself, so that every item can hold some
+            aug.intensities = paste_distractors(aug.intensities, rng, int(rng.integers(0, self.distractors + 1)),
+                                                aug.boxes, max_size=min(120, *aug.intensities.shape[1:]) - 6)
         s0, s1, s2 = stokes_from_intensities(*aug.intensities)
         img = representation(self.representation, s0, s1, s2, intensity_scale=intensity_scale)
         n = len(aug.keep)
@@ -247,6 +257,7 @@ def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tup
     (whole frames, without augmentation), for the network's input normalisation."""
     mode, dataset.augment_mode = dataset.augment_mode, "none"
     crop, dataset.crop_size = dataset.crop_size, None
+    distractors, dataset.distractors = dataset.distractors, 0
     try:
         total, total_sq, count = None, None, 0
         for k in range(min(len(dataset), max_images)):
@@ -256,7 +267,7 @@ def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tup
             total_sq = (flat ** 2).sum(1) if total_sq is None else total_sq + (flat ** 2).sum(1)
             count += flat.shape[1]
     finally:
-        dataset.augment_mode, dataset.crop_size = mode, crop
+        dataset.augment_mode, dataset.crop_size, dataset.distractors = mode, crop, distractors
     if not count:
         raise ConfigError(f"{dataset.root}: no images in the split to compute channel statistics")
     mean = total / count

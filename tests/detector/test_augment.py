@@ -228,3 +228,32 @@ def test_random_crop_keeps_only_mostly_visible_instances(rng):
             assert (orig in out.keep) == (centre_in and seen >= 0.5)
     # a window larger than the image is clamped to it
     assert random_crop(src, 500, rng).intensities.shape == (4, 60, 80)
+    # no instance left (e.g. all rotated out): a plain window
+    from detector.augment import Augmented
+
+    empty = Augmented(src.intensities, np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0, int), np.zeros((0, 60, 80), bool))
+    out = random_crop(empty, 32, rng)
+    assert out.intensities.shape == (4, 32, 32) and len(out.keep) == 0 and out.masks.shape == (0, 32, 32)
+
+
+def test_distractors_keep_clear_of_markers_and_are_reproducible(rng):
+    from detector.augment import paste_distractors
+
+    h, w = 120, 160
+    s0 = np.full((h, w), 400.0) + rng.normal(0, 5, (h, w))
+    stack = _stack(s0, 0.02 * s0, 0.0 * s0).astype(np.float32)
+    avoid = np.array([[30.5, 20.5, 70.5, 60.5]])
+    out = paste_distractors(stack, np.random.default_rng(3), 6, avoid, max_size=40)
+    again = paste_distractors(stack, np.random.default_rng(3), 6, avoid, max_size=40)
+    np.testing.assert_array_equal(out, again)
+    assert out.dtype == np.float32 and out.shape == stack.shape
+    # the markers' boxes, grown by 8 px, are untouched; elsewhere something was pasted
+    np.testing.assert_array_equal(out[:, 13:69, 23:79], stack[:, 13:69, 23:79])
+    changed = np.abs(out - stack).max(axis=0) > 20  # > 10 % of a channel: inside a shape
+    assert changed.mean() > 0.01
+    o0, o1, o2 = stokes_from_intensities(*out.astype(np.float64))
+    d = dolp(o0, o1, o2)[changed]
+    assert np.median(d) > 0.08  # polarized shapes on a weakly polarized (0.02) background
+    np.testing.assert_array_equal(paste_distractors(stack, rng, 0, avoid), stack)
+    with pytest.raises(TypeError):
+        paste_distractors(stack, 3, 1)

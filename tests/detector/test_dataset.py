@@ -119,3 +119,18 @@ def test_cropped_items_are_windows_of_the_frame(tiny_dataset):
     mean_c, _ = channel_stats(crop)  # statistics are taken on whole frames
     mean_f, _ = channel_stats(full)
     assert mean_c == pytest.approx(mean_f, rel=1e-5)
+
+
+def test_distractors_change_the_background_only(tiny_dataset):
+    plain = MoldsimDetectionDataset(tiny_dataset, "all", representation="s0", image_size=None, seed=1)
+    noisy = MoldsimDetectionDataset(tiny_dataset, "all", representation="s0", image_size=None, seed=1, distractors=4)
+    changed_any = False
+    for k in range(4):
+        (a, ta), (b, tb) = plain[k], noisy[k]
+        assert torch.equal(ta["boxes"], tb["boxes"]) and torch.equal(ta["keypoints"], tb["keypoints"])
+        for x0, y0, x1, y1 in ta["boxes"].numpy():
+            sl = (slice(None), slice(int(y0 + 0.5), int(y1 + 0.5)), slice(int(x0 + 0.5), int(x1 + 0.5)))
+            np.testing.assert_allclose(a[sl].numpy(), b[sl].numpy(), rtol=0.35)  # only the frame's scale may move
+        changed_any |= not torch.equal(a, b)
+    assert changed_any
+    assert channel_stats(noisy)[0] == pytest.approx(channel_stats(plain)[0])  # statistics without them

@@ -16,6 +16,11 @@ the viewer-counter-clockwise AoLP convention of :mod:`moldsim.conventions`:
    the image (the camera looks down at the pond); the mirrored layout fits worse and
    only with a "nadir" above the image.
 
+3. A trained detector (``runs/paper_h/model.pt`` from ``benchmarks/bench_paper_map.py``, or
+   ``$MOLDSIM_DETECTOR_MODEL``) reports no marker (score >= 0.5) on any of the four
+   captures, which hold none. Skipped where no trained model exists (a checkpoint is
+   ~75 MB and is not shipped).
+
 Run with ``-s`` to print the measured values (docs/detector.md quotes them).
 """
 
@@ -165,3 +170,22 @@ def test_pond_reflection_fixes_the_handedness():
     assert abs(documented[2]) < 15  # s-polarized: AoLP ~ horizontal where the plane of incidence is vertical
     assert documented[0] < 8.0 and mirrored[0] > documented[0] + 2.0
     assert mirrored[1][1] < 0  # the mirrored fit needs a vanishing point above the image
+
+
+def _trained_detector() -> Path:
+    p = Path(os.environ.get("MOLDSIM_DETECTOR_MODEL") or Path(__file__).resolve().parents[2] / "runs" / "paper_h"
+             / "model.pt")
+    if not p.is_file():
+        pytest.skip(f"no trained detector at {p} (train one with benchmarks/bench_paper_map.py, "
+                    "or set MOLDSIM_DETECTOR_MODEL)")
+    return p
+
+
+def test_a_trained_detector_reports_no_markers_on_the_real_captures():
+    from detector.infer import detect_markers
+    from detector.model import load_checkpoint
+
+    model = load_checkpoint(_trained_detector())
+    found = {name: detect_markers(model, _path(name), _camera()) for name in NAMES}  # score >= 0.5
+    print("\n" + ", ".join(f"{n}: {len(d)}" for n, d in found.items()))
+    assert all(len(d) == 0 for d in found.values()), {n: [round(x["score"], 3) for x in d] for n, d in found.items()}
