@@ -2,7 +2,7 @@
 (optionally) training seconds per epoch on a dataset. Prints figures; asserts nothing.
 
     .venv/bin/python benchmarks/bench_detector.py [--sizes 800 512 320] [--repeats 3]
-        [--dataset DATASET --epochs 1 --model mobilenet --repr dolp --image-size 512]
+        [--dataset DATASET --epochs 1 --model mobilenet --repr dolp --image-size 512 [--crop-size 256]]
 """
 
 from __future__ import annotations
@@ -42,17 +42,19 @@ def bench_inference(sizes, repeats: int, channels: int, threads: int, proposals:
 
 
 def bench_training(dataset: str, epochs: int, arch: str, representation: str, image_size: int,
-                   batch_size: int, augment: str, proposals: int | None) -> None:
+                   batch_size: int, augment: str, proposals: int | None, crop_size: int | None = None) -> None:
     from detector.train import TrainConfig, proposal_kwargs, train
 
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         res = train(TrainConfig(dataset=dataset, out=out, representation=representation, augment=augment,
                                 model=arch, epochs=epochs, image_size=image_size, batch_size=batch_size,
-                                progress=False, device="cpu", detector_kwargs=proposal_kwargs(proposals)))
+                                progress=False, device="cpu", detector_kwargs=proposal_kwargs(proposals),
+                                crop_size=crop_size, cache=True))
         total = time.perf_counter() - t0
     for h in res["history"]:
-        print(f"training {arch} {representation} {image_size} px batch {batch_size} augment {augment}: "
+        window = f"{crop_size} px windows" if crop_size else "whole frames"
+        print(f"training {arch} {representation} {image_size} px ({window}) batch {batch_size} augment {augment}: "
               f"epoch {h['epoch']} {h['train_seconds']:.1f} s for {h['steps']} step(s), loss {h['loss']:.3f}")
     print(f"  total incl. setup, validation and checkpoints: {total:.1f} s")
 
@@ -71,13 +73,14 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=512)
     ap.add_argument("--batch-size", type=int, default=2)
     ap.add_argument("--augment", default="polar")
+    ap.add_argument("--crop-size", type=int, default=None, help="train on windows of this side (px)")
     ap.add_argument("--skip-inference", action="store_true")
     args = ap.parse_args()
     if not args.skip_inference:
         bench_inference(args.sizes, args.repeats, args.channels, args.threads, args.proposals)
     if args.dataset:
         bench_training(args.dataset, args.epochs, args.model, args.representation, args.image_size,
-                       args.batch_size, args.augment, args.proposals)
+                       args.batch_size, args.augment, args.proposals, args.crop_size)
 
 
 if __name__ == "__main__":

@@ -7,12 +7,13 @@ Three steps, each skipped when its output already exists (so the run can be resu
    paper's conditions, optionally at ``--resolution-scale`` and ``--spp`` to fit a CPU);
 2. ``moldsim train`` into ``--run`` (the arguments below; defaults are the CPU recipe
    measured in the README: MobileNetV3-FPN from scratch on DoLP, 256 px windows at the
-   per-angle resolution, polarization-preserving augmentation, cosine schedule);
+   per-angle resolution, polarization-preserving augmentation, polarized distractor
+   shapes as hard negatives, cosine schedule);
 3. mAP50 on the test split (pycocotools) and detections >= ``--threshold`` on the four
    real captures (goal: none).
 
-    .venv/bin/python benchmarks/bench_paper_map.py --count 120 --resolution-scale 0.5 --spp 8 \\
-        --dataset data/paper_h --run runs/paper_h --epochs 60
+    .venv/bin/python benchmarks/bench_paper_map.py --count 240 --resolution-scale 0.5 --spp 8 \\
+        --dataset data/paper_h --run runs/paper_h --epochs 50 --distractors 3
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def run(cmd: list[str]) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", default="data/paper_h")
-    ap.add_argument("--count", type=int, default=120)
+    ap.add_argument("--count", type=int, default=240)
     ap.add_argument("--resolution-scale", type=float, default=0.5)
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
@@ -46,11 +47,12 @@ def main() -> None:
     ap.add_argument("--model", default="mobilenet", choices=["mobilenet", "r50"])
     ap.add_argument("--repr", dest="representation", default="dolp")
     ap.add_argument("--augment", default="polar")
-    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--epochs", type=int, default=50)
+    ap.add_argument("--distractors", type=int, default=3, help="hard-negative shapes per window (0 = none)")
     ap.add_argument("--image-size", type=int, default=1024)
     ap.add_argument("--crop-size", type=int, default=256)
-    ap.add_argument("--batch-size", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=5e-4)
     ap.add_argument("--proposals", type=int, default=128)
     ap.add_argument("--val-every", type=int, default=5)
     ap.add_argument("--weights", default=None, help="local weights to start from (e.g. COCO-pretrained)")
@@ -69,7 +71,7 @@ def main() -> None:
         cmd = [*MOLDSIM, "train", str(dataset), "--repr", args.representation, "--augment", args.augment,
                "--model", args.model, "--epochs", str(args.epochs), "--image-size", str(args.image_size),
                "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--proposals", str(args.proposals),
-               "--schedule", "cosine", "--cache", "--val-every", str(args.val_every), "--out", str(run_dir),
+               "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--val-every", str(args.val_every), "--out", str(run_dir),
                "--no-progress"]
         if args.crop_size:
             cmd += ["--crop-size", str(args.crop_size)]
