@@ -222,14 +222,16 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         stack, boxes, kps, labels, masks, scale = self._resized(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         aug = augment(stack, kps, boxes, self.augment_mode, rng, masks=masks, max_rotation_deg=self.max_rotation_deg)
+        s0, s1, s2 = stokes_from_intensities(*aug.intensities)
         # the intensity scale is the whole frame's, so that a window reads as it would in the frame
-        intensity_scale = default_intensity_scale(stokes_from_intensities(*aug.intensities)[0])
+        intensity_scale = default_intensity_scale(s0)
         if self.crop_size is not None:
             aug = random_crop(aug, self.crop_size, rng)
         if self.distractors:  # into the window (or frame) itself, so that every item can hold some
             aug.intensities = paste_distractors(aug.intensities, rng, int(rng.integers(0, self.distractors + 1)),
                                                 aug.boxes, max_size=min(120, *aug.intensities.shape[1:]) - 6)
-        s0, s1, s2 = stokes_from_intensities(*aug.intensities)
+        if self.crop_size is not None or self.distractors:
+            s0, s1, s2 = stokes_from_intensities(*aug.intensities)
         img = representation(self.representation, s0, s1, s2, intensity_scale=intensity_scale)
         n = len(aug.keep)
         kp3 = np.concatenate([aug.keypoints, np.full((n, 1), 2.0)], axis=1).reshape(n, 1, 3)
