@@ -86,10 +86,8 @@ def main() -> None:
     print("val mAP50 by epoch:", [(h["epoch"], round(h["val_map50"], 3)) for h in history
                                   if h["val_map50"] is not None])
 
-    from detector.capture import read_capture
     from detector.dataset import MoldsimDetectionDataset
     from detector.evaluate import evaluate_dataset
-    from detector.infer import box_centre, detect_capture
     from detector.model import load_checkpoint
 
     model, meta = load_checkpoint(run_dir / "model.pt")
@@ -100,15 +98,9 @@ def main() -> None:
     dt = time.perf_counter() - t0
     print(f"test mAP50 {res['map50']:.3f} ({res['n_images']} images, {res['n_gt']} markers, "
           f"{dt / max(1, res['n_images']):.2f} s/image; checkpoint of epoch {meta['epoch']}; goal >= 0.95)")
-    camera = ROOT / "assets" / "cameras" / "bfs-u3-51s5p-c.yaml"
-    total = 0
-    for path in sorted((ROOT.parent / "shared" / "real-captures").glob("*_IMX250MZR.png")):
-        dets = detect_capture(model, meta, read_capture(path, camera), 1, 0.0, box_centre)
-        above = [d for d in dets if d["score"] >= args.threshold]
-        total += len(above)
-        best = max((d["score"] for d in dets), default=0.0)
-        print(f"  {path.name}: {len(above)} marker(s) >= {args.threshold}, highest score {best:.3f}")
-    print(f"real captures: {total} false positive(s) (goal: 0)")
+    from bench_real_captures import report_false_positives  # benchmarks/ is on sys.path when run as a script
+
+    report_false_positives(model, meta, ROOT.parent / "shared" / "real-captures", args.threshold)
 
 
 if __name__ == "__main__":
