@@ -49,6 +49,7 @@ def main() -> None:
     ap.add_argument("--augment", default="polar")
     ap.add_argument("--epochs", type=int, default=50)
     ap.add_argument("--distractors", type=int, default=3, help="hard-negative shapes per window (0 = none)")
+    ap.add_argument("--relight", type=float, default=0.0, help="probability of relighting a training item")
     ap.add_argument("--image-size", type=int, default=1024)
     ap.add_argument("--crop-size", type=int, default=256)
     ap.add_argument("--batch-size", type=int, default=4)
@@ -71,7 +72,7 @@ def main() -> None:
         cmd = [*MOLDSIM, "train", str(dataset), "--repr", args.representation, "--augment", args.augment,
                "--model", args.model, "--epochs", str(args.epochs), "--image-size", str(args.image_size),
                "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--proposals", str(args.proposals),
-               "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--val-every", str(args.val_every), "--out", str(run_dir),
+               "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--relight", str(args.relight), "--val-every", str(args.val_every), "--out", str(run_dir),
                "--no-progress"]
         if args.crop_size:
             cmd += ["--crop-size", str(args.crop_size)]
@@ -98,9 +99,15 @@ def main() -> None:
     dt = time.perf_counter() - t0
     print(f"test mAP50 {res['map50']:.3f} ({res['n_images']} images, {res['n_gt']} markers, "
           f"{dt / max(1, res['n_images']):.2f} s/image; checkpoint of epoch {meta['epoch']}; goal >= 0.95)")
+    t0 = time.perf_counter()
+    res = evaluate_dataset(model, meta, test, tta=True)
+    dt = time.perf_counter() - t0
+    print(f"test mAP50 with mirror TTA {res['map50']:.3f} ({dt / max(1, res['n_images']):.2f} s/image)")
     from bench_real_captures import report_false_positives  # benchmarks/ is on sys.path when run as a script
 
-    report_false_positives(model, meta, ROOT.parent / "shared" / "real-captures", args.threshold)
+    captures = ROOT.parent / "shared" / "real-captures"
+    report_false_positives(model, meta, captures, args.threshold)
+    report_false_positives(model, meta, captures, args.threshold, tta=True)
 
 
 if __name__ == "__main__":

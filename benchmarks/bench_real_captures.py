@@ -14,7 +14,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def report_false_positives(model, meta, captures, threshold: float = 0.5) -> int:
+def report_false_positives(model, meta, captures, threshold: float = 0.5, tta: bool = False) -> int:
     """Print, per real capture in ``captures``, the detections >= ``threshold``, the highest
     score and the time; return the total (goal: 0). Also used by bench_paper_map.py."""
     from detector.capture import read_capture
@@ -24,13 +24,13 @@ def report_false_positives(model, meta, captures, threshold: float = 0.5) -> int
     total = 0
     for path in sorted(Path(captures).glob("*_IMX250MZR.png")):
         t0 = time.perf_counter()
-        dets = detect_capture(model, meta, read_capture(path, camera), 1, 0.0, box_centre)
+        dets = detect_capture(model, meta, read_capture(path, camera), 1, 0.0, box_centre, tta=tta)
         dt = time.perf_counter() - t0
         above = [d for d in dets if d["score"] >= threshold]
         total += len(above)
         best = max((d["score"] for d in dets), default=0.0)
         print(f"{path.name}: {len(above)} detection(s) >= {threshold} (highest score {best:.3f}), {dt:.2f} s")
-    print(f"total false positives: {total} on the real captures (goal: 0)")
+    print(f"total false positives{' (mirror TTA)' if tta else ''}: {total} on the real captures (goal: 0)")
     return total
 
 

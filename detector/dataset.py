@@ -31,6 +31,7 @@ import torch
 from detector.augment import MODES, augment, paste_distractors, random_crop
 from detector.capture import read_capture
 from detector.polarimetry import canonical_name, default_intensity_scale, representation
+from detector.relight import draw_relight, relight
 from moldsim.conventions import POLARIZER_ANGLES, stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
 
@@ -118,13 +119,17 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         hard negatives, clear of the markers' boxes.
     cache : keep each resized image and its targets in memory after the first read (the
         augmentation is still drawn per epoch); about C x H x W x 4 bytes per image.
+    relight : probability that an item is relit (:func:`detector.relight.relight`): its
+        light scaled by a factor log-uniform in [0.05, 1], unpolarized ambient up to 0.3 times the
+        frame's mean intensity added, with the matching shot and read noise (from the
+        sample's ``meta.json`` sensor block): poorly lit markers made from well-lit ones.
     """
 
     def __init__(self, root, split: str = "train", representation: str = "dolp", augment: str = "none",
                  image_size: int | None = 800, seed: int = 0, split_seed: int = 0,
                  split_fractions=DEFAULT_SPLIT, demosaic: str = "superpixel", max_rotation_deg: float = 180.0,
                  use_masks: bool = True, crop_size: int | None = None, cache: bool = False,
-                 distractors: int = 0):
+                 distractors: int = 0, relight: float = 0.0):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         if augment not in MODES:
@@ -140,6 +145,10 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         if int(distractors) < 0:
             raise ValueError(f"distractors must be >= 0, got {distractors}")
         self.distractors = int(distractors)
+        if not 0.0 <= float(relight) <= 1.0:
+            raise ValueError(f"relight must be a probability in [0, 1], got {relight}")
+        self.relight = float(relight)
+        self._needs_noise = self.relight > 0  # fixed here: channel_stats turns relighting off for a while
         self._cache: dict[int, tuple] | None = {} if cache else None
         self.manifest, self.coco = load_dataset_index(self.root)
         cats = sorted(self.coco["categories"], key=lambda c: c["id"])
@@ -171,13 +180,28 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
 
     def load_intensities(self, image: dict) -> np.ndarray:
         """(4, h, w) float64 per-angle intensities of an image record, checked against it."""
+        return self._load(image)[0]
+
+    def _load(self, image: dict) -> tuple[np.ndarray, int]:
+        """Per-angle intensities (4, h, w) and the number of frames averaged."""
         cap = read_capture(self.capture_path(image))
         per = cap.per_angle(self.demosaic)
         stack = np.stack([per[a] for a in POLARIZER_ANGLES])
         if (stack.shape[2], stack.shape[1]) != (int(image["width"]), int(image["height"])):
             raise CaptureError(f"{self.root / image['file_name']}: per-angle size {stack.shape[2]}x{stack.shape[1]} "
                                f"!= annotations.json width/height {image['width']}x{image['height']}")
-        return stack
+        return stack, int(cap.n_frames)
+
+    def _sensor_noise(self, image: dict, n_frames: int, scale: float):
+        """The sample's :class:`detector.relight.SensorNoise` (needed only to relight)."""
+        from detector.relight import SensorNoise
+
+        meta_path = self.capture_path(image) / "meta.json"
+        try:
+            return SensorNoise.from_meta(json.loads(meta_path.read_text()), n_frames, 1.0 / (scale * scale))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CaptureError(f"{meta_path}: relight needs the sensor's gain_dn_per_e and read_noise_e "
+                               f"({type(exc).__name__}: {exc})") from None
 
     def _targets(self, image: dict):
         anns = self._anns[int(image["id"])]
@@ -199,27 +223,36 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         return boxes, kps, labels, masks
 
     def _resized(self, index: int):
-        """(stack float32 (4, H', W'), boxes, keypoints, labels, masks, scale) at image_size."""
+        """(stack float32 (4, H', W'), boxes, keypoints, labels, masks, scale, noise) at image_size
+        (``noise``: the sample's sensor noise when relighting, else None)."""
         if self._cache is not None and index in self._cache:
             return self._cache[index]
         image = self.images[index]
-        stack = self.load_intensities(image)
+        stack, n_frames = self._load(image)
         boxes, kps, labels, masks = self._targets(image)
         scale = resize_scale(stack.shape[2], stack.shape[1], self.image_size)
+        noise = self._sensor_noise(image, n_frames, scale) if self._needs_noise else None
         stack = resize_stack(stack, scale).astype(np.float32)
         boxes, kps = scale_coords(boxes, scale), scale_coords(kps, scale)
         if masks is not None:
             # area-resize then "any coverage": thin bars survive a strong reduction
             masks = resize_stack(masks.astype(np.float32), scale) > 0 if len(masks) else \
                 np.zeros((0, *stack.shape[1:]), bool)
-        item = (stack, boxes, kps, labels, masks, scale)
+        item = (stack, boxes, kps, labels, masks, scale, noise)
         if self._cache is not None:
             self._cache[index] = item
         return item
 
+    def frame_stokes(self, index: int):
+        """``(s0, s1, s2, intensity_scale, scale)`` of an item's whole, unaugmented frame at
+        the image size (for test-time augmentation, :mod:`detector.tta`)."""
+        stack, *_, scale, _ = self._resized(index)
+        s0, s1, s2 = stokes_from_intensities(*stack.astype(np.float64))
+        return s0, s1, s2, default_intensity_scale(s0), scale
+
     def __getitem__(self, index: int):
         image = self.images[index]
-        stack, boxes, kps, labels, masks, scale = self._resized(index)
+        stack, boxes, kps, labels, masks, scale, noise = self._resized(index)
         rng = np.random.default_rng([self.seed, self.epoch, index])
         aug = augment(stack, kps, boxes, self.augment_mode, rng, masks=masks, max_rotation_deg=self.max_rotation_deg)
         s0, s1, s2 = stokes_from_intensities(*aug.intensities)
@@ -230,7 +263,12 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         if self.distractors:  # into the window (or frame) itself, so that every item can hold some
             aug.intensities = paste_distractors(aug.intensities, rng, int(rng.integers(0, self.distractors + 1)),
                                                 aug.boxes, max_size=min(120, *aug.intensities.shape[1:]) - 6)
-        if self.crop_size is not None or self.distractors:
+        relit = self.relight > 0 and rng.random() < self.relight
+        if relit:  # after the distractors, so that they are lit (and noisy) like the markers
+            factor, ambient = draw_relight(rng, float(stack.mean()))
+            aug.intensities = relight(aug.intensities, factor, ambient, noise, rng)
+            intensity_scale = factor * intensity_scale + 2.0 * ambient  # the scale is a quantile of S0
+        if self.crop_size is not None or self.distractors or relit:
             s0, s1, s2 = stokes_from_intensities(*aug.intensities)
         img = representation(self.representation, s0, s1, s2, intensity_scale=intensity_scale)
         n = len(aug.keep)
@@ -260,6 +298,7 @@ def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tup
     mode, dataset.augment_mode = dataset.augment_mode, "none"
     crop, dataset.crop_size = dataset.crop_size, None
     distractors, dataset.distractors = dataset.distractors, 0
+    relit, dataset.relight = dataset.relight, 0.0
     try:
         total, total_sq, count = None, None, 0
         for k in range(min(len(dataset), max_images)):
@@ -270,6 +309,7 @@ def channel_stats(dataset: MoldsimDetectionDataset, max_images: int = 32) -> tup
             count += flat.shape[1]
     finally:
         dataset.augment_mode, dataset.crop_size, dataset.distractors = mode, crop, distractors
+        dataset.relight = relit
     if not count:
         raise ConfigError(f"{dataset.root}: no images in the split to compute channel statistics")
     mean = total / count

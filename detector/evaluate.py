@@ -71,11 +71,21 @@ def coco_map50(coco_gt: dict, detections: list[dict], image_ids) -> dict:
     return {"map50": float(valid.mean()) if valid.size else -1.0, "ap50_per_class": per_class, **result}
 
 
+#: Score floor of the box head while scoring mAP: AP integrates the whole ranking, so the
+#: low-score tail (below torchvision's default 0.05) can only add recall.
+EVAL_SCORE_FLOOR = 0.001
+
+
 def evaluate_dataset(model, meta: dict, dataset, batch_size: int = 2, score_threshold: float = 0.0,
-                     progress: bool = False) -> dict:
+                     progress: bool = False, tta: bool = False) -> dict:
     """Run ``model`` over ``dataset`` (a :class:`detector.dataset.MoldsimDetectionDataset`
-    built with the checkpoint's representation and image size) and score mAP50."""
-    from detector.infer import predict_batch
+    built with the checkpoint's representation and image size) and score mAP50.
+
+    The box head keeps detections down to :data:`EVAL_SCORE_FLOOR` while scoring (restored
+    afterwards). ``tta``: each frame's detections are fused over its four mirror images
+    (:func:`detector.tta.detect_mirrored`; four times the time)."""
+    from detector.infer import _to_results, box_centre, predict_batch
+    from detector.tta import detect_mirrored
 
     dets = []
     items = range(len(dataset))
@@ -83,12 +93,26 @@ def evaluate_dataset(model, meta: dict, dataset, batch_size: int = 2, score_thre
         from tqdm import tqdm
 
         items = tqdm(items, desc="evaluate", unit="img")
-    batch = []
-    for k in items:
-        batch.append(dataset[k])
-        if len(batch) == batch_size or k == len(dataset) - 1:
-            dets.extend(predict_batch(model, meta, batch, score_threshold))
-            batch = []
+    heads = getattr(model, "roi_heads", None)
+    floor = getattr(heads, "score_thresh", None)
+    if floor is not None:
+        heads.score_thresh = min(floor, EVAL_SCORE_FLOOR)
+    try:
+        batch = []
+        for k in items:
+            if tta:
+                s0, s1, s2, iscale, scale = dataset.frame_stokes(k)
+                out = detect_mirrored(model, meta["representation"], s0, s1, s2, intensity_scale=iscale)
+                dets.extend(_to_results(out, scale, int(dataset.images[k]["id"]), meta["category_ids"],
+                                        score_threshold, box_centre, None))
+                continue
+            batch.append(dataset[k])
+            if len(batch) == batch_size or k == len(dataset) - 1:
+                dets.extend(predict_batch(model, meta, batch, score_threshold))
+                batch = []
+    finally:
+        if floor is not None:
+            heads.score_thresh = floor
     ids = [int(im["id"]) for im in dataset.images]
     out = coco_map50(dataset.coco, dets, ids)
     out["detections"] = dets

@@ -53,12 +53,9 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = "
     return centre
 
 
-def prepare_capture(capture: Capture, meta: dict):
-    """``(image tensor (C, H', W'), scale)`` of a capture for a checkpoint's model."""
-    import torch
-
+def capture_stokes(capture: Capture, meta: dict):
+    """``(s0, s1, s2, saturated, scale)`` of a capture at a checkpoint's image size."""
     from detector.dataset import resize_scale, resize_stack
-    from detector.polarimetry import representation
     from moldsim.conventions import stokes_from_intensities
 
     per = capture.per_angle(meta["demosaic"])
@@ -67,7 +64,17 @@ def prepare_capture(capture: Capture, meta: dict):
     stack = resize_stack(stack, scale)
     sat = capture.saturated_per_angle().astype(np.uint8)[None]
     sat = resize_stack(sat.astype(np.float32), scale)[0] > 0  # any saturated pixel flags the output pixel
-    img = representation(meta["representation"], *stokes_from_intensities(*stack), invalid=sat)
+    return (*stokes_from_intensities(*stack), sat, scale)
+
+
+def prepare_capture(capture: Capture, meta: dict):
+    """``(image tensor (C, H', W'), scale)`` of a capture for a checkpoint's model."""
+    import torch
+
+    from detector.polarimetry import representation
+
+    s0, s1, s2, sat, scale = capture_stokes(capture, meta)
+    img = representation(meta["representation"], s0, s1, s2, invalid=sat)
     return torch.from_numpy(img), scale
 
 
@@ -108,10 +115,17 @@ def predict_batch(model, meta: dict, batch, score_threshold: float = 0.0) -> lis
 
 
 def detect_capture(model, meta: dict, capture: Capture, image_id: int = 1, score_threshold: float = 0.05,
-                   centre_fn: CentreFn = box_centre) -> list[dict]:
-    """Detections (COCO results) on one capture."""
+                   centre_fn: CentreFn = box_centre, tta: bool = False) -> list[dict]:
+    """Detections (COCO results) on one capture; ``tta``: fused over the frame's four
+    mirror images (:func:`detector.tta.detect_mirrored`, four times the time)."""
     import torch
 
+    if tta:
+        from detector.tta import detect_mirrored
+
+        s0, s1, s2, sat, scale = capture_stokes(capture, meta)
+        out = detect_mirrored(model, meta["representation"], s0, s1, s2, invalid=sat)
+        return _to_results(out, scale, image_id, meta["category_ids"], score_threshold, centre_fn, capture)
     img, scale = prepare_capture(capture, meta)
     model.eval()
     with torch.no_grad():
@@ -120,7 +134,7 @@ def detect_capture(model, meta: dict, capture: Capture, image_id: int = 1, score
 
 
 def detect_markers(model, capture_path: str | Path, camera=None, score_threshold: float = 0.5,
-                   centre_fn: CentreFn = box_centre) -> list[dict]:
+                   centre_fn: CentreFn = box_centre, tta: bool = False) -> list[dict]:
     """Markers found in one capture file/folder: the false-positive check on real captures.
 
     Parameters
@@ -130,6 +144,7 @@ def detect_markers(model, capture_path: str | Path, camera=None, score_threshold
     capture_path : raw file, burst folder or sample folder.
     camera : CameraModel, camera YAML path, or None (see :func:`detector.capture.read_capture`).
     score_threshold : minimum score kept.
+    tta : fuse the detections of the frame's four mirror images (:mod:`detector.tta`).
 
     Returns
     -------
@@ -140,4 +155,4 @@ def detect_markers(model, capture_path: str | Path, camera=None, score_threshold
 
         model = load_checkpoint(model)
     net, meta = model
-    return detect_capture(net, meta, read_capture(capture_path, camera), 1, score_threshold, centre_fn)
+    return detect_capture(net, meta, read_capture(capture_path, camera), 1, score_threshold, centre_fn, tta)

@@ -47,6 +47,7 @@ class TrainConfig:
     crop_size: int | None = None  # train on random windows of this side (px, network-input frame)
     cache: bool = False  # keep resized training images in memory
     distractors: int = 0  # paste up to this many polarized non-marker shapes per training item
+    relight: float = 0.0  # probability of relighting a training item (dimmer + ambient light, its noise)
     schedule: str = "constant"  # or "cosine": linear warm-up, then cosine decay to 0 over all steps
     warmup_steps: int = 100
     val_every: int = 1  # validate (and pick model.pt) every this many epochs, and after the last
@@ -106,7 +107,8 @@ def _datasets(cfg: TrainConfig):
     common = dict(representation=cfg.representation, image_size=cfg.image_size, seed=cfg.seed,
                   split_seed=cfg.split_seed, split_fractions=cfg.split_fractions, demosaic=cfg.demosaic)
     train_ds = MoldsimDetectionDataset(cfg.dataset, "train", augment=cfg.augment, crop_size=cfg.crop_size,
-                                       cache=cfg.cache, distractors=cfg.distractors, **common)
+                                       cache=cfg.cache, distractors=cfg.distractors, relight=cfg.relight,
+                                       **common)
     val_ds = MoldsimDetectionDataset(cfg.dataset, "val", augment="none", cache=cfg.cache, **common)
     if len(train_ds) == 0:
         raise ConfigError(f"{cfg.dataset}: the training split is empty ({len(train_ds.splits['all'])} images)")

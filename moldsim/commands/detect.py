@@ -42,7 +42,10 @@ def _image_id(path, fallback: int) -> int:
               help="Image the refiner works on.")
 @click.option("--method", "refine_method", type=click.Choice(["model", "hough"]), default="model", show_default=True,
               help="Refiner: model (ours, near the CRLB) or hough (the paper's).")
-def command(model_path, captures, camera_path, out_path, score_threshold, refine, refine_image, refine_method):
+@click.option("--tta", is_flag=True,
+              help="Test-time augmentation: also detect on the frame's three mirror images (polarization mirrored "
+                   "with them) and fuse the boxes; about 4x the time, usually a few points more mAP50.")
+def command(model_path, captures, camera_path, out_path, score_threshold, refine, refine_image, refine_method, tta):
     """Detect markers in CAPTURE files/folders with MODEL (a model.pt from `moldsim train`).
 
     Coordinates are per-angle pixels, integer = pixel centre. The keypoint is the refined
@@ -62,7 +65,8 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
         image_id = _image_id(cap_path, k + 1)
-        dets = detect_capture(model, meta, read_capture(cap_path, camera_path), image_id, score_threshold, centre_fn)
+        dets = detect_capture(model, meta, read_capture(cap_path, camera_path), image_id, score_threshold, centre_fn,
+                              tta=tta)
         results.extend(dets)
         per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets)})
         click.echo(f"{cap_path}: {len(dets)} detection(s)")
@@ -71,7 +75,7 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     out.write_text(json.dumps(results, indent=1))
     args = {"command": "detect", "model": str(model_path), "captures": [str(c) for c in captures],
             "camera": camera_path, "score_threshold": score_threshold, "out": str(out),
-            "refine": refine, "refine_image": refine_image, "refine_method": refine_method,
+            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "tta": tta,
             "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},
             "per_capture": per_capture}
     out.with_suffix(".args.json").write_text(json.dumps(args, indent=2, default=str))

@@ -13,7 +13,10 @@ import click
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Result JSON with the arguments (default: evaluate-<split>.json next to MODEL).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=2, show_default=True)
-def command(model_path, dataset, split, out_path, batch_size):
+@click.option("--tta", is_flag=True,
+              help="Test-time augmentation: fuse the detections of each frame and its three mirror images "
+                   "(polarization mirrored with them); about 4x the time.")
+def command(model_path, dataset, split, out_path, batch_size, tta):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5])."""
     import json
     from pathlib import Path
@@ -29,13 +32,13 @@ def command(model_path, dataset, split, out_path, batch_size):
                                  image_size=int(meta["image_size"]), split_seed=int(targs.get("split_seed", 0)),
                                  split_fractions=tuple(targs.get("split_fractions", (0.65, 0.15, 0.2))),
                                  demosaic=meta["demosaic"])
-    result = evaluate_dataset(model, meta, ds, batch_size=batch_size)
+    result = evaluate_dataset(model, meta, ds, batch_size=batch_size, tta=tta)
     dets = result.pop("detections")
-    click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), "
+    click.echo(f"mAP50 = {result['map50']:.4f}{' (mirror TTA)' if tta else ''} on {result['n_images']} {split} image(s), "
                f"{result['n_gt']} ground-truth box(es), {len(dets)} detection(s)")
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset),
-                               "split": split, "batch_size": batch_size, "moldsim_version": __version__,
+                               "split": split, "batch_size": batch_size, "tta": tta, "moldsim_version": __version__,
                                **result}, indent=2))

@@ -36,6 +36,10 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
 @click.option("--distractors", type=click.IntRange(min=0), default=0, show_default=True,
               help="Paste up to N random polarized non-marker shapes (blobs, bars, rings, ellipses) into each "
                    "training item, clear of the markers: hard negatives against false detections.")
+@click.option("--relight", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True,
+              help="Probability of relighting a training item as if under dimmer light (x0.05-1) plus unpolarized "
+                   "ambient light (up to 0.3 x the frame mean), with the matching shot and read noise from the "
+                   "sample's meta.json: poorly lit markers from well-lit ones (synthetic datasets only).")
 @click.option("--cache", is_flag=True, help="Keep the resized images in memory after the first epoch.")
 @click.option("--schedule", type=click.Choice(["constant", "cosine"]), default="constant", show_default=True,
               help="Learning rate: constant, or linear warm-up (--warmup-steps) then cosine decay to 0.")
@@ -50,7 +54,7 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
               help="Run folder: args.json, model.pt (best val mAP50), last.pt, history.json.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def command(dataset, representation, augment, arch, epochs, image_size, batch_size, lr, weights, seed, split_seed,
-            demosaic, proposals, crop_size, distractors, cache, schedule, warmup_steps, val_every, workers, device,
+            demosaic, proposals, crop_size, distractors, relight, cache, schedule, warmup_steps, val_every, workers, device,
             out_dir, no_progress):
     """Train a Faster R-CNN on DATASET's train split (validated on its val split)."""
     from detector.train import TrainConfig, proposal_kwargs, train
@@ -59,7 +63,7 @@ def command(dataset, representation, augment, arch, epochs, image_size, batch_si
                       model=arch, epochs=epochs, image_size=image_size, batch_size=batch_size, lr=lr,
                       weights=weights, seed=seed, split_seed=split_seed, demosaic=demosaic, workers=workers,
                       device=device, progress=not no_progress, detector_kwargs=proposal_kwargs(proposals),
-                      crop_size=crop_size, distractors=distractors, cache=cache, schedule=schedule,
+                      crop_size=crop_size, distractors=distractors, relight=relight, cache=cache, schedule=schedule,
                       warmup_steps=warmup_steps,
                       val_every=val_every)
     result = train(cfg)

@@ -91,7 +91,8 @@ def make_tiny_dataset(root: Path, rng, n_images=8, width=128, height=96, burst=2
         meta = {"camera": {"name": "tiny", "width_px": 2 * width, "height_px": 2 * height, "bit_depth": BIT_DEPTH,
                            "mosaic_layout": [list(r) for r in SONY_MOSAIC_LAYOUT], "pixel_pitch_mm": 0.00345,
                            "K_per_angle": [[100.0, 0, width / 2], [0, 100.0, height / 2], [0, 0, 1]]},
-                "sensor": {"black_level_dn": BLACK_LEVEL, "burst": burst, "exposure_ms": 60.0}, "markers": []}
+                "sensor": {"black_level_dn": BLACK_LEVEL, "burst": burst, "exposure_ms": 60.0, "gain_dn_per_e": 0.39,
+                           "read_noise_e": 2.3}, "markers": []}
         (d / "meta.json").write_text(json.dumps(meta))
         images.append({"id": i + 1, "file_name": f"samples/{i:06d}/raw.png", "width": width, "height": height})
         for m in markers:

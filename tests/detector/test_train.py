@@ -84,6 +84,11 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
     assert "mAP50 = " in res.output
     ev = json.loads((run / "evaluate-test.json").read_text())
     assert ev["n_images"] == args["split_sizes"]["test"] == 2 and -1.0 <= ev["map50"] <= 1.0
+    res = CliRunner().invoke(evaluate, [str(run / "model.pt"), str(tiny_dataset), "--split", "test", "--tta",
+                                        "--out", str(tmp_path / "ev_tta.json")])
+    assert res.exit_code == 0 and "(mirror TTA)" in res.output, res.output
+    ev_tta = json.loads((tmp_path / "ev_tta.json").read_text())
+    assert ev_tta["tta"] is True and ev_tta["n_gt"] == ev["n_gt"] and -1.0 <= ev_tta["map50"] <= 1.0
 
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
@@ -97,6 +102,13 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
         assert d["image_id"] == 4 and d["category_id"] in (1, 2)
         x, y, w, h = d["bbox"]
         assert d["keypoints"] == pytest.approx([x + w / 2, y + h / 2, 2])
+    res = CliRunner().invoke(detect, [str(run / "model.pt"), str(sample), "--out", str(tmp_path / "tta.json"),
+                                      "--score-threshold", "0", "--no-refine", "--tta"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "tta.args.json").read_text())["tta"] is True
+    for d in json.loads((tmp_path / "tta.json").read_text()):  # fused boxes stay in the frame's pixels
+        x, y, w, h = d["bbox"]
+        assert -1 <= x and -1 <= y and x + w <= 129 and y + h <= 97 and 0 <= d["score"] <= 1
     # With the refiner (the default), a rejected box keeps its centre with v = 0.
     res = CliRunner().invoke(detect, [str(run / "model.pt"), str(sample), "--out", str(out),
                                       "--score-threshold", "0", "--image", "s0"])
