@@ -8,12 +8,14 @@ Three steps, each skipped when its output already exists (so the run can be resu
 2. ``moldsim train`` into ``--run`` (the arguments below; defaults are the CPU recipe
    measured in the README: MobileNetV3-FPN from scratch on DoLP, 256 px windows at the
    per-angle resolution, polarization-preserving augmentation, polarized distractor
-   shapes as hard negatives, cosine schedule);
+   shapes as hard negatives, relighting, cosine schedule);
 3. mAP50 on the test split (pycocotools) and detections >= ``--threshold`` on the four
    real captures (goal: none).
 
-    .venv/bin/python benchmarks/bench_paper_map.py --count 240 --resolution-scale 0.5 --spp 8 \\
-        --dataset data/paper_h --run runs/paper_h --epochs 50 --distractors 3
+    .venv/bin/python benchmarks/bench_paper_map.py --count 360 --resolution-scale 0.5 --spp 8 \\
+        --dataset data/paper_h360 --run runs/paper_h360 --epochs 50 --distractors 3 --relight 0.5
+
+Step 3 prints the mAP50 without and with mirror test-time augmentation (``--tta``).
 """
 
 from __future__ import annotations
@@ -38,18 +40,18 @@ def run(cmd: list[str]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--dataset", default="data/paper_h")
-    ap.add_argument("--count", type=int, default=240)
+    ap.add_argument("--dataset", default="data/paper_h360")
+    ap.add_argument("--count", type=int, default=360)
     ap.add_argument("--resolution-scale", type=float, default=0.5)
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--run", default="runs/paper_h")
+    ap.add_argument("--run", default="runs/paper_h360")
     ap.add_argument("--model", default="mobilenet", choices=["mobilenet", "r50"])
     ap.add_argument("--repr", dest="representation", default="dolp")
     ap.add_argument("--augment", default="polar")
     ap.add_argument("--epochs", type=int, default=50)
     ap.add_argument("--distractors", type=int, default=3, help="hard-negative shapes per window (0 = none)")
-    ap.add_argument("--relight", type=float, default=0.0, help="probability of relighting a training item")
+    ap.add_argument("--relight", type=float, default=0.5, help="probability of relighting a training item (0 = never)")
     ap.add_argument("--image-size", type=int, default=1024)
     ap.add_argument("--crop-size", type=int, default=256)
     ap.add_argument("--batch-size", type=int, default=4)

@@ -16,8 +16,8 @@ the viewer-counter-clockwise AoLP convention of :mod:`moldsim.conventions`:
    the image (the camera looks down at the pond); the mirrored layout fits worse and
    only with a "nadir" above the image.
 
-3. A trained detector (``runs/paper_h/model.pt`` from ``benchmarks/bench_paper_map.py``, or
-   ``$MOLDSIM_DETECTOR_MODEL``) reports no marker (score >= 0.5) on any of the four
+3. A trained detector (``runs/paper_h360/model.pt``, else ``runs/paper_h/model.pt``, from
+   ``benchmarks/bench_paper_map.py``, or ``$MOLDSIM_DETECTOR_MODEL``) reports no marker (score >= 0.5) on any of the four
    captures, which hold none. Skipped where no trained model exists (a checkpoint is
    ~75 MB and is not shipped).
 
@@ -173,8 +173,10 @@ def test_pond_reflection_fixes_the_handedness():
 
 
 def _trained_detector() -> Path:
-    p = Path(os.environ.get("MOLDSIM_DETECTOR_MODEL") or Path(__file__).resolve().parents[2] / "runs" / "paper_h"
-             / "model.pt")
+    runs = Path(__file__).resolve().parents[2] / "runs"
+    env = os.environ.get("MOLDSIM_DETECTOR_MODEL")
+    candidates = [Path(env)] if env else [runs / "paper_h360" / "model.pt", runs / "paper_h" / "model.pt"]
+    p = next((c for c in candidates if c.is_file()), candidates[0])
     if not p.is_file():
         pytest.skip(f"no trained detector at {p} (train one with benchmarks/bench_paper_map.py, "
                     "or set MOLDSIM_DETECTOR_MODEL)")
