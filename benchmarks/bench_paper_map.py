@@ -38,6 +38,31 @@ def run(cmd: list[str]) -> float:
     return time.perf_counter() - t0
 
 
+def report_matches(coco: dict, detections: list[dict], image_ids, thresholds=(0.5, 0.7, 0.9)) -> None:
+    """Print, per score threshold, the markers found and the false boxes, matched as
+    COCOeval matches at IoU 0.5 (:func:`validation.matching.greedy_match`)."""
+    from validation.matching import greedy_match
+
+    gt_by_image: dict[int, list] = {}
+    for a in coco["annotations"]:
+        gt_by_image.setdefault(int(a["image_id"]), []).append(a)
+    for thr in thresholds:
+        found = total = false = 0
+        for iid in image_ids:
+            gts = gt_by_image.get(int(iid), [])
+            for cat in {int(a["category_id"]) for a in gts} | {int(d["category_id"]) for d in detections
+                                                                 if int(d["image_id"]) == int(iid)}:
+                g = [a["bbox"] for a in gts if int(a["category_id"]) == cat]
+                d = [x for x in detections if int(x["image_id"]) == int(iid) and int(x["category_id"]) == cat
+                     and x["score"] >= thr]
+                m = greedy_match([x["bbox"] for x in d], [x["score"] for x in d], g)
+                found += int((m.gt_to_det >= 0).sum())
+                total += len(g)
+                false += int((m.det_to_gt < 0).sum())
+        print(f"  score >= {thr}: {found}/{total} markers found, {false} false boxes "
+              f"({false / max(1, len(image_ids)):.2f} per image)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", default="data/paper_h360")
@@ -74,8 +99,8 @@ def main() -> None:
         cmd = [*MOLDSIM, "train", str(dataset), "--repr", args.representation, "--augment", args.augment,
                "--model", args.model, "--epochs", str(args.epochs), "--image-size", str(args.image_size),
                "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--proposals", str(args.proposals),
-               "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--relight", str(args.relight), "--val-every", str(args.val_every), "--out", str(run_dir),
-               "--no-progress"]
+               "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--relight", str(args.relight),
+               "--val-every", str(args.val_every), "--out", str(run_dir), "--no-progress"]
         if args.crop_size:
             cmd += ["--crop-size", str(args.crop_size)]
         if args.weights:
@@ -101,10 +126,13 @@ def main() -> None:
     dt = time.perf_counter() - t0
     print(f"test mAP50 {res['map50']:.3f} ({res['n_images']} images, {res['n_gt']} markers, "
           f"{dt / max(1, res['n_images']):.2f} s/image; checkpoint of epoch {meta['epoch']}; goal >= 0.95)")
+    ids = [int(im["id"]) for im in test.images]
+    report_matches(test.coco, res["detections"], ids)
     t0 = time.perf_counter()
     res = evaluate_dataset(model, meta, test, tta=True)
     dt = time.perf_counter() - t0
     print(f"test mAP50 with mirror TTA {res['map50']:.3f} ({dt / max(1, res['n_images']):.2f} s/image)")
+    report_matches(test.coco, res["detections"], ids)
     from bench_real_captures import report_false_positives  # benchmarks/ is on sys.path when run as a script
 
     captures = ROOT.parent / "shared" / "real-captures"

@@ -31,7 +31,7 @@ import torch
 from detector.augment import MODES, augment, paste_distractors, random_crop
 from detector.capture import read_capture
 from detector.polarimetry import canonical_name, default_intensity_scale, representation
-from detector.relight import draw_relight, relight
+from detector.relight import SensorNoise, draw_relight, relight
 from moldsim.conventions import POLARIZER_ANGLES, stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
 
@@ -194,8 +194,6 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
 
     def _sensor_noise(self, image: dict, n_frames: int, scale: float):
         """The sample's :class:`detector.relight.SensorNoise` (needed only to relight)."""
-        from detector.relight import SensorNoise
-
         meta_path = self.capture_path(image) / "meta.json"
         try:
             return SensorNoise.from_meta(json.loads(meta_path.read_text()), n_frames, 1.0 / (scale * scale))
