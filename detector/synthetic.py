@@ -448,3 +448,80 @@ def random_crops(image: np.ndarray, rng: np.random.Generator, count: int, size_r
         y0, x0 = int(rng.integers(0, h - side + 1)), int(rng.integers(0, w - side + 1))
         crops.append(np.asarray(image[y0 : y0 + side, x0 : x0 + side], dtype=np.float64).copy())
     return crops
+
+
+def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, height_vector, blur_sigma,
+                      background, wall_levels, top_level: float = 0.0, rng=None, *, noise_sigma: float = 0.0,
+                      supersample: int = 8) -> np.ndarray:
+    """Area-sampled image of a molded (relief) cross seen obliquely, with optional noise.
+
+    The top face is the cross of ``bar_width`` and centre-to-tip ``arm_length`` at
+    ``centre``; the base outline is the same cross widened by ``draft`` on every side (tips
+    included) and displaced by ``-height_vector`` (``p`` = top minus base, px); each wall is
+    the quadrilateral between a top edge and its base edge, drawn where it faces the
+    camera (its base edge lies outside its top edge), with the level of its outward
+    direction; the top face is drawn over the walls. Independent of the refiner's model:
+    polygons rasterised on a ``supersample``-times finer grid, blurred there, area-averaged.
+
+    Parameters
+    ----------
+    shape : (H, W); centre : (x, y) top-face centre, px; angles_deg : the bar axes'
+        directions (see Convention); bar_width, arm_length, draft : px.
+    height_vector : (px, py), px.
+    blur_sigma : Gaussian blur, px (on top of the pixel's area).
+    background : the panel's level (the top face reads ``background + top_level``).
+    wall_levels : levels (relative to the background) of the walls facing ``+n1, -n1,
+        +n2, -n2``, with ``n_k`` bar k's normal (its direction turned by +90 degrees in
+        (x, y-down) pixels: ``(-u_y, u_x)``); end walls take the level of their direction.
+    top_level : the top face's level relative to the background.
+    rng, noise_sigma : additive Gaussian noise.
+
+    Returns
+    -------
+    image : (H, W) float64.
+    """
+    from matplotlib.path import Path
+
+    n = int(supersample)
+    c = np.asarray(centre, dtype=np.float64)
+    u1, u2 = direction(angles_deg[0]), direction(angles_deg[1])
+    normals = [np.array([-u1[1], u1[0]]), np.array([-u2[1], u2[0]])]
+    directions = [normals[0], -normals[0], normals[1], -normals[1]]
+    b = -np.asarray(height_vector, dtype=np.float64)
+
+    def outline(length, half):
+        # the 12 corners, counter-clockwise in the (u1, u2) frame (cross_profile's order)
+        a, w = length, half
+        frame = [(a, -w), (a, w), (w, w), (w, a), (-w, a), (-w, w), (-a, w), (-a, -w), (-w, -w), (-w, -a),
+                 (w, -a), (w, -w)]
+        # corner (s, t) lies at distance t across bar 1 and s along it: s u1 + t n1 ... built from the two
+        # normals so that a skewed cross keeps its bar widths measured across each bar
+        m = np.array([normals[1], normals[0]])  # rows: the across-directions of bar 2 and bar 1
+        return np.array([np.linalg.solve(m, [s, t]) for s, t in frame])
+
+    top = c + outline(arm_length, bar_width / 2.0)
+    base = c + b + outline(arm_length + draft, bar_width / 2.0 + draft)
+    h, w = shape
+    sub = (np.arange(n) + 0.5) / n - 0.5
+    xs = (np.arange(w)[:, None] + sub[None, :]).ravel()
+    ys = (np.arange(h)[:, None] + sub[None, :]).ravel()
+    px, py = np.meshgrid(xs, ys)
+    points = np.stack([px.ravel(), py.ravel()], axis=1)
+    signal = np.zeros(px.size)
+    centroid = top.mean(axis=0)
+    for k in range(12):
+        p0, p1 = top[k], top[(k + 1) % 12]
+        edge = p1 - p0
+        outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+        if outward @ (p0 - centroid) < 0:
+            outward = -outward
+        q0, q1 = base[k], base[(k + 1) % 12]
+        if outward @ (q0 - p0) <= 1e-12:  # faces away from the camera: hidden behind the top face
+            continue
+        level = wall_levels[int(np.argmax([outward @ d for d in directions]))]
+        inside = Path(np.array([p0, p1, q1, q0])).contains_points(points)
+        signal[inside] = level
+    signal[Path(top).contains_points(points)] = top_level
+    signal = gaussian_filter(signal.reshape(px.shape), max(float(blur_sigma), 0.0) * n, mode="nearest")
+    image = background + _area_mean(signal, n)
+    return add_noise(image, rng, noise_sigma)

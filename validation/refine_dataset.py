@@ -63,7 +63,7 @@ def _boxes_of_image(coco: dict, image_id: int, detections: list[dict] | None):
 
 def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",), frames=(None,),
                    detections: list[dict] | None = None, box_margin_px: float = 0.0, with_crlb: bool = True,
-                   progress: bool = True) -> list[dict]:
+                   progress: bool = True, use_view: bool = True) -> list[dict]:
     """Refine every box of a dataset for each (frames, image type, method).
 
     Parameters
@@ -77,6 +77,10 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
         cropping (the reported bbox stays the original).
     with_crlb : attach ``crlb_cov`` / ``crlb_inputs`` (boxes that match a ground truth only).
     progress : tqdm bar over samples.
+    use_view : give the "model" refiner each sample's view (camera and panel pose from its
+        ``meta.json``, :func:`detector.refine.view_from_sample_meta`), so that its relief fit
+        takes the markers' projected height vectors from it; False: the refiner sees the
+        image alone, as on a capture with no known pose.
 
     Returns
     -------
@@ -84,7 +88,7 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
     """
     from tqdm import tqdm
 
-    from detector.refine import refine_cross
+    from detector.refine import refine_cross, view_from_sample_meta
     from validation.crlb import crlb_for_marker
 
     root = Path(dataset)
@@ -103,12 +107,13 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
         sigma_one = temporal_noise(sample_dir, image_types, xyxys) if with_crlb else {}
         for n_frames in frames:
             sample = load_sample(sample_dir, n_frames)
+            view = view_from_sample_meta(sample.meta, str(sample_dir / "meta.json")) if use_view else None
             for image_type in image_types:
                 pixels = sample.image(image_type)
                 refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing
                 for b, (category_id, (x, y, w, h), score, ann) in enumerate(boxes):
                     xyxy = xyxys[b]
-                    fits = {method: refine_cross(refine_pixels, xyxy, method=method) for method in methods}
+                    fits = {method: refine_cross(refine_pixels, xyxy, method=method, view=view) for method in methods}
                     crlb_cov, crlb_inputs = None, None
                     if with_crlb and ann is not None:
                         # One bound per marker and image: it describes the data, not the method; the

@@ -27,9 +27,11 @@ from __future__ import annotations
 from detector.refine.common import CrossFit, check_box, check_boxes, check_image
 from detector.refine.hough import HoughParams, refine_hough
 from detector.refine.model import ModelParams, refine_model
+from detector.refine.view import MarkerDims, MarkerView, view_from_sample_meta
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["CrossFit", "HoughParams", "ModelParams", "METHODS", "refine_cross", "refine_crosses"]
+__all__ = ["CrossFit", "HoughParams", "MarkerDims", "MarkerView", "ModelParams", "METHODS", "refine_cross",
+           "refine_crosses", "view_from_sample_meta"]
 
 METHODS = {"hough": (refine_hough, HoughParams), "model": (refine_model, ModelParams)}
 
@@ -45,7 +47,13 @@ def _method(method: str, params):
     return function, params
 
 
-def refine_cross(image, box, method: str = "model", params=None) -> CrossFit:
+def _call(function, method, pixels, box, params, view):
+    if view is not None and method == "model":
+        return function(pixels, box, params, view)
+    return function(pixels, box, params)
+
+
+def refine_cross(image, box, method: str = "model", params=None, view=None) -> CrossFit:
     """Refine the centre of the cross marker inside ``box``.
 
     Parameters
@@ -56,6 +64,9 @@ def refine_cross(image, box, method: str = "model", params=None) -> CrossFit:
         lies inside (see Convention).
     method : "model" (default) or "hough".
     params : :class:`ModelParams` / :class:`HoughParams`, or None for the defaults.
+    view : :class:`~detector.refine.view.MarkerView` (camera and panel pose) or None. With
+        a view, the "model" method's relief fit takes the marker's projected height vector
+        from it; without, it estimates it from the image. "hough" ignores it.
 
     Returns
     -------
@@ -68,17 +79,17 @@ def refine_cross(image, box, method: str = "model", params=None) -> CrossFit:
         ``method`` or ``params`` of the wrong type.
     """
     function, params = _method(method, params)
-    return function(check_image(image), check_box(box), params)
+    return _call(function, method, check_image(image), check_box(box), params, view)
 
 
-def refine_crosses(image, boxes, method: str = "model", params=None) -> list[CrossFit]:
+def refine_crosses(image, boxes, method: str = "model", params=None, view=None) -> list[CrossFit]:
     """:func:`refine_cross` for many boxes of one image.
 
     Parameters
     ----------
     image : (H, W) numpy array (as :func:`refine_cross`).
     boxes : (N, 4) array-like of ``(x0, y0, x1, y1)``; N may be 0.
-    method, params : as :func:`refine_cross`.
+    method, params, view : as :func:`refine_cross`.
 
     Returns
     -------
@@ -86,4 +97,4 @@ def refine_crosses(image, boxes, method: str = "model", params=None) -> list[Cro
     """
     function, params = _method(method, params)
     pixels = check_image(image)
-    return [function(pixels, box, params) for box in check_boxes(boxes)]
+    return [_call(function, method, pixels, box, params, view) for box in check_boxes(boxes)]

@@ -23,6 +23,8 @@ from moldsim import conventions  # noqa: F401  (the pixel and angle conventions 
 
 NAN_COV = np.full((2, 2), np.nan)
 NAN_COV.setflags(write=False)
+NAN_COV4 = np.full((4, 4), np.nan)
+NAN_COV4.setflags(write=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +49,11 @@ class CrossFit:
     reduced_chi2 : residual variance over the noise (plus model-mismatch) variance.
     quality : method-specific acceptance figures (name -> value), and the rejected
         candidate's ``candidate_x`` / ``candidate_y`` where there was one.
+    height_vector : the relief fit's projected height vector ``p`` (top-face centre minus
+        base centre), px; NaN without a relief fit.
+    base_centre : ``(x, y) - p``, the base centre, px.
+    relief_cov : (4, 4) covariance of (x, y, px, py); the p block is 0 when p came from a view.
+    view : whether ``p`` came from a view (camera and panel pose) rather than the image.
     """
 
     x: float
@@ -65,6 +72,10 @@ class CrossFit:
     residual_variance: float = math.nan
     reduced_chi2: float = math.nan
     quality: dict = field(default_factory=dict)
+    height_vector: tuple[float, float] = (math.nan, math.nan)
+    base_centre: tuple[float, float] = (math.nan, math.nan)
+    relief_cov: np.ndarray = field(default_factory=lambda: NAN_COV4)
+    view: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN -> None, arrays -> lists)."""
@@ -85,7 +96,8 @@ class CrossFit:
             return v
 
         names = ("x", "y", "accepted", "reason", "angles", "cov", "method", "box", "bar_width", "blur_sigma",
-                 "contrast", "profile", "noise_sigma", "residual_variance", "reduced_chi2", "quality")
+                 "contrast", "profile", "noise_sigma", "residual_variance", "reduced_chi2", "quality",
+                 "height_vector", "base_centre", "relief_cov", "view")
         return {n: clean(getattr(self, n)) for n in names}
 
 

@@ -75,7 +75,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
-from detector.refine.common import NAN_COV, CrossFit, crop_box, direction_deg, quantile, rejected, robust_noise_sigma
+from detector.refine.relief import ReliefStart, fit_relief
+from detector.refine.view import MarkerDims, MarkerView
+from detector.refine.common import NAN_COV, NAN_COV4, CrossFit, crop_box, direction_deg, quantile, rejected, robust_noise_sigma
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 PARAM_NAMES = ("cx", "cy", "phi1", "phi2", "w", "s", "C", "a", "bx", "by", "l1p", "l1m", "l2p", "l2m")
@@ -87,6 +89,7 @@ C2, W2, E1, E2 = 14, 15, 16, 17
 EXTENDED_SIZE = {"bar": 16, "double_edge": 18}
 PROFILES = ("bar", "double_edge")
 BACKENDS = ("auto", "numba", "numpy")
+RELIEF_MODES = ("view", "image", "off")
 PIXEL_AREA_VARIANCE = 1.0 / 12.0  # variance of a unit box, per axis
 _REACH = 7.0  # in sigmas: beyond it the profiles are 0 (or 1) to 1e-11, so they are skipped
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -142,6 +145,18 @@ class ModelParams:
         reduced chi^2, as a fraction of the stronger bar's contrast [0.15].
     max_bar_mismatch : largest median of |residual| / |model signal| on either bar's
         pixels (where its signal is over half its peak) [1.0].
+    relief : after an accepted 2-D fit, fit the relief model (:mod:`detector.refine.relief`:
+        top face, walls, base) and report its top-face centre: "view" (when a view is
+        given, with the projected height vector from it; without one, the 2-D fit is
+        kept), "image" (also without a view, p estimated from the image alone: measured
+        far less accurate, see docs/refiner.md) or "off" ["view"].
+    marker : the marker's CAD dimensions (:class:`~detector.refine.view.MarkerDims`) for
+        the relief model without a view (a view brings its own) [20 mm, 0.5 mm bars,
+        1.5 mm high, 5 degree draft].
+    relief_free_top : give the relief model's top face its own intensity (True), tie it
+        to the background (False), or None: free with a view, tied without [None].
+    max_relief_shift_px : largest accepted distance between the relief fit's centre and
+        the 2-D fit's [4].
     """
 
     profile: str = "auto"
@@ -170,12 +185,18 @@ class ModelParams:
     robust_rounds: int = 4
     robust_scale_floor: float = 0.1
     max_bar_mismatch: float = 1.0
+    relief: str = "view"
+    marker: MarkerDims = MarkerDims()
+    relief_free_top: bool | None = None
+    max_relief_shift_px: float = 4.0
 
     def __post_init__(self):
         if self.profile not in PROFILES + ("auto",):
             raise ValueError(f"profile must be 'bar', 'double_edge' or 'auto', got {self.profile!r}")
         if self.solver not in ("lm", "scipy"):
             raise ValueError(f"solver must be 'lm' or 'scipy', got {self.solver!r}")
+        if self.relief not in RELIEF_MODES:
+            raise ValueError(f"relief must be one of {RELIEF_MODES}, got {self.relief!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
 
@@ -1388,7 +1409,7 @@ def _robust_judge(vec, profile, tophat, xx, yy, params: ModelParams, box_local, 
     return _Outcome(vec, profile, reason, cov, residual_variance, chi2, quality)
 
 
-def refine_model(image: np.ndarray, box, params: ModelParams) -> CrossFit:
+def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView | None = None) -> CrossFit:
     """Fit the cross model to the crop of ``box`` (image and box already validated).
 
     Parameters
@@ -1396,6 +1417,8 @@ def refine_model(image: np.ndarray, box, params: ModelParams) -> CrossFit:
     image : (H, W) float64 image.
     box : ``(x0, y0, x1, y1)``, pixel coordinates (see Convention).
     params : :class:`ModelParams`.
+    view : the camera and panel pose (:class:`~detector.refine.view.MarkerView`) for the
+        relief fit's projected height vector, or None (estimated from the image).
 
     Returns
     -------
@@ -1453,10 +1476,52 @@ def refine_model(image: np.ndarray, box, params: ModelParams) -> CrossFit:
     x, y = crop.x0 + ref_x + vec[CX], crop.y0 + ref_y + vec[CY]
     if best.reason:
         return rejected(best.reason, box, "model", candidate_x=x, candidate_y=y, **best.quality)
+    relief = {}
+    if params.relief == "image" or (params.relief == "view" and view is not None):
+        relief = _relief(pixels, finite, xx, yy, vec, (crop.x0 + ref_x, crop.y0 + ref_y), params, view)
+        if isinstance(relief, str):
+            return rejected(f"relief fit: {relief}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
+        x, y = relief["x"], relief["y"]
+        best.cov = relief.pop("cov")
+        best.quality.update(relief.pop("quality"))
     angles = tuple(direction_deg((math.cos(phi), math.sin(phi))) for phi in (vec[PHI1], vec[PHI2]))
     return CrossFit(float(x), float(y), True, "", angles, best.cov, "model", tuple(box),
+                    height_vector=relief.get("p", (math.nan, math.nan)),
+                    base_centre=relief.get("base", (math.nan, math.nan)),
+                    relief_cov=relief.get("relief_cov", NAN_COV4), view=relief.get("view", False),
                     bar_width=float(vec[W]), blur_sigma=math.sqrt(max(vec[S] ** 2 - PIXEL_AREA_VARIANCE, 0.0)),
                     contrast=float(vec[C]), profile=best.profile,
                     noise_sigma=best.quality.get("clutter_sigma", noise),
                     residual_variance=best.residual_variance, reduced_chi2=best.reduced_chi2,
                     quality=best.quality)
+
+
+def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None):
+    """The relief fit (:func:`detector.refine.relief.fit_relief`) started from the accepted
+    2-D fit ``vec``: a dict of the image-frame results, or a reason string."""
+    phis = (float(vec[PHI1]), float(vec[PHI2]))
+    start = ReliefStart(float(vec[CX]), float(vec[CY]), *phis, max(float(vec[S]), 0.35),
+                        tuple(float(v) for v in vec[L1P:L2M + 1]))
+    geometry, dims = None, params.marker
+    if view is not None:
+        dims = view.dims
+        geometry = view.bar_geometry(origin[0] + vec[CX], origin[1] + vec[CY], phis)
+        if geometry is None:
+            return "the view's ray misses the panel"
+    fit = fit_relief(pixels, finite, xx, yy, start, dims, geometry, params.relief_free_top)
+    if isinstance(fit, str):
+        return fit
+    shift = math.hypot(fit.centre[0] - vec[CX], fit.centre[1] - vec[CY])
+    if not shift <= params.max_relief_shift_px:
+        return f"centre moved {shift:.1f} px from the 2-D fit's (> {params.max_relief_shift_px:g})"
+    sigma = math.sqrt(max(_largest_eigenvalue_2x2(fit.cov[:2, :2]), 0.0))
+    if not sigma <= params.max_centre_sigma_px:
+        return f"centre sigma {sigma:.2f} px > {params.max_centre_sigma_px:g}"
+    x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
+    if view is not None:  # the view's own p at the fitted centre (the fit used it at the start's axes)
+        fit.p = np.asarray(view.height_vector(x, y), dtype=np.float64)
+    quality = {"relief_shift_px": shift, "relief_residual_variance": fit.residual_variance,
+               "relief_blur": fit.s, **fit.quality}
+    return {"x": float(x), "y": float(y), "cov": fit.cov[:2, :2].copy(), "quality": quality,
+            "p": (float(fit.p[0]), float(fit.p[1])), "base": (float(x - fit.p[0]), float(y - fit.p[1])),
+            "relief_cov": fit.cov, "view": fit.view}

@@ -69,9 +69,13 @@ def headline(summary: dict) -> str:
 @click.option("--score-rejected", is_flag=True,
               help="Diagnostic: also score rejected fits' candidate centres as if accepted.")
 @click.option("--no-crlb", is_flag=True, help="With --refine: skip the Cramer-Rao bounds.")
+@click.option("--no-view", is_flag=True,
+              help="With --refine: do not give the model refiner the samples' views (camera and panel pose from "
+                   "meta.json, which predict each marker's projected height vector, px); it then sees the image "
+                   "alone, as on a capture with no known pose.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def command(dataset, detections, out, images, methods, frames, box_margin, tolerance, reference, min_iou,
-            score_threshold, min_visible, image_type, score_rejected, no_crlb, no_progress):
+            score_threshold, min_visible, image_type, score_rejected, no_crlb, no_view, no_progress):
     """Score the centres in DETECTIONS (COCO results JSON) against DATASET's ground truth.
 
     Keypoints are the refined centres in per-angle px (x right, y down, integer = pixel
@@ -97,7 +101,8 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
         from validation.refine_dataset import refine_dataset
 
         dets = refine_dataset(dataset, images, methods or ("model",), parse_frames(frames or ("all",)), detections=dets,
-                              box_margin_px=box_margin, with_crlb=not no_crlb, progress=not no_progress)
+                              box_margin_px=box_margin, with_crlb=not no_crlb, progress=not no_progress,
+                              use_view=not no_view)
         (out / "detections.json").write_text(json.dumps(dets))
     try:
         config = ScoreConfig(tolerance_px=tolerance, reference=reference, min_iou=min_iou,
@@ -109,7 +114,7 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
     page = write_report(result, out, title=f"moldsim score — {dataset}")
     append_run_args(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
                                    "refine": list(images), "methods": list(methods), "frames": list(frames),
-                                   "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference,
+                                   "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference, "view": not no_view,
                                    "min_iou": min_iou, "score_threshold": score_threshold, "min_visible": min_visible,
                                    "image_type": image_type, "score_rejected": score_rejected, "crlb": not no_crlb})
     click.echo(headline(result.summary))

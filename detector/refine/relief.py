@@ -1,0 +1,352 @@
+"""The relief model of a molded cross: top face, walls and base, fitted for the top-face centre.
+
+A molded cross is a 3-D relief (:mod:`detector.refine.view`). Across each bar ``j`` (axis
+direction ``u_j = (cos phi_j, sin phi_j)``, normal ``n_j = (-sin phi_j, cos phi_j)``, ``d``
+the signed distance from the **top face's** axis along ``n_j``), the image is up to three
+strips, each a blurred box with its own intensity:
+
+- the top face, ``|d| <= w_j / 2``;
+- the wall on the ``+n`` side, from the top's edge ``w_j / 2`` to the base's edge
+  ``b_j + w_j / 2 + t_j`` (visible when that is wider than the top, i.e. ``t_j + b_j > 0``);
+- the wall on the ``-n`` side, from ``b_j - w_j / 2 - t_j`` to ``-w_j / 2`` (``t_j - b_j > 0``);
+
+with ``t_j`` the draft (the base is wider by ``t_j`` on each side) and ``b_j = -p . n_j`` the
+base axis's offset, ``p`` the projected height vector, **the same for both bars**. Along
+each bar the strips run between the arm ends (four arm lengths), and each arm end whose
+end wall faces the camera adds a cap strip. The bars combine as a union of top faces, each
+bar's walls hidden under the other bar's top face; a background plane ``a + gx X + gy Y``
+completes the model. The intensities (top face, four walls, four caps) and the plane are
+linear and are solved for at every evaluation (variable projection); the nonlinear
+parameters are the top-face centre, the two axes, the blur and the arm lengths, plus
+``p`` where the view is unknown. ``p = 0`` and ``t = 0`` is the plain 2-D cross.
+
+Two ways to know the geometry:
+
+- **with a view** (:class:`~detector.refine.view.MarkerView`: camera and panel pose known)
+  ``w_j``, ``t_j`` and ``b_j`` come from the view (:meth:`MarkerView.bar_geometry`) and are
+  held fixed;
+- **from the image alone**, ``p`` is free and the marker's CAD dimensions fix the rest up
+  to the scale: ``w_1 = (l_2+ + l_2-) bar_width / size`` (the scale across bar 1 is the
+  scale along bar 2), ``t_j = w_j h tan(draft) / bar_width``, and each bar's two arms have
+  one length (the cross is symmetric), so the arm ends place the centre along each bar.
+
+As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
+Gaussian. Least squares by ``scipy.optimize.least_squares`` on the band of pixels around
+the bars; the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` of the
+variable-projection residual (the linear ones profiled out).
+
+Convention: pixels
+    From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre; ``X, Y`` are
+    crop-local pixel-centre coordinates (the caller's reference point subtracted).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import ndtr
+
+from detector.refine.view import BarGeometry, MarkerDims
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+
+#: the amplitudes solved for at each evaluation, in the order of the design matrix
+LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-")
+_MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
+_RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
+
+
+@dataclass
+class ReliefStart:
+    """Where the relief fit starts: crop-local centre, axes (radians, y down), blur ``s``
+    (including the pixel area) and arm lengths ``(l1+, l1-, l2+, l2-)``, px."""
+
+    cx: float
+    cy: float
+    phi1: float
+    phi2: float
+    s: float
+    arms: tuple[float, float, float, float]
+
+
+@dataclass
+class ReliefFit:
+    """A relief fit in crop-local pixels.
+
+    ``centre`` top-face centre (2,); ``p`` projected height vector (2,) (top minus base);
+    ``base`` = ``centre - p``; ``cov`` (4, 4) covariance of (cx, cy, px, py) (the p block
+    is 0 when p came from the view); ``phis`` axes; ``s`` blur incl. pixel area; ``arms``;
+    ``geometry`` the two bars' :class:`BarGeometry`; ``amplitudes`` by
+    :data:`LINEAR_NAMES`; ``residual_variance`` per degree of freedom; ``n_pixels``;
+    ``success`` of the optimiser; ``view`` whether p came from a view.
+    """
+
+    centre: np.ndarray
+    p: np.ndarray
+    cov: np.ndarray
+    phis: tuple[float, float]
+    s: float
+    arms: tuple[float, float, float, float]
+    geometry: list
+    amplitudes: dict
+    residual_variance: float
+    n_pixels: int
+    success: bool
+    view: bool
+    quality: dict = field(default_factory=dict)
+
+    @property
+    def base(self) -> np.ndarray:
+        return self.centre - self.p
+
+
+def _box(z_lo, z_hi, s):
+    """Blurred indicator of ``[z_lo, z_hi]`` (arrays of the coordinate minus the edges)."""
+    return ndtr(z_lo / s) - ndtr(z_hi / s)
+
+
+class _Relief:
+    """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
+
+    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, free_top: bool):
+        self.xx, self.yy, self.data = xx, yy, data
+        self.dims = dims
+        self.geometry = geometry
+        self.free_top = free_top
+
+    # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
+    def unpack(self, q):
+        cx, cy, phi1, phi2, s = q[:5]
+        if self.geometry is not None:
+            arms = tuple(q[5:9])
+            p = None
+        else:
+            arms = (q[5], q[5], q[6], q[6])
+            p = np.array(q[7:9])
+        return cx, cy, phi1, phi2, s, arms, p
+
+    def bar_geometry(self, phis, arms, p) -> list[BarGeometry]:
+        if self.geometry is not None:
+            return self.geometry
+        ratio = self.dims.bar_width_mm / self.dims.size_mm
+        draft = self.dims.draft_extension_mm / self.dims.bar_width_mm
+        lengths = (arms[0] + arms[1], arms[2] + arms[3])
+        out = []
+        for j, phi in enumerate(phis):
+            w = lengths[1 - j] * ratio
+            nrm = np.array([-math.sin(phi), math.cos(phi)])
+            out.append(BarGeometry(width=w, draft=w * draft, offset=float(-p @ nrm)))
+        return out
+
+    def design(self, q):
+        """Design matrix (n, 12) of :data:`LINEAR_NAMES` at parameters ``q``."""
+        cx, cy, phi1, phi2, s, arms, p = self.unpack(q)
+        geometry = self.bar_geometry((phi1, phi2), arms, p)
+        dx, dy = self.xx - cx, self.yy - cy
+        tops, walls, caps = [], [], []
+        for j, (phi, g) in enumerate(zip((phi1, phi2), geometry)):
+            ux, uy = math.cos(phi), math.sin(phi)
+            t = dx * ux + dy * uy
+            d = -dx * uy + dy * ux
+            lp, lm = arms[2 * j], arms[2 * j + 1]
+            along = _box(t + lm, t - lp, s)
+            half = 0.5 * g.width
+            top = _box(d + half, d - half, s)
+            e_plus = max(g.draft + g.offset, 0.0)
+            e_minus = max(g.draft - g.offset, 0.0)
+            wall_plus = _box(d - half, d - half - e_plus, s) * along
+            wall_minus = _box(d + half + e_minus, d + half, s) * along
+            # the offset of the base along the bar: -p . u_j (p from the view: the offsets' p)
+            b_along = self._along_offset(phi, geometry, (phi1, phi2), p)
+            f_plus = max(g.draft + b_along, 0.0)
+            f_minus = max(g.draft - b_along, 0.0)
+            cap_plus = _box(t - lp, t - lp - f_plus, s) * top
+            cap_minus = _box(t + lm + f_minus, t + lm, s) * top
+            tops.append(top * along)
+            walls.append((wall_plus, wall_minus))
+            caps.append((cap_plus, cap_minus))
+        top_union = tops[0] + tops[1] - tops[0] * tops[1]
+        cols = [np.ones_like(dx), dx, dy, top_union]
+        for j in range(2):
+            hidden = 1.0 - tops[1 - j]
+            cols += [walls[j][0] * hidden, walls[j][1] * hidden]
+        for j in range(2):
+            cols += [caps[j][0], caps[j][1]]
+        return np.stack(cols, axis=1), geometry
+
+    def _along_offset(self, phi, geometry, phis, p):
+        """``-p . u`` for the bar at ``phi``: from ``p`` or, with a view, from the two bars'
+        offsets (``b_j = -p . n_j`` for both bars determine ``p``)."""
+        if p is None:
+            p = self.view_p(phis, geometry)
+        return float(-(p[0] * math.cos(phi) + p[1] * math.sin(phi)))
+
+    @staticmethod
+    def view_p(phis, geometry) -> np.ndarray:
+        normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in phis])
+        offsets = np.array([-g.offset for g in geometry])
+        return np.linalg.solve(normals, offsets)
+
+    def solve_linear(self, q):
+        """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
+        m, geometry = self.design(q)
+        if not self.free_top:
+            m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
+        gram = m.T @ m
+        scale = np.maximum(np.diag(gram), 1e-12)
+        ridge = np.zeros(m.shape[1])
+        ridge[3:] = _RIDGE * scale.max()
+        coef = np.linalg.solve(gram + np.diag(ridge + 1e-300), m.T @ self.data)
+        return coef, self.data - m @ coef, geometry
+
+    def residual(self, q):
+        return self.solve_linear(q)[1]
+
+
+def band(xx, yy, start: ReliefStart, reach: float):
+    """Mask of the pixels within ``reach`` of either bar's segment (plus ``reach`` past its ends)."""
+    dx, dy = xx - start.cx, yy - start.cy
+    mask = np.zeros(xx.shape, dtype=bool)
+    for j, phi in enumerate((start.phi1, start.phi2)):
+        ux, uy = math.cos(phi), math.sin(phi)
+        t = dx * ux + dy * uy
+        d = -dx * uy + dy * ux
+        lp, lm = start.arms[2 * j], start.arms[2 * j + 1]
+        mask |= (np.abs(d) <= reach) & (t <= lp + reach) & (t >= -lm - reach)
+    return mask
+
+
+def _bar_offsets_grid(xx, yy, data, start: ReliefStart, dims, geometry, free_p: bool, free_top: bool):
+    """Per bar, the top axis's offset from the start's axis (and, without a view, the
+    base offset ``b_j``) that best explain the bar's arms, by a grid search of 1-D models
+    across the bar: a robust start for the 2-D fit, whose cost has a local minimum for
+    each wall the top face could be put beside."""
+    offsets, base_offsets = [], []
+    s = start.s
+    lengths = (start.arms[0] + start.arms[1], start.arms[2] + start.arms[3])
+    for j, phi in enumerate((start.phi1, start.phi2)):
+        ux, uy = math.cos(phi), math.sin(phi)
+        dx, dy = xx - start.cx, yy - start.cy
+        t = dx * ux + dy * uy
+        d = -dx * uy + dy * ux
+        inner = 0.6 * lengths[1 - j] * dims.bar_width_mm / dims.size_mm + 2.5 * s + 3.0
+        sel = (np.abs(d) <= 7.0) & (((t > inner) & (t < start.arms[2 * j] - 2.0))
+                                    | ((t < -inner) & (t > -start.arms[2 * j + 1] + 2.0)))
+        if sel.sum() < 20:
+            offsets.append(0.0)
+            base_offsets.append(0.0)
+            continue
+        dd, tt, vals = d[sel], t[sel], data[sel]
+        if geometry is not None:
+            w, draft, b_grid = geometry[j].width, geometry[j].draft, [geometry[j].offset]
+        else:
+            w = lengths[1 - j] * dims.bar_width_mm / dims.size_mm
+            draft = w * dims.draft_extension_mm / dims.bar_width_mm
+            b_grid = np.arange(-3.0, 3.01, 0.25) if free_p else [0.0]
+        best = (math.inf, 0.0, 0.0)
+        half = 0.5 * w
+        for b in b_grid:
+            e_plus, e_minus = max(draft + b, 0.0), max(draft - b, 0.0)
+            for delta in np.arange(-4.0, 4.01, 0.25):
+                z = dd - delta
+                cols = [np.ones_like(z), z, tt] + ([_box(z + half, z - half, s)] if free_top else [])
+                for width, strip in ((e_plus, lambda: _box(z - half, z - half - e_plus, s)),
+                                     (e_minus, lambda: _box(z + half + e_minus, z + half, s))):
+                    if width > 0:
+                        cols.append(strip())
+                m = np.stack(cols, axis=1)
+                coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
+                cost = float(np.sum((vals - m @ coef) ** 2))
+                if cost < best[0]:
+                    best = (cost, float(delta), float(b))
+        offsets.append(best[1])
+        base_offsets.append(best[2])
+    return offsets, base_offsets
+
+
+def fit_relief(pixels, finite, xx, yy, start: ReliefStart, dims: MarkerDims,
+               geometry: list[BarGeometry] | None = None, free_top: bool | None = None,
+               max_nfev: int = 60) -> ReliefFit | str:
+    """Fit the relief model to one crop.
+
+    Parameters
+    ----------
+    pixels : (h, w) or (n,) float crop; finite : the same shape, bool, the pixels to use.
+    xx, yy : (n,) crop-local pixel-centre coordinates of the crop's pixels, flattened.
+    start : :class:`ReliefStart` (from the 2-D cross fit: axes, arms, blur, a centre
+        within a few pixels).
+    dims : the marker's CAD dimensions.
+    geometry : the two bars' :class:`BarGeometry` from a view (p known), or None (p
+        estimated from the image).
+    free_top : give the top face its own intensity (True), or make it read as the
+        background (False: the top face is parallel to the panel and of the same resin, so
+        it reflects, and polarizes, much as the panel does). None (default): free with a
+        view, where the walls' places are known relative to the top face, tied without
+        one, where a free top-face strip could stand in for a wall line (the 2-D model's
+        bias). The grid search that starts the fit always ties it, for the same reason.
+    max_nfev : the optimiser's budget of residual evaluations, per round.
+
+    Returns
+    -------
+    :class:`ReliefFit`, or a reason string when the crop cannot be fitted.
+    """
+    reach = 6.0 + 2.5 * start.s
+    pixels, finite = pixels.ravel(), finite.ravel()
+    mask = band(xx, yy, start, reach) & finite
+    if mask.sum() < 40:
+        return "too few pixels in the bars' band"
+    bx, by, data = xx[mask], yy[mask], pixels[mask]
+    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, dims, geometry, geometry is None, False)
+    normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in (start.phi1, start.phi2)])
+    try:
+        shift = np.linalg.solve(normals, np.asarray(offsets))
+        p0 = -np.linalg.solve(normals, np.asarray(base_offsets)) if geometry is None else None
+    except np.linalg.LinAlgError:
+        return "axes too close to parallel"
+    model = _Relief(bx, by, data, dims, geometry, geometry is not None if free_top is None else free_top)
+    q0 = [start.cx + shift[0], start.cy + shift[1], start.phi1, start.phi2, max(start.s, _MIN_S + 0.05)]
+    arms = list(start.arms)
+    if geometry is not None:
+        q0 += arms
+        lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 4
+    else:
+        q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
+        lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 2 + [-np.inf] * 2
+    upper = [np.inf] * len(q0)
+    q0 = np.asarray(q0, dtype=np.float64)
+    starts = [q0]
+    if geometry is None and np.any(p0 != 0):
+        q_flat = q0.copy()
+        q_flat[7:9] = 0.0
+        q_flat[:2] = [start.cx, start.cy]
+        starts.append(q_flat)
+    best = None
+    for q in starts:
+        res = least_squares(model.residual, q, bounds=(lower, upper), method="trf", x_scale="jac",
+                            max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+        if best is None or res.cost < best.cost:
+            best = res
+    coef, residual, geom = model.solve_linear(best.x)
+    n_lin = int(np.sum(np.abs(coef[3:]) > 0)) + 3
+    dof = max(residual.size - best.x.size - n_lin, 1)
+    residual_variance = float(residual @ residual) / dof
+    jac = best.jac
+    # pinv: a parameter the crop does not constrain (the arm of a hidden cap, say) has a zero
+    # column and must not make the centre's variance undefined
+    cov_q = residual_variance * np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
+    cx, cy, phi1, phi2, s, arms_fit, p = model.unpack(best.x)
+    cov = np.zeros((4, 4))
+    cov[:2, :2] = cov_q[:2, :2]
+    if p is None:
+        p = _Relief.view_p((phi1, phi2), geom)
+    else:
+        cov[2:, 2:] = cov_q[7:9, 7:9]
+        cov[:2, 2:] = cov_q[:2, 7:9]
+        cov[2:, :2] = cov_q[7:9, :2]
+    amplitudes = dict(zip(LINEAR_NAMES, (float(c) for c in coef)))
+    return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
+                     s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
+                     residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
+                     view=geometry is not None, quality={"relief_nfev": float(best.nfev)})

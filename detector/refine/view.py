@@ -1,0 +1,224 @@
+"""The view of a relief marker: what a known camera and panel pose predict for its image.
+
+A molded cross is a 3-D relief: its top face stands ``h`` above the panel. A camera ray
+meets the top face and the base at points that project apart by the **projected height
+vector** ``p = pi(X) - pi(X - h n)`` (``X`` the top-face point, ``n`` the panel normal,
+``pi`` the full camera projection, distortion included). ``p`` is the same 2-D vector for
+both bars of a cross, and it changes slowly across the image (by ~h/Z per pixel), so the
+detected box is a good enough place to evaluate it: an error of a few pixels in where the
+marker is moves ``p`` by thousandths of a pixel.
+
+:class:`MarkerView` holds the camera (per-angle intrinsics, distortion, world-to-camera
+pose), the panel's top surface (a plane ``z = 0`` or a cylinder about the world y axis,
+as ``simgen`` builds panels) and the marker's CAD dimensions; :meth:`MarkerView.bar_geometry`
+turns them into the across-bar positions the relief model of :mod:`detector.refine.relief`
+needs, in pixels. Build one from a sample's ``meta.json`` with :func:`view_from_sample_meta`.
+
+Convention: pixels
+    From :mod:`moldsim.conventions`: per-angle pixel coordinates, x right, y down,
+    integer = pixel centre; camera axes OpenCV (x right, y down, z forward), mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+from moldsim.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class MarkerDims:
+    """The marker's CAD dimensions (mm, degrees), as the mold makes it."""
+
+    size_mm: float = 20.0
+    bar_width_mm: float = 0.5
+    height_mm: float = 1.5
+    draft_deg: float = 5.0
+
+    @property
+    def draft_extension_mm(self) -> float:
+        """How far the base outline reaches beyond the top face's on each side."""
+        return self.height_mm * math.tan(math.radians(self.draft_deg))
+
+
+@dataclass(frozen=True)
+class BarGeometry:
+    """Across one bar, in image pixels, relative to the bar's top-face axis.
+
+    ``width``: the top face's width; ``draft``: how much wider the base is on each side
+    (its half-width minus the top's); ``offset``: the base axis's signed distance from the
+    top axis along the bar's normal ``n = (-sin phi, cos phi)`` (``-p . n``).
+    """
+
+    width: float
+    draft: float
+    offset: float
+
+
+@dataclass(frozen=True)
+class MarkerView:
+    """A calibrated view of a panel with relief markers (see module docstring).
+
+    K : (3, 3) per-angle intrinsics; dist : (5,) OpenCV k1 k2 p1 p2 k3 (normalised);
+    world_to_camera : (4, 4), mm; curvature_radius_mm : None (flat panel, top surface
+    ``z = 0``) or the radius of a cylindrical panel bent about the world y axis (top
+    surface ``x^2 + (z + r)^2 = r^2``); dims : the marker's dimensions.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    world_to_camera: np.ndarray
+    curvature_radius_mm: float | None
+    dims: MarkerDims
+
+    def project(self, points_world: np.ndarray) -> np.ndarray:
+        """(N, 3) world mm -> (N, 2) per-angle px, distortion included."""
+        pw = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+        rot, tvec = self.world_to_camera[:3, :3], self.world_to_camera[:3, 3]
+        rvec, _ = cv2.Rodrigues(rot)
+        xy, _ = cv2.projectPoints(pw, rvec, tvec, self.K, self.dist)
+        return xy.reshape(-1, 2)
+
+    def _surface(self, origin: np.ndarray, direction: np.ndarray, lift: float):
+        """First hit of the ray with the top surface lifted by ``lift`` along its normal:
+        (point, unit normal), or None."""
+        r = self.curvature_radius_mm
+        if not r:
+            if abs(direction[2]) < 1e-12:
+                return None
+            t = (lift - origin[2]) / direction[2]
+            return (origin + t * direction, np.array([0.0, 0.0, 1.0])) if t > 0 else None
+        centre = np.array([0.0, origin[1], -r])  # the cylinder's axis is world y through (0, ., -r)
+        o = origin - centre
+        a = direction[0] ** 2 + direction[2] ** 2
+        b = 2.0 * (o[0] * direction[0] + o[2] * direction[2])
+        c = o[0] ** 2 + o[2] ** 2 - (r + lift) ** 2
+        disc = b * b - 4 * a * c
+        if a < 1e-12 or disc < 0:
+            return None
+        roots = sorted(((-b - math.sqrt(disc)) / (2 * a), (-b + math.sqrt(disc)) / (2 * a)))
+        t = next((t for t in roots if t > 0), None)
+        if t is None:
+            return None
+        point = origin + t * direction
+        normal = np.array([point[0], 0.0, point[2] + r])
+        return point, normal / np.linalg.norm(normal)
+
+    def top_point(self, x: float, y: float):
+        """The top-face point seen at per-angle pixel ``(x, y)`` and the panel normal there:
+        ``(X (3,), n (3,))`` in world mm, or None when the ray misses the panel."""
+        ray = cv2.undistortPoints(np.array([[[x, y]]], dtype=np.float64), self.K, self.dist).reshape(2)
+        cam_to_world = np.linalg.inv(self.world_to_camera)
+        origin = cam_to_world[:3, 3]
+        direction = cam_to_world[:3, :3] @ np.array([ray[0], ray[1], 1.0])
+        return self._surface(origin, direction / np.linalg.norm(direction), self.dims.height_mm)
+
+    def height_vector(self, x: float, y: float) -> np.ndarray:
+        """Projected height vector ``p`` (2,), px, of a marker whose top face is seen at
+        ``(x, y)`` (NaN when the ray misses the panel)."""
+        hit = self.top_point(x, y)
+        if hit is None:
+            return np.full(2, np.nan)
+        X, n = hit
+        top, base = self.project(np.stack([X, X - self.dims.height_mm * n]))
+        return top - base
+
+    def bar_geometry(self, x: float, y: float, phis) -> list[BarGeometry] | None:
+        """Across-bar geometry (:class:`BarGeometry`) of each bar whose image direction is
+        ``(cos phi, sin phi)`` (radians, y down), for a marker seen at ``(x, y)``; None
+        when the ray misses the panel.
+
+        Each bar's top-face and base strips are mapped through the local projection
+        (finite differences of :meth:`project` over +-1 mm on the top face and on the
+        base plane), so foreshortening and the depth difference of top and base are kept.
+        """
+        hit = self.top_point(x, y)
+        if hit is None:
+            return None
+        X, n = hit
+        h = self.dims.height_mm
+        e1 = np.cross([0.0, 1.0, 0.0], n)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        centres = (X, X - h * n)
+        out_top, out_base = [], []
+        for centre, store in zip(centres, (out_top, out_base)):
+            pts = np.stack([centre, centre + e1, centre - e1, centre + e2, centre - e2])
+            q = self.project(pts)
+            jac = np.stack([(q[1] - q[2]) / 2.0, (q[3] - q[4]) / 2.0], axis=1)  # px per mm, (2, 2)
+            store.append((q[0], jac))
+        top_px, a_top = out_top[0]
+        base_px, a_base = out_base[0]
+        p = top_px - base_px
+        result = []
+        half_top = self.dims.bar_width_mm / 2.0
+        half_base = half_top + self.dims.draft_extension_mm
+        for phi in phis:
+            u = np.array([math.cos(phi), math.sin(phi)])
+            nrm = np.array([-u[1], u[0]])
+            widths = []
+            for jac, half in ((a_top, half_top), (a_base, half_base)):
+                v = np.linalg.solve(jac, u)  # the bar's direction on the panel, mm
+                v /= np.linalg.norm(v)
+                # the strip {s v + r v_perp : |r| <= half} seen across its image direction
+                widths.append(2.0 * half * abs(np.linalg.det(jac)) / np.linalg.norm(jac @ v))
+            result.append(BarGeometry(width=widths[0], draft=(widths[1] - widths[0]) / 2.0,
+                                      offset=float(-p @ nrm)))
+        return result
+
+
+def view_from_sample_meta(meta: dict, source: str = "meta.json") -> MarkerView:
+    """The :class:`MarkerView` of a simgen sample (its ``meta.json``, parsed).
+
+    Uses ``camera.K_per_angle``, ``camera.distortion``, ``camera.world_to_camera``,
+    ``scene.panel.curvature_radius_mm`` and ``scene.markers.geometry``.
+
+    Raises
+    ------
+    ConfigError : one line naming ``source`` and the missing or malformed field.
+    """
+    try:
+        cam = meta["camera"]
+        K = np.asarray(cam["K_per_angle"], dtype=np.float64)
+        d = cam["distortion"]
+        dist = np.array([d["k1"], d["k2"], d["p1"], d["p2"], d["k3"]], dtype=np.float64)
+        w2c = np.asarray(cam["world_to_camera"], dtype=np.float64)
+        scene = meta["scene"]
+        panel = scene["panel"]
+        geom = scene["markers"]["geometry"]
+        dims = MarkerDims(size_mm=float(geom["size_mm"]), bar_width_mm=float(geom["bar_width_mm"]),
+                          height_mm=float(geom["height_mm"]), draft_deg=float(geom["draft_deg"]))
+        radius = panel.get("curvature_radius_mm")
+    except KeyError as exc:
+        raise ConfigError(f"{source}: {exc.args[0]}: missing (needed for the marker's view)") from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{source}: camera/scene: malformed ({exc})") from None
+    if K.shape != (3, 3) or w2c.shape != (4, 4):
+        raise ConfigError(f"{source}: camera.K_per_angle / world_to_camera: wrong shape")
+    return MarkerView(K, dist, w2c, float(radius) if radius else None, dims)
+
+
+@dataclass(frozen=True)
+class LocalView:
+    """A view known locally: the projected height vector ``p`` (px) and the image scale
+    (px per mm, the same in every direction: a fronto-parallel affine view) at the
+    marker. For a capture whose camera pose is not modelled but whose ``p`` is known
+    (e.g. from a previous fit), and for tests."""
+
+    p: tuple[float, float]
+    px_per_mm: float
+    dims: MarkerDims = MarkerDims()
+
+    def height_vector(self, x: float, y: float) -> np.ndarray:
+        return np.asarray(self.p, dtype=np.float64)
+
+    def bar_geometry(self, x: float, y: float, phis) -> list[BarGeometry]:
+        k = self.px_per_mm
+        p = np.asarray(self.p, dtype=np.float64)
+        return [BarGeometry(width=self.dims.bar_width_mm * k, draft=self.dims.draft_extension_mm * k,
+                            offset=float(-p @ np.array([-math.sin(phi), math.cos(phi)]))) for phi in phis]

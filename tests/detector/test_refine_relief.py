@@ -1,0 +1,175 @@
+"""The relief refiner (``detector.refine.relief``) and the marker's view (``detector.refine.view``).
+
+Analytic cases: a pinhole camera looking straight down at a flat panel, whose projected
+height vector and bar widths follow from similar triangles; relief crosses drawn by
+``detector.synthetic.draw_relief_cross`` (polygons of the top face and the walls
+rasterised and blurred, no code shared with the model), whose top-face centre is known
+exactly. The slow test renders the clean scene of ``scenes/checks/relief_clean.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from detector.refine import ModelParams, refine_cross
+from detector.refine.view import LocalView, MarkerDims, MarkerView, view_from_sample_meta
+from detector.synthetic import draw_relief_cross
+from moldsim.errors import ConfigError
+
+F_PX, DISTANCE, CX, CY = 1811.6, 550.0, 511.5, 374.5
+DIMS = MarkerDims()
+K_SCALE = 3.29  # px per mm: the default scene at half resolution
+
+
+def _down_view(dims=DIMS) -> MarkerView:
+    """Pinhole camera DISTANCE mm above a flat panel (world z = 0), looking down -z."""
+    K = np.array([[F_PX, 0, CX], [0, F_PX, CY], [0, 0, 1.0]])
+    w2c = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, DISTANCE], [0, 0, 0, 1]])
+    return MarkerView(K, np.zeros(5), w2c, None, dims)
+
+
+@pytest.mark.parametrize("u, v", [(CX, CY), (900.0, 100.0), (120.0, 650.0)])
+def test_height_vector_of_a_downward_view_is_the_similar_triangles_value(u, v):
+    # top face at depth D - h seen at u: X = (u - cx)(D - h)/f; base at depth D: p = (u - cx) h / D
+    p = _down_view().height_vector(u, v)
+    expected = np.array([u - CX, v - CY]) * DIMS.height_mm / DISTANCE
+    np.testing.assert_allclose(p, expected, atol=1e-9)
+
+
+def test_bar_geometry_of_a_downward_view_is_the_scaled_cad():
+    (g,) = _down_view().bar_geometry(CX, CY, [0.3])
+    top = F_PX * DIMS.bar_width_mm / (DISTANCE - DIMS.height_mm)
+    base = F_PX * (DIMS.bar_width_mm + 2 * DIMS.draft_extension_mm) / DISTANCE
+    assert g.width == pytest.approx(top, rel=1e-6)
+    assert g.draft == pytest.approx((base - top) / 2, rel=1e-6)
+    assert g.offset == pytest.approx(0.0, abs=1e-9)
+
+
+def test_view_from_sample_meta_names_the_missing_field():
+    with pytest.raises(ConfigError, match=r"^s/meta.json: camera: missing"):
+        view_from_sample_meta({}, "s/meta.json")
+
+
+def _relief_case(rng, p=None):
+    centre = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+    theta = rng.uniform(0, 90)
+    p = rng.uniform(-1.5, 1.5, 2) if p is None else np.asarray(p)
+    walls = rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1])
+    kwargs = dict(shape=(81, 81), centre=centre, angles_deg=(theta, theta + 90), bar_width=0.5 * K_SCALE,
+                  arm_length=10 * K_SCALE, draft=DIMS.draft_extension_mm * K_SCALE, height_vector=p,
+                  blur_sigma=0.15, background=1.0, wall_levels=walls)
+    box = (centre[0] - 36, centre[1] - 36, centre[0] + 36, centre[1] + 36)
+    return kwargs, box, p
+
+
+def test_relief_fit_with_the_view_finds_the_top_face_centre_where_the_2d_fit_lands_on_the_wall(rng):
+    for _ in range(6):
+        kwargs, box, p = _relief_case(rng)
+        image = draw_relief_cross(**kwargs)
+        plain = refine_cross(image, box, params=ModelParams(relief="off"))
+        fit = refine_cross(image, box, view=LocalView(tuple(p), K_SCALE))
+        centre = kwargs["centre"]
+        assert fit.accepted, fit.reason
+        assert fit.view
+        # the issue's figure for renders: 0.1 px; the 2-D cross sits on the visible wall, > 1 px away
+        assert math.hypot(fit.x - centre[0], fit.y - centre[1]) <= 0.1
+        assert math.hypot(plain.x - centre[0], plain.y - centre[1]) > 1.0
+        np.testing.assert_allclose(fit.height_vector, p, atol=1e-12)
+        np.testing.assert_allclose(fit.base_centre, (fit.x - p[0], fit.y - p[1]), atol=1e-12)
+
+
+def test_relief_fit_reports_the_scatter_of_its_centre(rng):
+    """The covariance says how far the centre scatters over noise draws: the empirical
+    standard deviation of 24 draws is within its own sampling error (~15 %, 3 sigma ~ 45 %)
+    of the mean reported sigma."""
+    base_rng = np.random.default_rng(7)
+    kwargs, box, p = _relief_case(base_rng, p=(1.0, -0.7))
+    clean = draw_relief_cross(**kwargs)
+    view = LocalView(tuple(p), K_SCALE)
+    xs, ys, sx, sy = [], [], [], []
+    for _ in range(24):
+        fit = refine_cross(clean + rng.normal(0.0, 0.05, clean.shape), box, view=view)
+        assert fit.accepted, fit.reason
+        xs.append(fit.x)
+        ys.append(fit.y)
+        sx.append(math.sqrt(fit.cov[0, 0]))
+        sy.append(math.sqrt(fit.cov[1, 1]))
+    for values, sigmas in ((xs, sx), (ys, sy)):
+        ratio = np.std(values, ddof=1) / np.mean(sigmas)
+        assert 0.55 <= ratio <= 1.45, ratio
+
+
+def test_relief_without_a_view_keeps_the_2d_fit_by_default(rng):
+    kwargs, box, _ = _relief_case(rng)
+    image = draw_relief_cross(**kwargs)
+    default = refine_cross(image, box)
+    plain = refine_cross(image, box, params=ModelParams(relief="off"))
+    assert (default.x, default.y) == (plain.x, plain.y)
+    assert not default.view and math.isnan(default.height_vector[0])
+    with pytest.raises(ValueError, match="relief must be one of"):
+        ModelParams(relief="maybe")
+
+
+@pytest.mark.slow
+@pytest.mark.render
+def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(renderer, tmp_path):
+    """``scenes/checks/relief_clean.yaml`` (textureless panel, seven crosses to the corners,
+    no tilt), noise-free S0 and DoLP of ``stokes.exr``, ground-truth boxes, with the view.
+
+    Measured (docs/refiner.md): median error to the top-face centre 0.22 px (S0), 0.18 px
+    (DoLP) with the view, against 2.0 and 2.3 px for the 2-D fit on the same markers.
+    The issue's goal, median <= 0.1 px, is not reached (see the xfail test below); this
+    test holds the part that is: the view's relief fit at least 5x closer than the 2-D fit.
+    """
+    errors = _clean_render_errors(tmp_path)
+    for image in ("s0", "dolp"):
+        relief, plain = errors[image]
+        assert len(relief) >= 4
+        assert np.median(plain) > 5 * np.median(relief), (image, np.median(plain), np.median(relief))
+
+
+@pytest.mark.slow
+@pytest.mark.render
+@pytest.mark.xfail(reason="issue 10's goal (median <= 0.1 px, max <= 0.3 px, <= 1 of 7 rejected) not reached: "
+                          "measured median 0.22 / 0.18 px (S0 / DoLP), 2-3 of 7 rejected by the 2-D stage", strict=False)
+def test_relief_fit_on_the_clean_render_meets_the_issue_goal(renderer, tmp_path):
+    errors = _clean_render_errors(tmp_path)
+    for image in ("s0", "dolp"):
+        relief, _ = errors[image]
+        assert len(relief) >= 6
+        assert np.median(relief) <= 0.1 and np.max(relief) <= 0.3
+
+
+def _clean_render_errors(tmp_path):
+    from simgen.io import read_exr
+
+    from detector.polarimetry import image_by_name
+
+    out = tmp_path / "clean"
+    subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", "scenes/checks/relief_clean.yaml", "--count",
+                    "1", "--seed", "0", "--out", str(out), "--set", "sensor.burst=1", "--no-progress"], check=True)
+    sample = out / "samples" / "000000"
+    meta = json.loads((sample / "meta.json").read_text())
+    stokes = read_exr(sample / "stokes.exr")
+    s0, s1, s2 = (stokes[k].astype(np.float64) for k in ("S0", "S1", "S2"))
+    view = view_from_sample_meta(meta)
+    errors = {}
+    for name in ("s0", "dolp"):
+        img = image_by_name(s0, s1, s2, name)
+        relief, plain = [], []
+        for m in meta["markers"]:
+            x, y, w, h = m["bbox"]
+            box = (x, y, x + w, y + h)
+            fit = refine_cross(img, box, view=view)
+            old = refine_cross(img, box, params=ModelParams(relief="off"))
+            if fit.accepted and old.accepted:
+                relief.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]))
+                plain.append(math.hypot(old.x - m["top"][0], old.y - m["top"][1]))
+        errors[name] = (np.array(relief), np.array(plain))
+    return errors
