@@ -484,44 +484,30 @@ def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, h
 
     n = int(supersample)
     c = np.asarray(centre, dtype=np.float64)
-    u1, u2 = direction(angles_deg[0]), direction(angles_deg[1])
+    b = -np.asarray(height_vector, dtype=np.float64)
+    bars, u1, u2, half = _cross_rectangles(c, angles_deg, bar_width, arm_length)
     normals = [np.array([-u1[1], u1[0]]), np.array([-u2[1], u2[0]])]
     directions = [normals[0], -normals[0], normals[1], -normals[1]]
-    b = -np.asarray(height_vector, dtype=np.float64)
-
-    def outline(length, half):
-        # the 12 corners, counter-clockwise in the (u1, u2) frame (cross_profile's order)
-        a, w = length, half
-        frame = [(a, -w), (a, w), (w, w), (w, a), (-w, a), (-w, w), (-a, w), (-a, -w), (-w, -w), (-w, -a),
-                 (w, -a), (w, -w)]
-        # corner (s, t) lies at distance t across bar 1 and s along it: s u1 + t n1 ... built from the two
-        # normals so that a skewed cross keeps its bar widths measured across each bar
-        m = np.array([normals[1], normals[0]])  # rows: the across-directions of bar 2 and bar 1
-        return np.array([np.linalg.solve(m, [s, t]) for s, t in frame])
-
-    top = c + outline(arm_length, bar_width / 2.0)
-    base = c + b + outline(arm_length + draft, bar_width / 2.0 + draft)
-    h, w = shape
-    sub = (np.arange(n) + 0.5) / n - 0.5
-    xs = (np.arange(w)[:, None] + sub[None, :]).ravel()
-    ys = (np.arange(h)[:, None] + sub[None, :]).ravel()
-    px, py = np.meshgrid(xs, ys)
+    # The base outline is the top's widened by the draft (tips too) and displaced by b: the
+    # outlines' segments come in the same order, so segment k of each bounds wall k.
+    top = cross_outline_segments(c, angles_deg, bar_width, arm_length)
+    base = cross_outline_segments(c + b, angles_deg, bar_width + 2 * draft, np.asarray(arm_length) + draft)
+    px, py = _sample_grid(shape, n)
     points = np.stack([px.ravel(), py.ravel()], axis=1)
     signal = np.zeros(px.size)
-    centroid = top.mean(axis=0)
-    for k in range(12):
-        p0, p1 = top[k], top[(k + 1) % 12]
+    for (p0, p1), (q0, q1) in zip(top, base):
         edge = p1 - p0
         outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-        if outward @ (p0 - centroid) < 0:
+        if outward @ (p0 - c) < 0:  # every edge of a cross faces away from its centre
             outward = -outward
-        q0, q1 = base[k], base[(k + 1) % 12]
         if outward @ (q0 - p0) <= 1e-12:  # faces away from the camera: hidden behind the top face
             continue
         level = wall_levels[int(np.argmax([outward @ d for d in directions]))]
-        inside = Path(np.array([p0, p1, q1, q0])).contains_points(points)
-        signal[inside] = level
-    signal[Path(top).contains_points(points)] = top_level
+        signal[Path(np.array([p0, p1, q1, q0])).contains_points(points)] = level
+    for u, t_lo, t_hi in bars:  # the top face over the walls: the union of the two bars
+        nrm = np.array([-u[1], u[0]])
+        corners = [c + t * u + side * half * nrm for t, side in ((t_lo, -1), (t_hi, -1), (t_hi, 1), (t_lo, 1))]
+        signal[Path(np.array(corners)).contains_points(points)] = top_level
     signal = gaussian_filter(signal.reshape(px.shape), max(float(blur_sigma), 0.0) * n, mode="nearest")
     image = background + _area_mean(signal, n)
     return add_noise(image, rng, noise_sigma)

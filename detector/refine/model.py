@@ -75,9 +75,9 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
-from detector.refine.relief import ReliefStart, fit_relief
+from detector.refine.common import NAN_COV, CrossFit, crop_box, direction_deg, quantile, rejected, robust_noise_sigma
+from detector.refine.relief import ReliefFit, ReliefStart, fit_relief
 from detector.refine.view import MarkerDims, MarkerView
-from detector.refine.common import NAN_COV, NAN_COV4, CrossFit, crop_box, direction_deg, quantile, rejected, robust_noise_sigma
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 PARAM_NAMES = ("cx", "cy", "phi1", "phi2", "w", "s", "C", "a", "bx", "by", "l1p", "l1m", "l2p", "l2m")
@@ -1478,17 +1478,16 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
         return rejected(best.reason, box, "model", candidate_x=x, candidate_y=y, **best.quality)
     relief = {}
     if params.relief == "image" or (params.relief == "view" and view is not None):
-        relief = _relief(pixels, finite, xx, yy, vec, (crop.x0 + ref_x, crop.y0 + ref_y), params, view)
-        if isinstance(relief, str):
-            return rejected(f"relief fit: {relief}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
-        x, y = relief["x"], relief["y"]
-        best.cov = relief.pop("cov")
-        best.quality.update(relief.pop("quality"))
+        fit = _relief(pixels, finite, xx, yy, vec, (crop.x0 + ref_x, crop.y0 + ref_y), params, view)
+        if isinstance(fit, str):
+            return rejected(f"relief fit: {fit}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
+        x, y = crop.x0 + ref_x + fit.centre[0], crop.y0 + ref_y + fit.centre[1]
+        best.cov = fit.cov[:2, :2].copy()
+        best.quality.update(fit.quality)
+        relief = dict(height_vector=(float(fit.p[0]), float(fit.p[1])),
+                      base_centre=(float(x - fit.p[0]), float(y - fit.p[1])), relief_cov=fit.cov, view=fit.view)
     angles = tuple(direction_deg((math.cos(phi), math.sin(phi))) for phi in (vec[PHI1], vec[PHI2]))
-    return CrossFit(float(x), float(y), True, "", angles, best.cov, "model", tuple(box),
-                    height_vector=relief.get("p", (math.nan, math.nan)),
-                    base_centre=relief.get("base", (math.nan, math.nan)),
-                    relief_cov=relief.get("relief_cov", NAN_COV4), view=relief.get("view", False),
+    return CrossFit(float(x), float(y), True, "", angles, best.cov, "model", tuple(box), **relief,
                     bar_width=float(vec[W]), blur_sigma=math.sqrt(max(vec[S] ** 2 - PIXEL_AREA_VARIANCE, 0.0)),
                     contrast=float(vec[C]), profile=best.profile,
                     noise_sigma=best.quality.get("clutter_sigma", noise),
@@ -1496,19 +1495,20 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                     quality=best.quality)
 
 
-def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None):
-    """The relief fit (:func:`detector.refine.relief.fit_relief`) started from the accepted
-    2-D fit ``vec``: a dict of the image-frame results, or a reason string."""
+def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None) -> ReliefFit | str:
+    """The relief fit (:func:`detector.refine.relief.fit_relief`) on the bars' band, started
+    from the accepted 2-D fit ``vec``, in crop-local pixels (``origin``: the crop's reference
+    point in the image), with its acceptance figures in ``quality``; or a reason string."""
     phis = (float(vec[PHI1]), float(vec[PHI2]))
-    start = ReliefStart(float(vec[CX]), float(vec[CY]), *phis, max(float(vec[S]), 0.35),
-                        tuple(float(v) for v in vec[L1P:L2M + 1]))
+    start = ReliefStart(float(vec[CX]), float(vec[CY]), *phis, float(vec[S]), tuple(float(v) for v in vec[L1P:L2M + 1]))
     geometry, dims = None, params.marker
     if view is not None:
         dims = view.dims
         geometry = view.bar_geometry(origin[0] + vec[CX], origin[1] + vec[CY], phis)
         if geometry is None:
             return "the view's ray misses the panel"
-    fit = fit_relief(pixels, finite, xx, yy, start, dims, geometry, params.relief_free_top)
+    use = _band_mask(vec, xx, yy, margin_sigmas=2.5, margin_px=6.0) & finite.ravel()
+    fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top)
     if isinstance(fit, str):
         return fit
     shift = math.hypot(fit.centre[0] - vec[CX], fit.centre[1] - vec[CY])
@@ -1517,11 +1517,7 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     sigma = math.sqrt(max(_largest_eigenvalue_2x2(fit.cov[:2, :2]), 0.0))
     if not sigma <= params.max_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_centre_sigma_px:g}"
-    x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
-    if view is not None:  # the view's own p at the fitted centre (the fit used it at the start's axes)
-        fit.p = np.asarray(view.height_vector(x, y), dtype=np.float64)
-    quality = {"relief_shift_px": shift, "relief_residual_variance": fit.residual_variance,
-               "relief_blur": fit.s, **fit.quality}
-    return {"x": float(x), "y": float(y), "cov": fit.cov[:2, :2].copy(), "quality": quality,
-            "p": (float(fit.p[0]), float(fit.p[1])), "base": (float(x - fit.p[0]), float(y - fit.p[1])),
-            "relief_cov": fit.cov, "view": fit.view}
+    if view is not None:  # the view's own p at the fitted centre (the fit used it at the start's)
+        fit.p = np.asarray(view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1]), dtype=np.float64)
+    fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s)
+    return fit

@@ -107,21 +107,29 @@ def _box(z_lo, z_hi, s):
     return ndtr(z_lo / s) - ndtr(z_hi / s)
 
 
+def _bar_coordinates(dx, dy, phi):
+    """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
+    ux, uy = math.cos(phi), math.sin(phi)
+    return dx * ux + dy * uy, -dx * uy + dy * ux
+
+
 class _Relief:
     """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
 
-    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, free_top: bool):
+    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool):
         self.xx, self.yy, self.data = xx, yy, data
         self.dims = dims
         self.geometry = geometry
+        self.view_p = view_p  # the view's p (2,), or None
         self.free_top = free_top
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
+        """``(cx, cy, phi1, phi2, s, arms, p)``; p is the view's with a view."""
         cx, cy, phi1, phi2, s = q[:5]
         if self.geometry is not None:
             arms = tuple(q[5:9])
-            p = None
+            p = self.view_p
         else:
             arms = (q[5], q[5], q[6], q[6])
             p = np.array(q[7:9])
@@ -147,9 +155,7 @@ class _Relief:
         dx, dy = self.xx - cx, self.yy - cy
         tops, walls, caps = [], [], []
         for j, (phi, g) in enumerate(zip((phi1, phi2), geometry)):
-            ux, uy = math.cos(phi), math.sin(phi)
-            t = dx * ux + dy * uy
-            d = -dx * uy + dy * ux
+            t, d = _bar_coordinates(dx, dy, phi)
             lp, lm = arms[2 * j], arms[2 * j + 1]
             along = _box(t + lm, t - lp, s)
             half = 0.5 * g.width
@@ -158,8 +164,7 @@ class _Relief:
             e_minus = max(g.draft - g.offset, 0.0)
             wall_plus = _box(d - half, d - half - e_plus, s) * along
             wall_minus = _box(d + half + e_minus, d + half, s) * along
-            # the offset of the base along the bar: -p . u_j (p from the view: the offsets' p)
-            b_along = self._along_offset(phi, geometry, (phi1, phi2), p)
+            b_along = -(p[0] * math.cos(phi) + p[1] * math.sin(phi))  # the base's offset along the bar
             f_plus = max(g.draft + b_along, 0.0)
             f_minus = max(g.draft - b_along, 0.0)
             cap_plus = _box(t - lp, t - lp - f_plus, s) * top
@@ -176,61 +181,32 @@ class _Relief:
             cols += [caps[j][0], caps[j][1]]
         return np.stack(cols, axis=1), geometry
 
-    def _along_offset(self, phi, geometry, phis, p):
-        """``-p . u`` for the bar at ``phi``: from ``p`` or, with a view, from the two bars'
-        offsets (``b_j = -p . n_j`` for both bars determine ``p``)."""
-        if p is None:
-            p = self.view_p(phis, geometry)
-        return float(-(p[0] * math.cos(phi) + p[1] * math.sin(phi)))
-
-    @staticmethod
-    def view_p(phis, geometry) -> np.ndarray:
-        normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in phis])
-        offsets = np.array([-g.offset for g in geometry])
-        return np.linalg.solve(normals, offsets)
-
     def solve_linear(self, q):
         """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
         m, geometry = self.design(q)
         if not self.free_top:
             m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
-        scale = np.maximum(np.diag(gram), 1e-12)
         ridge = np.zeros(m.shape[1])
-        ridge[3:] = _RIDGE * scale.max()
-        coef = np.linalg.solve(gram + np.diag(ridge + 1e-300), m.T @ self.data)
+        ridge[3:] = _RIDGE * max(float(np.diag(gram).max()), 1e-12)
+        coef = np.linalg.solve(gram + np.diag(ridge), m.T @ self.data)
         return coef, self.data - m @ coef, geometry
 
     def residual(self, q):
         return self.solve_linear(q)[1]
 
 
-def band(xx, yy, start: ReliefStart, reach: float):
-    """Mask of the pixels within ``reach`` of either bar's segment (plus ``reach`` past its ends)."""
-    dx, dy = xx - start.cx, yy - start.cy
-    mask = np.zeros(xx.shape, dtype=bool)
-    for j, phi in enumerate((start.phi1, start.phi2)):
-        ux, uy = math.cos(phi), math.sin(phi)
-        t = dx * ux + dy * uy
-        d = -dx * uy + dy * ux
-        lp, lm = start.arms[2 * j], start.arms[2 * j + 1]
-        mask |= (np.abs(d) <= reach) & (t <= lp + reach) & (t >= -lm - reach)
-    return mask
-
-
-def _bar_offsets_grid(xx, yy, data, start: ReliefStart, dims, geometry, free_p: bool, free_top: bool):
+def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry):
     """Per bar, the top axis's offset from the start's axis (and, without a view, the
     base offset ``b_j``) that best explain the bar's arms, by a grid search of 1-D models
-    across the bar: a robust start for the 2-D fit, whose cost has a local minimum for
-    each wall the top face could be put beside."""
+    across the bar (blur ``s``; the top face reads as the background, see
+    :func:`fit_relief`): a robust start for the 2-D fit, whose cost has a local minimum
+    for each wall the top face could be put beside."""
     offsets, base_offsets = [], []
-    s = start.s
     lengths = (start.arms[0] + start.arms[1], start.arms[2] + start.arms[3])
+    dx, dy = xx - start.cx, yy - start.cy
     for j, phi in enumerate((start.phi1, start.phi2)):
-        ux, uy = math.cos(phi), math.sin(phi)
-        dx, dy = xx - start.cx, yy - start.cy
-        t = dx * ux + dy * uy
-        d = -dx * uy + dy * ux
+        t, d = _bar_coordinates(dx, dy, phi)
         inner = 0.6 * lengths[1 - j] * dims.bar_width_mm / dims.size_mm + 2.5 * s + 3.0
         sel = (np.abs(d) <= 7.0) & (((t > inner) & (t < start.arms[2 * j] - 2.0))
                                     | ((t < -inner) & (t > -start.arms[2 * j + 1] + 2.0)))
@@ -244,18 +220,18 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, dims, geometry, free_p: 
         else:
             w = lengths[1 - j] * dims.bar_width_mm / dims.size_mm
             draft = w * dims.draft_extension_mm / dims.bar_width_mm
-            b_grid = np.arange(-3.0, 3.01, 0.25) if free_p else [0.0]
+            b_grid = np.arange(-3.0, 3.01, 0.25)
         best = (math.inf, 0.0, 0.0)
         half = 0.5 * w
         for b in b_grid:
             e_plus, e_minus = max(draft + b, 0.0), max(draft - b, 0.0)
             for delta in np.arange(-4.0, 4.01, 0.25):
                 z = dd - delta
-                cols = [np.ones_like(z), z, tt] + ([_box(z + half, z - half, s)] if free_top else [])
-                for width, strip in ((e_plus, lambda: _box(z - half, z - half - e_plus, s)),
-                                     (e_minus, lambda: _box(z + half + e_minus, z + half, s))):
-                    if width > 0:
-                        cols.append(strip())
+                cols = [np.ones_like(z), z, tt]
+                if e_plus > 0:
+                    cols.append(_box(z - half, z - half - e_plus, s))
+                if e_minus > 0:
+                    cols.append(_box(z + half + e_minus, z + half, s))
                 m = np.stack(cols, axis=1)
                 coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
                 cost = float(np.sum((vals - m @ coef) ** 2))
@@ -266,17 +242,18 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, dims, geometry, free_p: 
     return offsets, base_offsets
 
 
-def fit_relief(pixels, finite, xx, yy, start: ReliefStart, dims: MarkerDims,
+def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool | None = None,
                max_nfev: int = 60) -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
     ----------
-    pixels : (h, w) or (n,) float crop; finite : the same shape, bool, the pixels to use.
+    pixels : (h, w) or (n,) float crop; use : the same shape, bool: the pixels to fit (the
+        finite ones of the bars' band, e.g. :func:`detector.refine.model._band_mask`).
     xx, yy : (n,) crop-local pixel-centre coordinates of the crop's pixels, flattened.
     start : :class:`ReliefStart` (from the 2-D cross fit: axes, arms, blur, a centre
-        within a few pixels).
+        within a few pixels); its blur is taken as at least 0.35 px to start from.
     dims : the marker's CAD dimensions.
     geometry : the two bars' :class:`BarGeometry` from a view (p known), or None (p
         estimated from the image).
@@ -292,21 +269,23 @@ def fit_relief(pixels, finite, xx, yy, start: ReliefStart, dims: MarkerDims,
     -------
     :class:`ReliefFit`, or a reason string when the crop cannot be fitted.
     """
-    reach = 6.0 + 2.5 * start.s
-    pixels, finite = pixels.ravel(), finite.ravel()
-    mask = band(xx, yy, start, reach) & finite
+    mask = use.ravel()
     if mask.sum() < 40:
         return "too few pixels in the bars' band"
-    bx, by, data = xx[mask], yy[mask], pixels[mask]
-    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, dims, geometry, geometry is None, False)
+    bx, by, data = xx[mask], yy[mask], pixels.ravel()[mask]
+    s0 = max(start.s, 0.35)
+    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry)
     normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in (start.phi1, start.phi2)])
     try:
         shift = np.linalg.solve(normals, np.asarray(offsets))
-        p0 = -np.linalg.solve(normals, np.asarray(base_offsets)) if geometry is None else None
+        if geometry is None:
+            p0, view_p = -np.linalg.solve(normals, np.asarray(base_offsets)), None
+        else:  # the view's p, from its offsets b_j = -p . n_j of both bars
+            p0, view_p = None, np.linalg.solve(normals, np.array([-g.offset for g in geometry]))
     except np.linalg.LinAlgError:
         return "axes too close to parallel"
-    model = _Relief(bx, by, data, dims, geometry, geometry is not None if free_top is None else free_top)
-    q0 = [start.cx + shift[0], start.cy + shift[1], start.phi1, start.phi2, max(start.s, _MIN_S + 0.05)]
+    model = _Relief(bx, by, data, dims, geometry, view_p, geometry is not None if free_top is None else free_top)
+    q0 = [start.cx + shift[0], start.cy + shift[1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
     if geometry is not None:
         q0 += arms
@@ -339,9 +318,7 @@ def fit_relief(pixels, finite, xx, yy, start: ReliefStart, dims: MarkerDims,
     cx, cy, phi1, phi2, s, arms_fit, p = model.unpack(best.x)
     cov = np.zeros((4, 4))
     cov[:2, :2] = cov_q[:2, :2]
-    if p is None:
-        p = _Relief.view_p((phi1, phi2), geom)
-    else:
+    if geometry is None:
         cov[2:, 2:] = cov_q[7:9, 7:9]
         cov[:2, 2:] = cov_q[:2, 7:9]
         cov[2:, :2] = cov_q[7:9, :2]
