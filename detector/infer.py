@@ -33,21 +33,27 @@ def box_centre(boxes: np.ndarray, capture: Capture | None = None) -> np.ndarray:
     return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)
 
 
-def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = "superpixel") -> CentreFn:
+def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = "superpixel",
+                   use_view: bool = True, view_file=None) -> CentreFn:
     """A centre function that refines each box with :func:`detector.refine.refine_crosses`
     on the capture's ``image`` (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`).
+    With ``use_view`` the "model" refiner gets the capture's view
+    (:func:`detector.refine.view_for_capture`: ``view_file``, else a sample's meta.json).
 
     Rejected boxes get NaN centres (the results then carry ``v = 0``).
     """
 
     def centre(boxes: np.ndarray, capture: Capture | None = None) -> np.ndarray:
         from detector.polarimetry import image_by_name
-        from detector.refine import refine_crosses
+        from detector.refine import refine_crosses, view_for_capture
 
         if capture is None:
             raise ValueError("refined_centre needs the capture")
         img = image_by_name(*capture.stokes(demosaic), image)
-        fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64), method=method)
+        view = view_for_capture(capture.source, view_file, capture.crop_origin) \
+            if use_view and method == "model" else None
+        fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64), method=method,
+                              view=view)
         return np.array([[f.x, f.y] for f in fits], dtype=np.float64).reshape(-1, 2)
 
     return centre

@@ -203,6 +203,54 @@ def view_from_sample_meta(meta: dict, source: str = "meta.json") -> MarkerView:
     return MarkerView(K, dist, w2c, float(radius) if radius else None, dims)
 
 
+def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0, 0)) -> MarkerView | None:
+    """The view a capture carries, or None.
+
+    ``view_file`` (a JSON or YAML file with a sample meta.json's ``camera`` and ``scene``
+    fields, see :func:`view_from_sample_meta`: how a real capture's calibrated camera and
+    panel pose are given) wins; else a simgen sample folder's ``meta.json`` (``capture``
+    the folder, or a frame inside it) when it records the camera pose; else None. ``crop_origin`` (sensor pixels, even)
+    shifts the principal point for a cropped file.
+
+    Raises
+    ------
+    ConfigError : one line naming the file that cannot be read or the field that is wrong.
+    """
+    import json
+    from pathlib import Path
+
+    if view_file is not None:
+        source = Path(view_file)
+    else:
+        path = Path(capture)
+        folder = path if path.is_dir() else path.parent
+        source = folder / "meta.json"
+        if not source.is_file():
+            return None
+    if source.suffix.lower() in (".yaml", ".yml"):
+        from moldsim.yamlio import read_yaml
+
+        meta = read_yaml(source, "view")
+    else:
+        try:
+            meta = json.loads(source.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise ConfigError(f"{source}: cannot read the view ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ConfigError(f"{source}: must hold a mapping with camera and scene fields")
+    camera = meta.get("camera")
+    if view_file is None and not (isinstance(camera, dict) and "world_to_camera" in camera):
+        return None  # a sample folder whose meta.json records no camera pose carries no view
+    view = view_from_sample_meta(meta, str(source))
+    x0, y0 = crop_origin
+    if x0 or y0:  # per-angle pixels are half the sensor's
+        K = view.K.copy()
+        K[0, 2] -= x0 / 2.0
+        K[1, 2] -= y0 / 2.0
+        view = MarkerView(K, view.dist, view.world_to_camera, view.curvature_radius_mm, view.dims)
+    return view
+
+
 @dataclass(frozen=True)
 class LocalView:
     """A view known locally: the projected height vector ``p`` (px) and the image scale

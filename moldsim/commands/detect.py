@@ -42,10 +42,16 @@ def _image_id(path, fallback: int) -> int:
               help="Image the refiner works on.")
 @click.option("--method", "refine_method", type=click.Choice(["model", "hough"]), default="model", show_default=True,
               help="Refiner: model (ours, near the CRLB) or hough (the paper's).")
+@click.option("--view/--no-view", "use_view", default=True, show_default=True,
+              help="Give the model refiner each capture's view (a sample's meta.json, or --view-file): the top "
+                   "face's centre of the 3-D relief; --no-view fits the relief from the image alone.")
+@click.option("--view-file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="JSON/YAML with a meta.json's camera and scene fields (see `moldsim refine --help`), for every capture.")
 @click.option("--tta", is_flag=True,
               help="Test-time augmentation: also detect on the frame's three mirror images (polarization mirrored "
                    "with them) and fuse the boxes; about 4x the time, usually a few points more mAP50.")
-def command(model_path, captures, camera_path, out_path, score_threshold, refine, refine_image, refine_method, tta):
+def command(model_path, captures, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
+            use_view, view_file, tta):
     """Detect markers in CAPTURE files/folders with MODEL (a model.pt from `moldsim train`).
 
     Coordinates are per-angle pixels, integer = pixel centre. The keypoint is the refined
@@ -61,7 +67,8 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     from moldsim import __version__
 
     model, meta = load_checkpoint(model_path)
-    centre_fn = refined_centre(refine_image, refine_method, meta.get("demosaic", "superpixel")) if refine else box_centre
+    centre_fn = refined_centre(refine_image, refine_method, meta.get("demosaic", "superpixel"), use_view,
+                               view_file) if refine else box_centre
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
         image_id = _image_id(cap_path, k + 1)
@@ -75,7 +82,7 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     out.write_text(json.dumps(results, indent=1))
     args = {"command": "detect", "model": str(model_path), "captures": [str(c) for c in captures],
             "camera": camera_path, "score_threshold": score_threshold, "out": str(out),
-            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "tta": tta,
+            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "view": use_view, "view_file": view_file, "tta": tta,
             "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},
             "per_capture": per_capture}
     out.with_suffix(".args.json").write_text(json.dumps(args, indent=2, default=str))

@@ -57,13 +57,20 @@ def read_boxes(path) -> list[tuple[float, float, float, float]]:
               help="model: least-squares cross-model fit with covariance; hough: the paper's algorithm.")
 @click.option("--camera", "camera_path", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Camera YAML for a raw file (default: the sample's meta.json or the shipped camera of its size).")
+@click.option("--view/--no-view", "use_view", default=True, show_default=True,
+              help="Give the model refiner the capture's view (camera and panel pose: a sample's meta.json, or "
+                   "--view-file), which predicts each marker's projected height so that the centre is the top "
+                   "face's; --no-view fits the relief from the image alone.")
+@click.option("--view-file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="JSON/YAML with a meta.json's camera (K_per_angle, distortion, world_to_camera; mm) and scene "
+                   "(panel.curvature_radius_mm, markers.geometry) fields: the view of a real capture.")
 @click.option("--margin-px", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Pixels (per-angle) added to every side of each box before refining.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
               help='Fits JSON: {"args": ..., "fits": [...]}, one fit per box, in order: x, y (per-angle px, '
                    'null if rejected), accepted, reason, angles (degrees, counter-clockwise from +x as seen), '
                    'cov (px^2), bar_width and blur_sigma (px), contrast (image units).')
-def command(capture, boxes_path, image_name, method, camera_path, margin_px, out_path):
+def command(capture, boxes_path, image_name, method, camera_path, use_view, view_file, margin_px, out_path):
     """Refine the centres of the cross markers in the boxes of CAPTURE (a raw mosaic, a
     burst folder or a dataset sample folder), on one polarimetric image.
 
@@ -80,18 +87,21 @@ def command(capture, boxes_path, image_name, method, camera_path, margin_px, out
         from detector.polarimetry import image_by_name
     except ImportError as exc:
         raise MoldsimError(f"detector.capture / detector.polarimetry unavailable: {exc}") from None
-    from detector.refine import HoughParams, ModelParams, refine_crosses
+    from detector.refine import HoughParams, ModelParams, refine_crosses, view_for_capture
 
     boxes = read_boxes(boxes_path)
+    view = view_for_capture(capture, view_file) if use_view and method == "model" else None
     s0, s1, s2 = read_capture(capture, camera_path).stokes()
     image = image_by_name(s0, s1, s2, image_name)
     params = (ModelParams if method == "model" else HoughParams)(margin_px=margin_px)
-    fits = refine_crosses(image, boxes, method=method, params=params)
+    fits = refine_crosses(image, boxes, method=method, params=params, view=view)
     args = {"command": "refine", "capture": str(capture), "boxes": str(boxes_path), "image": image_name,
-            "method": method, "camera": camera_path, "margin_px": margin_px, "out": str(out_path),
+            "method": method, "camera": camera_path, "view": view is not None, "view_file": view_file,
+            "margin_px": margin_px, "out": str(out_path),
             "params": {k: v for k, v in vars(params).items()}, "moldsim_version": __version__}
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"args": args, "fits": [f.to_dict() for f in fits]}, indent=1, default=str))
     accepted = sum(f.accepted for f in fits)
-    click.echo(f"{capture}: {accepted}/{len(fits)} cross centre(s) accepted ({method} on {image_name}) -> {out}")
+    how = f"{method} on {image_name}" + (", with the view" if view is not None else "")
+    click.echo(f"{capture}: {accepted}/{len(fits)} cross centre(s) accepted ({how}) -> {out}")

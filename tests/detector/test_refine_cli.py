@@ -51,3 +51,51 @@ def test_refine_cli_bad_boxes_is_one_line(tmp_path, rng):
                         "--out", str(tmp_path / "f.json")], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert str(boxes) in r.stderr and "[0].bbox" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
+    """A relief cross drawn as a straight-down pinhole camera sees it off-axis (p from
+    similar triangles, ``view.height_vector``), in a sample folder whose meta.json records
+    that camera and panel: ``moldsim refine`` finds the top-face centre with the view (its
+    default) and lands on the visible wall, > 1 px away, with ``--no-view``."""
+    from detector.refine.view import MarkerDims, MarkerView
+    from detector.synthetic import draw_relief_cross
+
+    f_px, distance, cx, cy = 1811.6, 550.0, -400.0, -300.0  # the crop is a corner of a frame: p ~ (1.3, 1.0) px
+    dims = MarkerDims()
+    K = [[f_px, 0, cx], [0, f_px, cy], [0, 0, 1.0]]
+    w2c = [[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, distance], [0, 0, 0, 1]]
+    view = MarkerView(np.array(K), np.zeros(5), np.array(w2c), None, dims)
+    centre = np.array([60.3, 48.6])
+    (g0, _), p = view.bar_geometry(*centre, [0.3, 0.3 + np.pi / 2]), view.height_vector(*centre)
+    scale = g0.width / dims.bar_width_mm
+    img = draw_relief_cross((96, 128), centre, (0.3 * 180 / np.pi, 0.3 * 180 / np.pi + 90), bar_width=g0.width,
+                            arm_length=dims.size_mm / 2 * scale, draft=g0.draft, height_vector=p, blur_sigma=0.5,
+                            background=1500.0, wall_levels=(-900.0, -500.0, -700.0, -400.0))
+    d = _sample_folder(tmp_path, centre, np.random.default_rng(0))
+    mosaic = np.zeros((192, 256), np.uint16)
+    for r in range(2):
+        for c in range(2):
+            mosaic[r::2, c::2] = np.clip(np.rint(img / 2), 0, 4095).astype(np.uint16)
+    cv2.imwrite(str(d / "raw.png"), mosaic)
+    meta = json.loads((d / "meta.json").read_text())
+    meta["camera"].update(K_per_angle=K, world_to_camera=w2c,
+                          distortion={"k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "k3": 0.0})
+    meta["scene"] = {"panel": {"curvature_radius_mm": None}, "markers": {"geometry": {
+        "size_mm": dims.size_mm, "bar_width_mm": dims.bar_width_mm, "height_mm": dims.height_mm,
+        "draft_deg": dims.draft_deg}}}
+    (d / "meta.json").write_text(json.dumps(meta))
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"bbox": [centre[0] - 40, centre[1] - 40, 80, 80]}]))
+    errors = {}
+    for flag in ("--view", "--no-view"):
+        out = tmp_path / f"fits{flag}.json"
+        r = subprocess.run([sys.executable, "-m", "moldsim.cli", "refine", str(d), "--boxes", str(boxes), "--image",
+                            "s0", flag, "--out", str(out)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        doc = json.loads(out.read_text())
+        assert doc["args"]["view"] is (flag == "--view")
+        fit = doc["fits"][0]
+        assert fit["accepted"], fit["reason"]
+        errors[flag] = float(np.hypot(fit["x"] - centre[0], fit["y"] - centre[1]))
+    assert errors["--view"] <= 0.1 and errors["--no-view"] > 1.0, errors

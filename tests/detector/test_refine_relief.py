@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from detector.refine import ModelParams, refine_cross
-from detector.refine.view import LocalView, MarkerDims, MarkerView, view_from_sample_meta
+from detector.refine.view import LocalView, MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
 from detector.synthetic import draw_relief_cross
 from moldsim.errors import ConfigError
 
@@ -54,6 +54,36 @@ def test_bar_geometry_of_a_downward_view_is_the_scaled_cad():
 def test_view_from_sample_meta_names_the_missing_field():
     with pytest.raises(ConfigError, match=r"^s/meta.json: camera: missing"):
         view_from_sample_meta({}, "s/meta.json")
+
+
+def _meta_of(view: MarkerView) -> dict:
+    d = dict(zip(("k1", "k2", "p1", "p2", "k3"), view.dist.tolist()))
+    g = view.dims
+    return {"camera": {"K_per_angle": view.K.tolist(), "distortion": d, "world_to_camera": view.world_to_camera.tolist()},
+            "scene": {"panel": {"curvature_radius_mm": None}, "markers": {"geometry": {
+                "size_mm": g.size_mm, "bar_width_mm": g.bar_width_mm, "height_mm": g.height_mm,
+                "draft_deg": g.draft_deg}}}}
+
+
+def test_view_for_capture_reads_a_view_file_and_follows_a_crop(tmp_path):
+    """A YAML view file gives the same p as the view it describes; a crop at sensor
+    (x0, y0) sees the marker at per-angle (u - x0/2, v - y0/2) with the same p; a sample
+    folder whose meta.json has no camera pose carries no view; a broken file is one line."""
+    import yaml
+
+    view = _down_view()
+    (tmp_path / "view.yaml").write_text(yaml.safe_dump(_meta_of(view)))
+    read = view_for_capture("ignored.png", tmp_path / "view.yaml")
+    np.testing.assert_allclose(read.height_vector(900.0, 100.0), view.height_vector(900.0, 100.0), atol=1e-12)
+    cropped = view_for_capture("ignored.png", tmp_path / "view.yaml", crop_origin=(600, 40))
+    np.testing.assert_allclose(cropped.height_vector(600.0, 80.0), view.height_vector(900.0, 100.0), atol=1e-9)
+    sample = tmp_path / "s"
+    sample.mkdir()
+    (sample / "meta.json").write_text(json.dumps({"camera": {"width_px": 2448}}))
+    assert view_for_capture(sample) is None and view_for_capture(sample / "raw.png") is None
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ConfigError, match=r"bad.json: cannot read the view"):
+        view_for_capture(sample, tmp_path / "bad.json")
 
 
 def _relief_case(rng, p=None):
