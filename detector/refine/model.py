@@ -95,6 +95,7 @@ _REACH = 7.0  # in sigmas: beyond it the profiles are 0 (or 1) to 1e-11, so they
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _PRIOR_WEIGHT = 0.05  # arm-length prior: residual per px of length, in units of |C|
 _MAX_ASYMMETRY = 0.6  # largest wall-line asymmetry |E| of the texture-tolerant fit (_numba.py has it too)
+EARLY_MIN_CNR = 1.5  # the plain fit's early speed gate on the binned fit's contrast-to-noise
 
 
 @dataclass(frozen=True)
@@ -120,8 +121,10 @@ class ModelParams:
     mismatch_rel_double_edge : the same for the "double_edge" profile, cruder (its wall
         lines run through the central square and have no end caps) [0.15].
     max_reduced_chi2 : largest accepted reduced chi^2 of the fit against that [2.0].
-    min_cnr : smallest accepted visible contrast (C times the profile's peak) over the
-        noise sigma [5].
+    min_cnr : smallest accepted contrast over the clutter of the texture-tolerant fit [5].
+        The plain fit has no contrast threshold: it is accepted on its information (each
+        arm's ``min_arm_snr``, the centre's ``max_plain_centre_sigma_px``), so a faint,
+        blurred but complete cross is kept.
     min_arm_ratio : each arm (not cut by the crop) at least this fraction of the
         longest [0.6].
     min_arm_px : each arm reaches at least this far beyond the central overlap [4].
@@ -131,7 +134,10 @@ class ModelParams:
     min_axis_separation_deg : smallest accepted angle between the axes [30].
     max_width_to_arm : largest accepted bar width over the median arm length [0.35].
     max_blur_px : largest accepted blur sigma (px) ("blurred" markers are rejected) [6].
-    max_centre_sigma_px : largest accepted standard deviation of the centre [0.5].
+    max_centre_sigma_px : largest accepted standard deviation of the texture-tolerant
+        fit's and the relief fit's centre [0.5].
+    max_plain_centre_sigma_px : largest accepted standard deviation of the plain fit's
+        centre (its covariance is the Cramer-Rao bound's, measured within 1.25x) [0.1].
     min_crop_px : smallest accepted crop side [12].
     max_nonfinite_fraction : largest fraction of NaN/inf pixels in the crop (pass
         saturated pixels as NaN) [0.25].
@@ -177,6 +183,7 @@ class ModelParams:
     max_width_to_arm: float = 0.35
     max_blur_px: float = 6.0
     max_centre_sigma_px: float = 0.5
+    max_plain_centre_sigma_px: float = 0.1
     min_crop_px: int = 12
     max_nonfinite_fraction: float = 0.25
     texture_tolerant: bool = True
@@ -937,9 +944,11 @@ def _early_reason(vec, residual_variance, profile, noise, params: ModelParams, b
     reason = _early_geometry_reason(vec, params, box_local)
     if reason:
         return reason
+    # a cheap floor for speed only (noise crops skip the full fit): far below what the
+    # plain fit's information tests accept (measured: CNR 5 with blur 2 px peaks at ~2.8)
     cnr = abs(vec[C]) * across_peak(vec[W], vec[S], profile) / noise if noise > 0 else np.inf
-    if cnr < 0.5 * params.min_cnr:
-        return f"contrast-to-noise {cnr:.1f} < {params.min_cnr:g}"
+    if cnr < EARLY_MIN_CNR:
+        return f"contrast-to-noise {cnr:.1f} < {EARLY_MIN_CNR:g}"
     mismatch = params.mismatch_rel if profile == "bar" else params.mismatch_rel_double_edge
     allowance = 0.25 * noise * noise + (mismatch * vec[C]) ** 2
     chi2 = residual_variance / allowance if allowance > 0 else np.inf
@@ -984,7 +993,6 @@ def _judge(vec, profile, problem: _Problem, residual, hessian, noise, params: Mo
         (bool(np.all(np.isfinite(vec))), "fit diverged"),
         (min(separation, 180 - separation) >= params.min_axis_separation_deg, "axes too close to parallel"),
         (x0 <= vec[CX] <= x1 and y0 <= vec[CY] <= y1, "centre outside the box"),
-        (cnr >= params.min_cnr, f"contrast-to-noise {cnr:.1f} < {params.min_cnr:g}"),
         (chi2 <= params.max_reduced_chi2, f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"),
         (blur <= params.max_blur_px, f"blurred: sigma {blur:.1f} px > {params.max_blur_px:g}"),
         (min(visible) >= params.min_arm_px, "an arm is missing or too short"),
@@ -994,7 +1002,8 @@ def _judge(vec, profile, problem: _Problem, residual, hessian, noise, params: Mo
         (all(s >= params.min_arm_snr for _, _, s in arms), "an arm is too faint"),
         (vec[W] <= params.max_width_to_arm * (_median(visible) + overlap_extent(vec[PHI1], vec[PHI2], vec[W])),
          "bars too wide for their length"),
-        (sigma_max <= params.max_centre_sigma_px, "centre too uncertain"),
+        (sigma_max <= params.max_plain_centre_sigma_px,
+         f"centre too uncertain (sigma {sigma_max:.2f} px > {params.max_plain_centre_sigma_px:g})"),
     ]
     reason = next((why for ok, why in tests if not ok), "")
     return _Outcome(vec, profile, reason, cov, residual_variance, chi2, quality)

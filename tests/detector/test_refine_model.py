@@ -75,6 +75,34 @@ def test_rms_error_is_within_1_5_crlb_at_cnr_20(unit_crosses, rng, poisson):
     assert np.all(normalised <= 1.5)
 
 
+def test_faint_blurred_complete_crosses_are_kept_at_the_bound(rng):
+    """Contrast-to-noise 5 with blur sigma 2 px (bars 3.3 px, arms 24 px): the blurred peak
+    is ~2.8 noise sigmas, yet the centre is determined to ~0.09 px. Acceptance follows the
+    information (each arm's SNR, the centre's sigma <= 0.1 px), not a fixed contrast: at
+    least 90 % of 60 are kept and their RMS error is within 1.5x the CRLB (the RMS over
+    ~58 draws has a ~10 % sampling error)."""
+    errors, bounds, rejected = [], [], 0
+    for k in range(60):
+        centre = np.array([32.0, 32.0]) + rng.uniform(-2, 2, 2)
+        theta = rng.uniform(0, 180)
+        angles = (theta, theta + 90 + rng.uniform(-20, 20))
+        contrast = 5.0 * (-1) ** k
+        geometry = dict(bar_width=3.3, arm_length=24.0, blur_sigma=2.0, angles_deg=angles, centre=centre)
+        image = draw_cross((SIZE, SIZE), contrast=contrast, background=BACKGROUND, rng=rng, noise_sigma=1.0,
+                           **geometry)
+        fit = refine_cross(image, (4, 4, 59, 59))
+        if not fit.accepted:
+            rejected += 1
+            continue
+        errors.append((fit.x - centre[0], fit.y - centre[1]))
+        bounds.append(np.diag(crlb_of(geometry, contrast, 1.0)))
+    errors, bounds = np.array(errors), np.array(bounds)
+    rms, bound = np.sqrt((errors**2).mean(axis=0)), np.sqrt(bounds.mean(axis=0))
+    print(f"model, CNR 5, blur 2 px: rejected {rejected}/60, RMS {rms} px, CRLB {bound} px")
+    assert rejected <= 6
+    assert np.all(rms <= 1.5 * bound)
+
+
 def test_mean_error_over_200_sub_pixel_offsets_is_below_0_01_px(unit_crosses, rng):
     # CNR 400: the CRLB is ~1e-3 px, so the standard error of a 200-sample mean is ~7e-5
     # px and a bias of 0.01 px would stand out by > 100 standard errors.
