@@ -55,6 +55,14 @@ class CameraModel(BaseModel):
             raise ValueError(f"must be even (2x2 superpixels), got {v}")
         return v
 
+    @field_validator("black_level_dn")
+    @classmethod
+    def _below_full_scale(cls, v: float, info) -> float:
+        bits = info.data.get("bit_depth")
+        if bits is not None and v >= (1 << bits) - 1:
+            raise ValueError(f"{v:g} leaves no signal range below the {bits}-bit full scale {(1 << bits) - 1}")
+        return v
+
     @field_validator("mosaic_layout", mode="before")
     @classmethod
     def _layout(cls, v: Any):

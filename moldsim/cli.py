@@ -35,6 +35,10 @@ class _Group(click.Group):
         except MoldsimError as exc:
             click.echo(f"moldsim: error: {exc}", err=True)
             sys.exit(2)
+        except OSError as exc:  # the environment (a full disk, a vanished file), not a bug: one line
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"moldsim: error: {where}{exc.strerror or exc}", err=True)
+            sys.exit(2)
         except KeyboardInterrupt:
             click.echo("moldsim: interrupted", err=True)
             sys.exit(130)

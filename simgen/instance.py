@@ -98,10 +98,7 @@ def random_layout(scene: Scene, rng: np.random.Generator) -> list[PlacedMarker]:
     Raises ``ValueError`` if the requested count does not fit.
     """
     lay = scene.markers.random
-    w, h = scene.panel.size_mm
-    if lay.region_mm is not None:
-        w, h = min(w, lay.region_mm[0] + 2 * lay.margin_mm), min(h, lay.region_mm[1] + 2 * lay.margin_mm)
-    half_w, half_h = w / 2 - lay.margin_mm, h / 2 - lay.margin_mm
+    half_w, half_h = lay.placement_half_extent(scene.panel.size_mm)
     if half_w <= 0 or half_h <= 0:
         raise ValueError("markers.random.margin_mm leaves no room on the panel")
     placed: list[PlacedMarker] = []

@@ -121,8 +121,8 @@ def sample_meta(res: SampleResult, scenario: Scenario) -> dict:
         "markers": markers,
         "stokes_exr": "noise-free S0, S1, S2 in DN (black level removed, before the polarizer, "
                       "ideal polarizer pixel = (S0 + S1 cos 2t + S2 sin 2t) / 2), per-angle frame",
-        "render": {"variant": res.variant, "spp": scene.render.spp, "max_depth": scene.render.max_depth,
-                   "timings_s": {k: round(v, 4) for k, v in res.timings.items()}},
+        # no timings here: meta.json is reproducible byte for byte (they go to run_args.json)
+        "render": {"variant": res.variant, "spp": scene.render.spp, "max_depth": scene.render.max_depth},
         "versions": package_versions(),
     }
 

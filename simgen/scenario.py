@@ -18,16 +18,16 @@ Randomness: sample ``index`` of a scenario with seed ``seed`` draws from
 from __future__ import annotations
 
 import copy
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import ValidationError
 
 from moldsim.errors import ConfigError
-from moldsim.yamlio import read_yaml
+from moldsim.yamlio import load_yaml_text, read_yaml
 from simgen.schema import Scene
 
 _META_KEYS = ("name", "description", "seed")
@@ -115,6 +115,9 @@ def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
     """
     path = Path(path)
     raw = read_yaml(path, "scenario file")
+    if raw is None or raw == {}:
+        warnings.warn(f"{path}: empty scenario: every field not given by --set is a default "
+                      "(docs/scene-reference.md lists them)", stacklevel=2)
     return scenario_from_dict(raw if raw is not None else {}, source=str(path), overrides=overrides)
 
 
@@ -123,7 +126,7 @@ def scenario_from_dict(raw: Any, source: str = "<dict>", overrides: dict | None 
         raise ConfigError(f"{source}: a scenario must be a mapping of keys, got {type(raw).__name__}")
     raw = copy.deepcopy(raw)
     for key, value in (overrides or {}).items():
-        _set(raw, tuple(_path_part(p) for p in key.split(".")), value, create=True)
+        _override(raw, key, value)
     name = raw.pop("name", Path(source).stem)
     description = raw.pop("description", "")
     seed = raw.pop("seed", 0)
@@ -151,10 +154,7 @@ def parse_overrides(items: tuple[str, ...] | list[str]) -> dict:
         if "=" not in item:
             raise ConfigError(f"--set {item}: expected KEY=VALUE, e.g. render.spp=64")
         key, _, value = item.partition("=")
-        try:
-            out[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise ConfigError(f"--set {item}: value is not valid YAML") from None
+        out[key.strip()] = load_yaml_text(value, f"--set {item}")
     return out
 
 
@@ -213,18 +213,32 @@ def _is_int_field(path: Path_) -> bool:
     return ann is int
 
 
-def _set(tree, path: Path_, value, create: bool = False):
+def _set(tree, path: Path_, value):
     node = tree
     for p in path[:-1]:
-        if isinstance(node, dict):
-            if p not in node:
-                if not create:
-                    raise KeyError(p)
+        node = node[p]
+    node[path[-1]] = value
+
+
+def _override(tree: dict, key: str, value) -> None:
+    """Apply one ``--set key.path=value``, creating missing mappings; one-line errors for a
+    path through a value that is not a mapping or list, or past the end of a list."""
+    path = tuple(_path_part(p) for p in key.split("."))
+    node = tree
+    for depth, p in enumerate(path):
+        where = _dotted(path[:depth]) if depth else "the scenario"
+        if isinstance(node, list):
+            if not isinstance(p, int) or p >= len(node):
+                raise ConfigError(f"--set {key}: {where} is a list of {len(node)} item(s); "
+                                  f"{p!r} is not one of its indices (0..{len(node) - 1})")
+        elif not isinstance(node, dict):
+            raise ConfigError(f"--set {key}: {where} is a value ({node!r}), not a mapping with a key {p!r}")
+        if depth == len(path) - 1:
+            node[p] = value
+        else:
+            if isinstance(node, dict) and p not in node:
                 node[p] = {}
             node = node[p]
-        else:
-            node = node[p]
-    node[path[-1]] = value
 
 
 def _validate(tree: dict, source: str, note: str = "") -> Scene:
@@ -238,4 +252,5 @@ def _validate(tree: dict, source: str, note: str = "") -> Scene:
             msg = "unknown key"
         msg = msg.removeprefix("Value error, ")
         more = f" (+{len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
-        raise ConfigError(f"{source}: {loc}: {msg}{note}{more}") from None
+        where = "" if loc == "<root>" else f"{loc}: "  # a whole-scene check names its fields itself
+        raise ConfigError(f"{source}: {where}{msg}{note}{more}") from None

@@ -12,6 +12,7 @@ the sensor.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -100,6 +101,24 @@ class RandomLayout(_Model):
     margin_mm: float = Field(15.0, ge=0, le=1000, description="keep-out band along the panel edges")
     shapes: tuple[Literal["cross", "dot"], ...] = ("cross",)
     region_mm: tuple[float, float] | None = Field(None, description="centred region to place markers in; null = whole panel")
+
+    def placement_half_extent(self, panel_size_mm: tuple[float, float]) -> tuple[float, float]:
+        """Half width and height (mm) of the rectangle that marker centres are drawn from."""
+        w, h = panel_size_mm
+        if self.region_mm is not None:
+            w, h = min(w, self.region_mm[0] + 2 * self.margin_mm), min(h, self.region_mm[1] + 2 * self.margin_mm)
+        return w / 2 - self.margin_mm, h / 2 - self.margin_mm
+
+    def max_count(self, panel_size_mm: tuple[float, float]) -> int | None:
+        """The most markers that random placement (dart throwing) places reliably on the panel,
+        None without a limit: disks of diameter ``min_spacing_mm`` round the centres may cover
+        at most 40 % of the placement rectangle grown by one spacing (dense packing reaches
+        91 %, random placement jams near 55 %)."""
+        d = self.min_spacing_mm
+        if d <= 0:
+            return None
+        hw, hh = self.placement_half_extent(panel_size_mm)
+        return max(1, int(0.40 * (2 * hw + d) * (2 * hh + d) / (math.pi * d * d / 4)))
 
 
 class Markers(_Model):
@@ -246,3 +265,36 @@ class Scene(_Model):
     lighting: Lighting = Lighting()
     sensor: Sensor = Sensor()
     render: Render = Render()
+
+    @model_validator(mode="after")
+    def _check(self):
+        full_scale = (1 << self.camera.sensor.bit_depth) - 1
+        if self.sensor.black_level_dn >= full_scale:
+            raise ValueError(f"sensor.black_level_dn: {self.sensor.black_level_dn:g} leaves no signal range below "
+                             f"the {self.camera.sensor.bit_depth}-bit full scale {full_scale} of camera.sensor.bit_depth")
+        _check_markers_fit(self.markers, self.panel.size_mm)
+        return self
+
+
+def _check_markers_fit(markers: Markers, panel_size_mm: tuple[float, float]) -> None:
+    """Markers that cannot be placed on the panel are refused when the scene is loaded."""
+    w, h = panel_size_mm
+    size = markers.geometry.size_mm
+    if size > min(w, h):
+        raise ValueError(f"markers.geometry.size_mm: a {size:g} mm marker does not fit the {w:g} x {h:g} mm panel")
+    if markers.layout == "explicit":
+        for k, m in enumerate(markers.explicit):
+            x, y = m.position_mm
+            if abs(x) > w / 2 or abs(y) > h / 2:
+                raise ValueError(f"markers.explicit.{k}.position_mm: ({x:g}, {y:g}) is off the {w:g} x {h:g} mm "
+                                 "panel (centred at 0, 0)")
+        return
+    lay = markers.random
+    hw, hh = lay.placement_half_extent(panel_size_mm)
+    if hw <= 0 or hh <= 0:
+        raise ValueError(f"markers.random.margin_mm: {lay.margin_mm:g} mm leaves no room on the {w:g} x {h:g} mm panel")
+    most = lay.max_count(panel_size_mm)
+    if most is not None and lay.count > most:
+        raise ValueError(f"markers.random.count: {lay.count} markers {lay.min_spacing_mm:g} mm apart do not fit the "
+                         f"{2 * hw:g} x {2 * hh:g} mm placement area (at most {most}); lower count or "
+                         "min_spacing_mm, or enlarge the panel or region_mm")

@@ -9,10 +9,15 @@ Guarantees:
 
 - a sample folder appears only complete (written under a temporary name, then renamed);
 - ``manifest.json`` and ``annotations.json`` are replaced atomically, never half-written;
-- ``resume=True`` finishes an interrupted run (even one killed with SIGKILL): complete
-  samples are kept as they are, leftovers of unfinished ones are removed;
+- one writer per dataset: the run holds an OS-level lock on the folder (``.moldsim.lock``),
+  released when the process ends, even by SIGKILL; a second writer is refused;
+- ``resume=True`` finishes an interrupted run (even one killed with SIGKILL): every sample
+  kept is first checked (:mod:`simgen.verify`: its files against the manifest's sha256, its
+  meta.json against the scenario and seed), a damaged one is redone, a sample of another
+  seed or scenario is refused, leftovers of unfinished samples are removed;
 - sample ``i`` depends only on (scenario, seed, i): the same seed gives byte-identical
-  ``raw.png`` files with any number of workers, with or without resuming.
+  files (everything but ``run_args.json``) with any number of workers, with or without
+  resuming.
 """
 
 from __future__ import annotations
@@ -21,30 +26,36 @@ import json
 import os
 import shutil
 import sys
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
 
 from moldsim.errors import MoldsimError
-from moldsim.provenance import package_versions, write_json_atomic
+from moldsim.fsio import LOCK_NAME, FolderLock, check_out_folder
+from moldsim.provenance import append_run_args, package_versions, read_run_args, write_json_atomic
+from simgen.io import sha256_file
 from simgen.scenario import Scenario
+from simgen.verify import DATASET_FORMAT, read_manifest, sample_problem
 
-DATASET_FORMAT = "moldsim-dataset/1"
 CATEGORIES = [
     {"id": 1, "name": "cross", "supercategory": "marker", "keypoints": ["centre"], "skeleton": []},
     {"id": 2, "name": "dot", "supercategory": "marker", "keypoints": ["centre"], "skeleton": []},
 ]
 CATEGORY_ID = {c["name"]: c["id"] for c in CATEGORIES}
+#: Versions that may differ between the runs of one dataset (all others must match).
+_FREE_VERSIONS = ("platform",)
 
 
 def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str) -> tuple[int, dict | None, str]:
-    """Worker entry point: render and write one sample; returns (index, meta, error)."""
+    """Worker entry point: render and write one sample; returns (index, record, error)."""
     from simgen.pipeline import render_sample, write_sample
 
     try:
         res = render_sample(scenario, index, seed)
         meta = write_sample(res, scenario, Path(samples_dir))
-        return index, {"files": meta["files"], "timings": meta["render"]["timings_s"]}, ""
+        meta_sha = sha256_file(Path(samples_dir) / f"{index:06d}" / "meta.json")
+        return index, {"files": meta["files"], "meta_sha256": meta_sha, "timings": res.timings}, ""
     except MoldsimError as exc:
         return index, None, str(exc)
     except Exception as exc:  # a failed sample is recorded, the run goes on
@@ -56,50 +67,49 @@ def _worker_init(threads: int) -> None:
 
 
 def check_output_dir(out: Path, resume: bool) -> None:
-    """One-line errors for an unusable output folder."""
+    """One-line errors for an unusable output folder (creates it)."""
     if out.exists() and not out.is_dir():
         raise MoldsimError(f"{out}: exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not resume:
+    if out.exists() and not resume and any(p.name != LOCK_NAME for p in out.iterdir()):
         raise MoldsimError(f"{out}: folder exists and is not empty; pass --resume to complete it, or choose another --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise MoldsimError(f"{out}: cannot write there ({exc.strerror})") from None
+    check_out_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def generate_dataset(scenario: Scenario, count: int, seed: int, out: str | Path, workers: int = 1,
-                     resume: bool = False, progress: bool = True) -> dict:
+                     resume: bool = False, progress: bool = True, run_args: dict | None = None) -> dict:
     """Generate (or complete) a dataset; returns the manifest.
 
-    Raises :class:`MoldsimError` for an unusable folder or a resume that does not match.
+    ``run_args``: the invocation's arguments, appended to ``run_args.json`` (with each new
+    sample's timings) when the run succeeds. Raises :class:`MoldsimError` for an unusable or
+    locked folder, a resume that does not match, or failed samples.
     """
     out = Path(out)
     check_output_dir(out, resume)
+    with FolderLock(out, "generate"):
+        check_output_dir(out, resume)  # again, now that no other writer can be at work
+        read_run_args(out)  # a corrupt log is reported before any work
+        return _generate_locked(scenario, count, seed, out, workers, progress, run_args)
+
+
+def _generate_locked(scenario, count, seed, out: Path, workers, progress, run_args) -> dict:
     samples_dir = out / "samples"
     samples_dir.mkdir(exist_ok=True)
     manifest_path = out / "manifest.json"
     config = scenario.as_dict()
-    if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        if old.get("seed") != seed or old.get("scenario", {}).get("config") != json.loads(json.dumps(config)):
-            raise MoldsimError(f"{manifest_path}: was made with another scenario or seed; cannot --resume it "
-                               f"(its seed {old.get('seed')}, now {seed})")
-        count = max(count, int(old.get("count", 0)))
+    versions = package_versions()
+    old = read_manifest(manifest_path) if manifest_path.exists() else None
+    if old is not None:
+        _check_same_dataset(old, manifest_path, config, seed, versions)
+        count = max(count, old["count"])
     for leftover in samples_dir.glob(".*.tmp-*"):  # unfinished samples of a killed run
         shutil.rmtree(leftover, ignore_errors=True)
-
-    status: dict[int, dict] = {}
-    for i in range(count):
-        meta_path = samples_dir / f"{i:06d}" / "meta.json"
-        if meta_path.exists():
-            status[i] = {"index": i, "status": "done", "dir": f"samples/{i:06d}",
-                         "sha256": json.loads(meta_path.read_text())["files"]}
+    existing = sorted(int(d.name) for d in samples_dir.glob("[0-9]*") if d.name.isdigit())
+    count = max([count, *(i + 1 for i in existing)])
+    status = _verified_samples(samples_dir, existing, seed, scenario, old)
     todo = [i for i in range(count) if i not in status]
     manifest = {"format": DATASET_FORMAT, "scenario": {"source": scenario.source, "name": scenario.name, "config": config},
-                "seed": seed, "count": count, "versions": package_versions(), "samples": []}
+                "seed": seed, "count": count, "versions": versions, "samples": []}
 
     def flush():
         manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": f"samples/{i:06d}"})
@@ -108,11 +118,12 @@ def generate_dataset(scenario: Scenario, count: int, seed: int, out: str | Path,
 
     flush()
     bar = _progress(len(todo), progress, initial_done=len(status), total=count)
-    failures = []
+    failures, timings = [], {}
 
     def record(index, info, error):
         if info is not None:
-            status[index] = {"index": index, "status": "done", "dir": f"samples/{index:06d}", "sha256": info["files"]}
+            status[index] = _done_entry(index, info["files"], info["meta_sha256"])
+            timings[index] = {k: round(v, 4) for k, v in info["timings"].items()}
         else:
             status[index] = {"index": index, "status": "failed", "dir": f"samples/{index:06d}", "error": error}
             failures.append((index, error))
@@ -137,7 +148,50 @@ def generate_dataset(scenario: Scenario, count: int, seed: int, out: str | Path,
         first = failures[0]
         raise MoldsimError(f"{len(failures)} of {count} samples failed (sample {first[0]}: {first[1]}); "
                            f"see {manifest_path}; rerun with --resume to retry them")
+    if run_args is not None:
+        append_run_args(out, "generate", run_args, timings_s={f"{i:06d}": t for i, t in sorted(timings.items())})
     return manifest
+
+
+def _done_entry(index: int, files: dict, meta_sha256: str) -> dict:
+    return {"index": index, "status": "done", "dir": f"samples/{index:06d}", "sha256": files,
+            "meta_sha256": meta_sha256}
+
+
+def _check_same_dataset(old: dict, path: Path, config: dict, seed: int, versions: dict) -> None:
+    """A resume continues the manifest's dataset only: same seed, scenario and versions."""
+    if old["seed"] != seed:
+        raise MoldsimError(f"{path}: made with seed {old['seed']}, not {seed}; cannot --resume it with another seed")
+    if old["scenario"]["config"] != json.loads(json.dumps(config)):
+        raise MoldsimError(f"{path}: made with another scenario (or other --set values); cannot --resume it "
+                           "with this one")
+    for name in sorted(set(old["versions"]) | set(versions)):
+        if name not in _FREE_VERSIONS and old["versions"].get(name) != versions.get(name):
+            raise MoldsimError(f"{path}: made with {name} {old['versions'].get(name)}, now {versions.get(name)}; a "
+                               "resumed dataset would mix versions: start afresh in another --out")
+
+
+def _verified_samples(samples_dir: Path, existing: list[int], seed: int, scenario: Scenario, old: dict | None) -> dict:
+    """The manifest entries of the intact finished samples; damaged ones are removed (to be
+    redone), a sample of another seed or scenario is refused."""
+    status = {}
+    done_before = {e["index"] for e in old["samples"] if e["status"] == "done"} if old is not None else set()
+    for i in sorted(set(existing) | done_before):
+        d = samples_dir / f"{i:06d}"
+        trusted = old["samples"][i] if i in done_before else None
+        problem, kind = sample_problem(d, i, seed, scenario, trusted)
+        if problem is None:
+            meta = json.loads((d / "meta.json").read_text())
+            status[i] = _done_entry(i, meta["files"], sha256_file(d / "meta.json"))
+        elif trusted is None and kind in ("foreign", "unknown"):
+            # nothing vouches for this folder: it may be another dataset's sample; never delete it
+            hint = "use the seed and scenario it was made with, or " if kind == "foreign" else ""
+            raise MoldsimError(f"{d / 'meta.json'}: {problem}; this folder may hold another dataset: "
+                               f"{hint}remove the sample folder and rerun, or use another --out")
+        else:
+            warnings.warn(f"{d}: {problem}; redoing it", stacklevel=2)
+            shutil.rmtree(d, ignore_errors=True)
+    return status
 
 
 def _progress(n: int, enabled: bool, initial_done: int, total: int):
@@ -149,6 +203,13 @@ def _progress(n: int, enabled: bool, initial_done: int, total: int):
 
 def write_annotations(out: str | Path) -> dict:
     """(Re)build ``annotations.json`` (COCO) from the complete sample folders."""
+    coco = build_annotations(out)
+    write_json_atomic(Path(out) / "annotations.json", coco, indent=None)
+    return coco
+
+
+def build_annotations(out: str | Path) -> dict:
+    """The COCO dict of the complete sample folders of ``out`` (their meta.json)."""
     out = Path(out)
     images, annotations = [], []
     ann_id = 1
@@ -184,5 +245,4 @@ def write_annotations(out: str | Path) -> dict:
                      "keypoint_convention": "per-angle pixels, x right, y down, integer = pixel centre; "
                                             "keypoint = top-face centre"},
             "images": images, "annotations": annotations, "categories": CATEGORIES}
-    write_json_atomic(out / "annotations.json", coco, indent=None)
     return coco

@@ -27,14 +27,46 @@ def load_annotations(dataset: str | Path) -> dict:
     if path.is_dir():
         path = path / "annotations.json"
     coco = _read_json(path, "COCO JSON", " (a moldsim dataset folder holds annotations.json)")
+    if not isinstance(coco, dict):
+        raise MoldsimError(f"{path}: expected a COCO object, got a JSON {type(coco).__name__}")
     for key in ("images", "annotations", "categories"):
         if not isinstance(coco.get(key), list):
             raise MoldsimError(f"{path}: {key}: missing or not a list")
+    for key in ("images", "categories"):
+        for k, item in enumerate(coco[key]):
+            if not (isinstance(item, dict) and _is_int(item.get("id"))):
+                raise MoldsimError(f"{path}: {key}[{k}].id: expected an integer, got "
+                                   f"{item.get('id') if isinstance(item, dict) else item!r}")
+    image_ids = {im["id"] for im in coco["images"]}
     for k, ann in enumerate(coco["annotations"]):
+        if not isinstance(ann, dict):
+            raise MoldsimError(f"{path}: annotations[{k}]: expected an object")
         for field in ("image_id", "category_id", "bbox", "keypoints"):
             if field not in ann:
                 raise MoldsimError(f"{path}: annotations[{k}].{field}: missing")
+        where = f"{path}: annotations[{k}]"
+        if not _is_int(ann["image_id"]) or ann["image_id"] not in image_ids:
+            raise MoldsimError(f"{where}.image_id: {ann['image_id']!r} is not the integer id of one of the images")
+        if not _is_int(ann["category_id"]):
+            raise MoldsimError(f"{where}.category_id: expected an integer, got {ann['category_id']!r}")
+        _check_coordinates(ann["bbox"], 4, f"{where}.bbox", "[x, y, w, h]")
+        _check_coordinates(ann["keypoints"], 3, f"{where}.keypoints", "[x, y, v]")
     return coco
+
+
+#: Largest pixel coordinate accepted (far beyond any sensor; larger values break plotting).
+MAX_COORD_PX = 1e6
+
+
+def _check_coordinates(values, n: int, where: str, form: str) -> None:
+    if not (isinstance(values, list) and len(values) >= n and all(_is_number(v) for v in values[:n])):
+        raise MoldsimError(f"{where}: expected {form} finite numbers, got {values!r}")
+    if any(abs(v) > MAX_COORD_PX for v in values[:n]):
+        raise MoldsimError(f"{where}: {values!r} is beyond any image (|value| > {MAX_COORD_PX:g} px)")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _read_json(path: Path, what: str, hint: str = ""):
@@ -43,7 +75,7 @@ def _read_json(path: Path, what: str, hint: str = ""):
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise MoldsimError(f"{path}: not found{hint}") from None
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: not JSON, or not UTF-8 text
         raise MoldsimError(f"{path}: cannot read {what} ({exc})") from None
 
 
@@ -64,12 +96,18 @@ def check_detections(dets, source: str = "<detections>") -> list[dict]:
         for field in REQUIRED_DETECTION_FIELDS:
             if field not in d:
                 raise MoldsimError(f"{source}: [{k}].{field}: missing")
+        if not _is_int(d["image_id"]) or not _is_int(d["category_id"]):
+            raise MoldsimError(f"{source}: [{k}].image_id, category_id: expected integers, got "
+                               f"{d['image_id']!r}, {d['category_id']!r}")
         bbox = d["bbox"]
-        if not (isinstance(bbox, list) and len(bbox) == 4 and all(_is_number(v) for v in bbox)):
+        if not (isinstance(bbox, list) and len(bbox) == 4):
             raise MoldsimError(f"{source}: [{k}].bbox: expected [x, y, w, h] numbers, got {bbox!r}")
+        _check_coordinates(bbox, 4, f"{source}: [{k}].bbox", "[x, y, w, h]")
         kp = d.get("keypoints")
         if kp is not None and not (isinstance(kp, list) and len(kp) == 3 and all(_is_number(v) or v is None for v in kp)):
             raise MoldsimError(f"{source}: [{k}].keypoints: expected [x, y, v], got {kp!r}")
+        if kp is not None and any(v is not None and abs(v) > MAX_COORD_PX for v in kp[:2]):
+            raise MoldsimError(f"{source}: [{k}].keypoints: {kp!r} is beyond any image (|value| > {MAX_COORD_PX:g} px)")
         if not _is_number(d["score"]):
             raise MoldsimError(f"{source}: [{k}].score: expected a number, got {d['score']!r}")
     return dets

@@ -55,6 +55,9 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     import json
     from pathlib import Path
 
+    from moldsim.fsio import check_out_file, write_text_atomic
+
+    check_out_file(out_path)  # before the model is loaded and run
     from detector.capture import read_capture
     from detector.infer import box_centre, detect_capture, refined_centre
     from detector.model import load_checkpoint
@@ -71,11 +74,10 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
         per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets)})
         click.echo(f"{cap_path}: {len(dets)} detection(s)")
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1))
+    write_text_atomic(out, json.dumps(results, indent=1))
     args = {"command": "detect", "model": str(model_path), "captures": [str(c) for c in captures],
             "camera": camera_path, "score_threshold": score_threshold, "out": str(out),
             "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "tta": tta,
             "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},
             "per_capture": per_capture}
-    out.with_suffix(".args.json").write_text(json.dumps(args, indent=2, default=str))
+    write_text_atomic(out.with_suffix(".args.json"), json.dumps(args, indent=2, default=str))

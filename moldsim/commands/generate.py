@@ -27,7 +27,6 @@ def command(scenario, count, seed, out, workers, resume, overrides, no_progress)
     mosaics, noise-free Stokes EXRs, COCO annotations (per-angle pixels, integer =
     pixel centre) and a manifest; see the README's "Dataset format".
     """
-    from moldsim.provenance import append_run_args
     from simgen.scenario import load_scenario, parse_overrides
     from simgen.writer import generate_dataset
 
@@ -36,9 +35,9 @@ def command(scenario, count, seed, out, workers, resume, overrides, no_progress)
     from simgen.render import select_variant
 
     select_variant(sc.fixed().render.variant)  # fail fast (one line) before any work
+    run_args = {"scenario": str(scenario), "count": count, "seed": seed, "out": str(out), "workers": workers,
+                "resume": resume, "set": list(overrides)}
     manifest = generate_dataset(sc, count=count, seed=seed, out=out, workers=workers, resume=resume,
-                                progress=not no_progress)
-    append_run_args(out, "generate", {"scenario": str(scenario), "count": count, "seed": seed, "out": str(out),
-                                      "workers": workers, "resume": resume, "set": list(overrides)})
+                                progress=not no_progress, run_args=run_args)
     done = sum(s["status"] == "done" for s in manifest["samples"])
     click.echo(f"{done}/{manifest['count']} samples in {out}  (annotations: {out / 'annotations.json'})")

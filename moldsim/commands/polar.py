@@ -72,11 +72,14 @@ def command(capture, camera_path, out_dir, demosaic, fmt, aolp_convention):
 
     import numpy as np
 
+    from moldsim.fsio import check_out_folder, staged_folder
+
+    out = Path(out_dir)
+    check_out_folder(out)  # before any work
     from detector.capture import read_capture
     from detector.polarimetry import invalid_mask, safe_aolp, safe_dolp
     from moldsim import __version__
 
-    out = Path(out_dir)
     cap = read_capture(capture, camera_path)
     s0, s1, s2 = cap.stokes(demosaic)
     invalid = invalid_mask(s0, s1, s2, saturated=cap.saturated_per_angle())
@@ -85,19 +88,18 @@ def command(capture, camera_path, out_dir, demosaic, fmt, aolp_convention):
         from moldsim.conventions import aolp_facing_source_deg
 
         aolp = np.where(invalid, 0.0, aolp_facing_source_deg(aolp))
-    out.mkdir(parents=True, exist_ok=True)
     ext = "exr" if fmt == "exr" else "tiff"
-    files = []
-    for name, img in (("s0", s0), ("s1", s1), ("s2", s2), ("dolp", dolp), ("aolp", aolp)):
-        write_float_image(out / f"{name}.{ext}", img, fmt)
-        files.append(f"{name}.{ext}")
-    files += write_previews(out, s0, dolp, aolp, invalid)
+    files = [f"{name}.{ext}" for name in ("s0", "s1", "s2", "dolp", "aolp")]
     args = {"command": "polar", "capture": str(capture), "camera": camera_path, "demosaic": demosaic, "format": fmt,
             "aolp_convention": aolp_convention,
             "out": str(out), "moldsim_version": __version__, "camera_used": cap.camera.model_dump(),
             "n_frames": cap.n_frames, "per_angle_size": [int(s0.shape[1]), int(s0.shape[0])],
             "saturated_superpixels": int(cap.saturated_per_angle().sum()), "invalid_pixels": int(invalid.sum()),
             "files": files, "units": {"s0": "DN", "s1": "DN", "s2": "DN", "dolp": "fraction", "aolp": "degrees"}}
-    (out / "args.json").write_text(json.dumps(args, indent=2, default=list))
+    with staged_folder(out) as stage:  # the files appear only once all of them are written
+        for name, img in zip(files, (s0, s1, s2, dolp, aolp)):
+            write_float_image(stage / name, img, fmt)
+        files += write_previews(stage, s0, dolp, aolp, invalid)
+        (stage / "args.json").write_text(json.dumps({**args, "files": files}, indent=2, default=list))
     click.echo(f"wrote {len(files)} files to {out} ({s0.shape[1]}x{s0.shape[0]} per-angle px, "
                f"{cap.n_frames} frame(s), median DoLP {float(np.median(dolp)):.3f})")

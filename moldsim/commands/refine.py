@@ -74,7 +74,9 @@ def command(capture, boxes_path, image_name, method, camera_path, margin_px, out
     from pathlib import Path
 
     from moldsim import __version__
+    from moldsim.fsio import check_out_file, write_text_atomic
 
+    check_out_file(out_path)  # before any work
     try:
         from detector.capture import read_capture
         from detector.polarimetry import image_by_name
@@ -91,7 +93,6 @@ def command(capture, boxes_path, image_name, method, camera_path, margin_px, out
             "method": method, "camera": camera_path, "margin_px": margin_px, "out": str(out_path),
             "params": {k: v for k, v in vars(params).items()}, "moldsim_version": __version__}
     out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"args": args, "fits": [f.to_dict() for f in fits]}, indent=1, default=str))
+    write_text_atomic(out, json.dumps({"args": args, "fits": [f.to_dict() for f in fits]}, indent=1, default=str))
     accepted = sum(f.accepted for f in fits)
     click.echo(f"{capture}: {accepted}/{len(fits)} cross centre(s) accepted ({method} on {image_name}) -> {out}")

@@ -86,32 +86,34 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
     import json
 
     from moldsim.errors import MoldsimError
+    from moldsim.fsio import check_out_folder, staged_folder
     from moldsim.provenance import append_run_args
     from validation.groundtruth import load_annotations, load_detections
     from validation.report import write_report
     from validation.score import ScoreConfig, score
 
+    check_out_folder(out)  # before any work
     coco = load_annotations(dataset)
     dets = load_detections(detections) if detections is not None else None
     if dets is None and not images:
         raise MoldsimError(f"{dataset}: no DETECTIONS file given: pass one, or --refine IMAGE to refine the "
                            "ground-truth boxes")
-    out.mkdir(parents=True, exist_ok=True)
-    if images:
-        from validation.refine_dataset import refine_dataset
+    with staged_folder(out) as stage:  # the report's files appear only once all of them are written
+        if images:
+            from validation.refine_dataset import refine_dataset
 
-        dets = refine_dataset(dataset, images, methods or ("model",), parse_frames(frames or ("all",)), detections=dets,
-                              box_margin_px=box_margin, with_crlb=not no_crlb, progress=not no_progress,
-                              use_view=not no_view)
-        (out / "detections.json").write_text(json.dumps(dets))
-    try:
-        config = ScoreConfig(tolerance_px=tolerance, reference=reference, min_iou=min_iou,
-                             score_threshold=score_threshold, min_visible=min_visible, image_type=image_type,
-                             score_rejected=score_rejected)
-        result = score(coco, dets, config)
-    except ValueError as exc:
-        raise MoldsimError(f"{detections or out / 'detections.json'}: {exc}") from None
-    page = write_report(result, out, title=f"moldsim score — {dataset}")
+            dets = refine_dataset(dataset, images, methods or ("model",), parse_frames(frames or ("all",)),
+                                  detections=dets, box_margin_px=box_margin, with_crlb=not no_crlb,
+                                  progress=not no_progress, use_view=not no_view)
+            (stage / "detections.json").write_text(json.dumps(dets))
+        try:
+            config = ScoreConfig(tolerance_px=tolerance, reference=reference, min_iou=min_iou,
+                                 score_threshold=score_threshold, min_visible=min_visible, image_type=image_type,
+                                 score_rejected=score_rejected)
+            result = score(coco, dets, config)
+        except ValueError as exc:
+            raise MoldsimError(f"{detections or out / 'detections.json'}: {exc}") from None
+        page = out / write_report(result, stage, title=f"moldsim score — {dataset}").relative_to(stage)
     append_run_args(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
                                    "refine": list(images), "methods": list(methods), "frames": list(frames),
                                    "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference, "view": not no_view,

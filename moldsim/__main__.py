@@ -1,0 +1,5 @@
+"""``python -m moldsim ARGS``: the ``moldsim`` command."""
+
+from moldsim.cli import main
+
+main()
