@@ -1,0 +1,50 @@
+"""Helpers of the fault-injection tests: a tiny scene, the CLI run as a user runs it, and
+datasets compared byte for byte."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+TINY = {
+    "name": "tiny",
+    "markers": {"random": {"count": 2, "min_spacing_mm": 40, "region_mm": [120, 90]}},
+    "pose": {"distance_mm": {"range": [500, 600]}, "tilt_deg": {"range": [0, 10]}},
+    "sensor": {"burst": 2},
+    "render": {"spp": 2, "resolution_scale": 0.0625},
+}
+COUNT, SEED = 3, 5
+#: Files that record an invocation, not the data: they differ between runs by design.
+NOT_DATA = ("run_args.json", ".moldsim.lock")
+
+
+def run_cli(*args, **kw) -> subprocess.CompletedProcess:
+    """``moldsim ARGS`` in a fresh process (this checkout's code)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "moldsim", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=300, **kw)
+
+
+def one_error_line(r: subprocess.CompletedProcess, *needles: str) -> str:
+    """Exit status 2, a single ``moldsim: error:`` line on stderr naming every needle, no traceback."""
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("moldsim: error: "), r.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def dataset_bytes(out: Path) -> dict[str, bytes]:
+    """Every file of a dataset (relative path -> bytes), but the invocation log and the lock."""
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and p.name not in NOT_DATA}
+
+
+def generate(scene_file, out, *extra, seed=SEED, count=COUNT):
+    return run_cli("generate", scene_file, "--count", count, "--seed", seed, "--out", out, "--no-progress", *extra)
