@@ -8,15 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
 REPO = Path(__file__).resolve().parents[2]
 
-TINY = {
-    "name": "tiny",
-    "markers": {"random": {"count": 2, "min_spacing_mm": 40, "region_mm": [120, 90]}},
-    "pose": {"distance_mm": {"range": [500, 600]}, "tilt_deg": {"range": [0, 10]}},
-    "sensor": {"burst": 2},
-    "render": {"spp": 2, "resolution_scale": 0.0625},
-}
+TINY = yaml.safe_load((REPO / "tests" / "data" / "tiny_scene.yaml").read_text())
 COUNT, SEED = 3, 5
 #: Files that record an invocation, not the data: they differ between runs by design.
 NOT_DATA = ("run_args.json", ".moldsim.lock")

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,13 +19,7 @@ from simgen.scenario import scenario_from_dict
 
 pytestmark = pytest.mark.render
 
-TINY = {
-    "name": "tiny",
-    "markers": {"random": {"count": 2, "min_spacing_mm": 40, "region_mm": [120, 90]}},
-    "pose": {"distance_mm": {"range": [500, 600]}, "tilt_deg": {"range": [0, 10]}},
-    "sensor": {"burst": 2},
-    "render": {"spp": 2, "resolution_scale": 0.0625},
-}
+TINY = yaml.safe_load((Path(__file__).resolve().parents[1] / "data" / "tiny_scene.yaml").read_text())
 
 
 def _hashes(out):
