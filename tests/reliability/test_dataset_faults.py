@@ -182,3 +182,15 @@ def test_full_disk_leaves_a_consistent_dataset_that_resumes(reference, scene_fil
     r = CliRunner().invoke(main, [*args, "--resume"])
     assert r.exit_code == 0, r.output
     assert dataset_bytes(out) == dataset_bytes(reference)
+
+
+@pytest.mark.parametrize("content", ["{not json", "{}"])
+def test_unreadable_meta_without_a_manifest_is_refused_not_deleted(content, copy_of, scene_file):
+    """Nothing vouches for a sample whose meta.json cannot be read once the manifest is
+    gone: one line naming the file, and the folder is left as it is."""
+    out = copy_of()
+    (out / "manifest.json").unlink()
+    (out / "samples" / "000001" / "meta.json").write_text(content)
+    before = dataset_bytes(out)
+    one_error_line(generate(scene_file, out, "--resume"), "samples/000001", "meta.json", "remove the sample folder")
+    assert dataset_bytes(out) == before
