@@ -94,3 +94,81 @@ def cross_crlb(*, contrast: float, noise_sigma: float, blur_sigma: float, bar_wi
         raise ValueError("pixel variance must be > 0 (noise_sigma > 0, or poisson with a positive image)")
     fisher = jac.T @ (jac / variance[:, None])
     return np.linalg.inv(fisher)[:2, :2]
+
+
+def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_length: float, draft: float,
+                height_vector, wall_levels, angles_deg=(0.0, 90.0), centre=None, shape=None,
+                background: float = 0.0, p_free: bool = True, relative_step: float = 1e-5) -> np.ndarray:
+    """Cramer-Rao bound (4x4, px^2) on the top-face centre and the projected height vector
+    ``(x, y, px, py)`` of a relief cross, under the relief model the refiner fits
+    (:mod:`detector.refine.relief`), every nuisance parameter included.
+
+    The crosses of :func:`detector.synthetic.draw_relief_cross`: top face ``bar_width``
+    wide, ``arm_length`` from centre to tip, at the background's level; base wider by
+    ``draft`` on each side and displaced by ``-height_vector``; the walls facing ``+n1,
+    -n1, +n2, -n2`` at ``wall_levels`` above the background, each end wall at the level of
+    its direction; no halo; additive Gaussian noise ``noise_sigma``.
+
+    p_free : True: the model fitted without a view (p free; the bar widths and drafts tied
+        to the arm lengths by the CAD ratios, each bar's two arms one length, the top face
+        at the background's level); False: the model fitted with a view (p, widths and
+        drafts known; four arm lengths free) -- the p rows and columns are then 0.
+
+    The Fisher information is ``J^T J / sigma^2`` over the nonlinear parameters (centre,
+    axes, blur, arm lengths, p) and the linear amplitudes (background plane, walls, caps)
+    together, ``J`` by central differences; walls hidden at this view carry no
+    information and are left out. Angles and pixels as :func:`cross_crlb`.
+    """
+    from detector.refine.relief import LINEAR_NAMES, _Relief
+    from detector.refine.view import BarGeometry, MarkerDims
+
+    if shape is None:
+        side = 2 * int(math.ceil(arm_length + draft + 4 * blur_sigma + 3 + np.abs(height_vector).max())) + 1
+        shape = (side, side)
+    if centre is None:
+        centre = ((shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0)
+    p = np.asarray(height_vector, dtype=np.float64)
+    phis = [-math.radians(a) for a in angles_deg]  # image frame (y down)
+    s = math.sqrt(blur_sigma**2 + model.PIXEL_AREA_VARIANCE)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    xx, yy = xx.ravel(), yy.ravel()
+    if p_free:  # the CAD ratios of this cross, in px (1 "mm" = 1 px): height 1, tan(draft angle) = draft
+        dims = MarkerDims(size_mm=2 * arm_length, bar_width_mm=bar_width, height_mm=1.0,
+                          draft_deg=math.degrees(math.atan(draft)))
+        relief = _Relief(xx, yy, np.zeros(xx.size), dims, None, None, free_top=False)
+        q = np.array([*centre, *phis, s, arm_length, arm_length, *p])
+    else:
+        geometry = [BarGeometry(width=bar_width, draft=draft,
+                                offset=float(-p @ np.array([-math.sin(phi), math.cos(phi)]))) for phi in phis]
+        relief = _Relief(xx, yy, np.zeros(xx.size), MarkerDims(), geometry, p, free_top=False)
+        q = np.array([*centre, *phis, s, *([arm_length] * 4)])
+    # the true amplitudes: a, gx, gy, top, four walls, four caps (end walls take the level of their direction)
+    normals = [np.array([-math.sin(phi), math.cos(phi)]) for phi in phis]
+    directions = [normals[0], -normals[0], normals[1], -normals[1]]
+    caps = []
+    for phi in phis:
+        u = np.array([math.cos(phi), math.sin(phi)])
+        caps += [wall_levels[int(np.argmax([sign * u @ d for d in directions]))] for sign in (1.0, -1.0)]
+    coef = np.zeros(len(LINEAR_NAMES))  # the halos (and anything else) at 0
+    coef[:12] = [background, 0.0, 0.0, 0.0, *wall_levels, *caps]
+
+    def image(qq):
+        m, _ = relief.design(qq)
+        m[:, 3] = 0.0  # the top face at the background's level
+        return m @ coef
+
+    cols = []
+    for i in range(q.size):
+        step = relative_step * max(1.0, abs(q[i]))
+        up, down = q.copy(), q.copy()
+        up[i] += step
+        down[i] -= step
+        cols.append((image(up) - image(down)) / (2 * step))
+    m, _ = relief.design(q)
+    keep = [k for k in range(m.shape[1]) if k != 3 and np.linalg.norm(m[:, k]) > 1e-9]
+    jac = np.column_stack(cols + [m[:, k] for k in keep])
+    cov = np.linalg.inv(jac.T @ jac) * float(noise_sigma) ** 2
+    out = np.zeros((4, 4))
+    index = [0, 1, q.size - 2, q.size - 1] if p_free else [0, 1]
+    out[np.ix_(range(len(index)), range(len(index)))] = cov[np.ix_(index, index)]
+    return out

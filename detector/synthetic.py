@@ -452,7 +452,7 @@ def random_crops(image: np.ndarray, rng: np.random.Generator, count: int, size_r
 
 def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, height_vector, blur_sigma,
                       background, wall_levels, top_level: float = 0.0, rng=None, *, noise_sigma: float = 0.0,
-                      supersample: int = 8) -> np.ndarray:
+                      mirror_levels=None, supersample: int = 8) -> np.ndarray:
     """Area-sampled image of a molded (relief) cross seen obliquely, with optional noise.
 
     The top face is the cross of ``bar_width`` and centre-to-tip ``arm_length`` at
@@ -475,6 +475,11 @@ def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, h
         (x, y-down) pixels: ``(-u_y, u_x)``); end walls take the level of their direction.
     top_level : the top face's level relative to the background.
     rng, noise_sigma : additive Gaussian noise.
+    mirror_levels : None (no mirror), or the levels (as ``wall_levels``) of each visible
+        side wall's image in a glossy panel: the quadrilateral between its base edge and
+        the top edge mirrored in the panel (the top outline displaced by ``-2 p``), drawn
+        where it lies outside the base edge (the end walls' images are left out, as in
+        the refiner's model).
 
     Returns
     -------
@@ -492,18 +497,22 @@ def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, h
     # outlines' segments come in the same order, so segment k of each bounds wall k.
     top = cross_outline_segments(c, angles_deg, bar_width, arm_length)
     base = cross_outline_segments(c + b, angles_deg, bar_width + 2 * draft, np.asarray(arm_length) + draft)
+    mirrored = cross_outline_segments(c + 2 * b, angles_deg, bar_width, arm_length)
     px, py = _sample_grid(shape, n)
     points = np.stack([px.ravel(), py.ravel()], axis=1)
     signal = np.zeros(px.size)
-    for (p0, p1), (q0, q1) in zip(top, base):
+    for (p0, p1), (q0, q1), (r0, r1) in zip(top, base, mirrored):
         edge = p1 - p0
         outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
         if outward @ (p0 - c) < 0:  # every edge of a cross faces away from its centre
             outward = -outward
         if outward @ (q0 - p0) <= 1e-12:  # faces away from the camera: hidden behind the top face
             continue
-        level = wall_levels[int(np.argmax([outward @ d for d in directions]))]
-        signal[Path(np.array([p0, p1, q1, q0])).contains_points(points)] = level
+        side = int(np.argmax([outward @ d for d in directions]))
+        side_wall = abs(outward @ (p0 - c) - half) < 1e-6  # an end wall's distance is its arm's length
+        if mirror_levels is not None and side_wall and outward @ (r0 - q0) > 1e-12:  # past the base
+            signal[Path(np.array([q0, q1, r1, r0])).contains_points(points)] = mirror_levels[side]
+        signal[Path(np.array([p0, p1, q1, q0])).contains_points(points)] = wall_levels[side]
     for u, t_lo, t_hi in bars:  # the top face over the walls: the union of the two bars
         nrm = np.array([-u[1], u[0]])
         corners = [c + t * u + side * half * nrm for t, side in ((t_lo, -1), (t_hi, -1), (t_hi, 1), (t_lo, 1))]

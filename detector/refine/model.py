@@ -159,10 +159,16 @@ class ModelParams:
     marker : the marker's CAD dimensions (:class:`~detector.refine.view.MarkerDims`) for
         the relief model without a view (a view brings its own) [20 mm, 0.5 mm bars,
         1.5 mm high, 5 degree draft].
-    relief_free_top : give the relief model's top face its own intensity (True), tie it
-        to the background (False), or None: free with a view, tied without [None].
+    relief_free_top : give the relief model's top face its own intensity (True) or tie it
+        to the background (False: measured better on the clean renders, where a free top
+        face next to a bright wall can stand in for part of it) [False].
     max_relief_shift_px : largest accepted distance between the relief fit's centre and
         the 2-D fit's [4].
+    relief_rescue : when the 2-D fit is rejected but finite, its centre in the box and its
+        axes apart, still fit the relief from it and judge that fit on its own (the 2-D
+        cross fails the chi^2 and arm tests on a relief seen obliquely) [True].
+    mismatch_rel_relief : the relief fit's model-mismatch allowance, as a fraction of its
+        strongest wall's intensity [0.15].
     """
 
     profile: str = "auto"
@@ -194,8 +200,10 @@ class ModelParams:
     max_bar_mismatch: float = 1.0
     relief: str = "view"
     marker: MarkerDims = MarkerDims()
-    relief_free_top: bool | None = None
+    relief_free_top: bool = False
     max_relief_shift_px: float = 4.0
+    relief_rescue: bool = True
+    mismatch_rel_relief: float = 0.15
 
     def __post_init__(self):
         if self.profile not in PROFILES + ("auto",):
@@ -1472,6 +1480,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
             best = outcome
         if not best.reason:
             break
+    plain = best
     if best.reason and params.texture_tolerant:
         robust = _robust_fit(pixels, finite, xx, yy, params, box_local, half_extent, kern)
         if isinstance(robust, _Outcome) and not robust.reason:
@@ -1481,13 +1490,31 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                             robust.cov, robust.residual_variance, robust.reduced_chi2, robust.quality)
         else:
             best.reason = f"{best.reason}; texture-tolerant fit: {robust}"
+    relief_on = params.relief == "image" or (params.relief == "view" and view is not None)
+    origin = (crop.x0 + ref_x, crop.y0 + ref_y)
+    fit = None
+    if best.reason and relief_on and params.relief_rescue:
+        # the 2-D cross may fail only because it is not the relief (a wall beside the top
+        # face is not a bar, a faint bar of two wall lines drifts onto the strong one): the
+        # relief fit then starts from it, or from the coarse start, and is judged on its own
+        fit, rescue_from = _rescue(pixels, finite, xx, yy, binned, (plain.vec, vec_start), origin, params, view,
+                                   noise, box_local, half_extent, kern)
+        if not isinstance(fit, str):
+            fit.quality["relief_rescued"] = 1.0
+            best = _Outcome(rescue_from, plain.profile, "", plain.cov, plain.residual_variance, plain.reduced_chi2,
+                            dict(plain.quality))
+        elif fit:
+            best.reason = f"{best.reason}; relief fit: {fit}"
+    else:
+        fit = None
     vec = best.vec
-    x, y = crop.x0 + ref_x + vec[CX], crop.y0 + ref_y + vec[CY]
+    x, y = origin[0] + vec[CX], origin[1] + vec[CY]
     if best.reason:
         return rejected(best.reason, box, "model", candidate_x=x, candidate_y=y, **best.quality)
     relief = {}
-    if params.relief == "image" or (params.relief == "view" and view is not None):
-        fit = _relief(pixels, finite, xx, yy, vec, (crop.x0 + ref_x, crop.y0 + ref_y), params, view)
+    if relief_on:
+        if fit is None:
+            fit = _relief(pixels, finite, xx, yy, vec, origin, params, view, noise, half_extent)
         if isinstance(fit, str):
             return rejected(f"relief fit: {fit}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
         x, y = crop.x0 + ref_x + fit.centre[0], crop.y0 + ref_y + fit.centre[1]
@@ -1504,7 +1531,87 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                     quality=best.quality)
 
 
-def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None) -> ReliefFit | str:
+def _rescuable(vec, params: ModelParams, box_local) -> bool:
+    """Whether a rejected 2-D fit is a place to start the relief fit from: finite, its
+    centre in the box, its axes apart."""
+    if vec is None or not np.all(np.isfinite(vec[:14])):
+        return False
+    x0, y0, x1, y1 = box_local
+    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
+    return bool(x0 <= vec[CX] <= x1 and y0 <= vec[CY] <= y1
+                and min(separation, 180 - separation) >= params.min_axis_separation_deg)
+
+
+def _unsigned_start(pixels, finite, xx, yy, phis, midpoint: bool = False):
+    """A start for the relief fit at known axes ``phis``: each bar's line and arm ends from
+    the projections of ``|crop - median|``, so that a bar whose visible wall is bright
+    beside one whose wall is dark (a tilted view under a ring light) is found as well;
+    with ``midpoint``, the centre is the middle of the first bar's extent (its arms are
+    equal), for a second bar too faint to place itself (its wall seen edge-on). None
+    when a projection holds no bar."""
+    flat = np.abs(_residual(pixels, finite)).ravel()
+    flat = flat - quantile(flat, 0.5)
+    normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in phis])
+    offsets = normals @ np.array([xx, yy])
+    bars = []
+    for k in range(2):
+        profile, lo = _projection(offsets[k], flat)
+        bar = None if profile is None else _bar_across(profile, lo)
+        if bar is None:
+            return None
+        bars.append(bar)
+    try:
+        cx, cy = np.linalg.solve(normals, [bars[0][0], bars[1][0]])
+    except np.linalg.LinAlgError:
+        return None
+    if midpoint:
+        u = np.array([math.cos(phis[0]), math.sin(phis[0])])
+        band = np.abs(offsets[0] - bars[0][0]) <= 0.5 * bars[0][1] + 1.5
+        t = u[0] * (xx[band] - cx) + u[1] * (yy[band] - cy)
+        (plus, _), (minus, _) = _arm_extent(t, flat[band], 0.0)
+        cx, cy = np.array([cx, cy]) + 0.5 * (plus - minus) * u
+    vec = np.zeros(14)
+    width = 0.5 * (bars[0][1] + bars[1][1])
+    vec[[CX, CY, PHI1, PHI2, W, S]] = cx, cy, phis[0], phis[1], width, 1.0
+    start = overlap_extent(phis[0], phis[1], width)
+    for k, (off, wid, _) in enumerate(bars):
+        band = np.abs(offsets[k] - off) <= 0.5 * wid + 1.5
+        t = math.cos(phis[k]) * (xx[band] - cx) + math.sin(phis[k]) * (yy[band] - cy)
+        for (length, cut), index in zip(_arm_extent(t, flat[band], start), (L1P + 2 * k, L1M + 2 * k)):
+            vec[index] = length + 1.0 if cut else length
+    return vec
+
+
+def _rescue(pixels, finite, xx, yy, binned, vecs, origin, params: ModelParams, view, noise, box_local, half_extent,
+            kern):
+    """The relief fit from a rejected 2-D fit: from each of ``vecs`` (the 2-D fit, the
+    coarse start) that is usable, then, with a view, from the coarse start redone with each
+    of its axes and the axis perpendicular to it on the panel (a faint bar of two thin wall
+    lines loses the axis search to texture or noise; the strong bar's axis and the view
+    give it back). The first accepted fit and its start, else the last reason ('' if none
+    could start) and None."""
+    starts = [v for v in vecs if _rescuable(v, params, box_local)]
+    coarse = vecs[-1]
+    if view is not None and coarse is not None:
+        for axis, midpoint in ((PHI1, False), (PHI2, False), (PHI1, True), (PHI2, True)):
+            starts.append((float(coarse[axis]), midpoint))
+    reason = ""
+    for start in starts:
+        if isinstance(start, tuple):
+            phi, midpoint = start
+            other = view.perpendicular(origin[0] + coarse[CX], origin[1] + coarse[CY], phi)
+            start = None if other is None else _unsigned_start(pixels, finite, xx, yy, (phi, other), midpoint)
+            if start is None or not _rescuable(start, params, box_local):
+                continue
+        fit = _relief(pixels, finite, xx, yy, start, origin, params, view, noise, half_extent)
+        if not isinstance(fit, str):
+            return fit, start
+        reason = fit
+    return reason, None
+
+
+def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None, noise: float,
+            half_extent) -> ReliefFit | str:
     """The relief fit (:func:`detector.refine.relief.fit_relief`) on the bars' band, started
     from the accepted 2-D fit ``vec``, in crop-local pixels (``origin``: the crop's reference
     point in the image), with its acceptance figures in ``quality``; or a reason string."""
@@ -1526,7 +1633,23 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     sigma = math.sqrt(max(_largest_eigenvalue_2x2(fit.cov[:2, :2]), 0.0))
     if not sigma <= params.max_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_centre_sigma_px:g}"
+    contrast = max(abs(fit.amplitudes[k]) for k in ("wall1+", "wall1-", "wall2+", "wall2-"))
+    allowance = noise * noise + (params.mismatch_rel_relief * contrast) ** 2
+    chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
+    if not chi2 <= params.max_reduced_chi2:
+        return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
+    expected = None
+    if view is not None:  # the arm length the view predicts: half the marker's size, seen at the centre
+        g = fit.geometry
+        expected = [0.5 * view.dims.size_mm * g[1 - j].width / view.dims.bar_width_mm for j in range(2)]
+    for j, phi in enumerate(fit.phis):
+        for sign, arm in zip((1.0, -1.0), fit.arms[2 * j:2 * j + 2]):
+            edge = _distance_to_edge(tuple(fit.centre), (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
+            longest = expected[j] if expected is not None else max(fit.arms)
+            if min(arm, edge) < min(params.min_arm_ratio * longest, edge - 1.0):
+                return "an arm is missing or too short"
     if view is not None:  # the view's own p at the fitted centre (the fit used it at the start's)
         fit.p = np.asarray(view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1]), dtype=np.float64)
-    fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s)
+    fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s,
+                       relief_reduced_chi2=chi2)
     return fit

@@ -2,21 +2,28 @@
 
 A molded cross is a 3-D relief (:mod:`detector.refine.view`). Across each bar ``j`` (axis
 direction ``u_j = (cos phi_j, sin phi_j)``, normal ``n_j = (-sin phi_j, cos phi_j)``, ``d``
-the signed distance from the **top face's** axis along ``n_j``), the image is up to three
-strips, each a blurred box with its own intensity:
+the signed distance from the **top face's** axis along ``n_j``), the image is a set of
+strips, each a blurred box (or profile) with its own intensity:
 
 - the top face, ``|d| <= w_j / 2``;
 - the wall on the ``+n`` side, from the top's edge ``w_j / 2`` to the base's edge
   ``b_j + w_j / 2 + t_j`` (visible when that is wider than the top, i.e. ``t_j + b_j > 0``);
 - the wall on the ``-n`` side, from ``b_j - w_j / 2 - t_j`` to ``-w_j / 2`` (``t_j - b_j > 0``);
+- on each side, the **mirror** strip: the visible wall's image in the glossy panel, from
+  the base's edge to the mirrored top edge at ``2 b_j +- w_j / 2`` (where ``|b_j| > t_j``);
+- on each side, the **halo** beyond the outer edge: the panel there sees less of the
+  diffuse light, the sky hidden by a wall of height ``H`` at distance ``x`` being
+  ``1 - x / sqrt(x^2 + H^2)`` (measured on the clean renders: a dark tail in S0 beside
+  every wall, which pulled the centre toward the base);
 
 with ``t_j`` the draft (the base is wider by ``t_j`` on each side) and ``b_j = -p . n_j`` the
 base axis's offset, ``p`` the projected height vector, **the same for both bars**. Along
 each bar the strips run between the arm ends (four arm lengths), and each arm end whose
 end wall faces the camera adds a cap strip. The bars combine as a union of top faces, each
-bar's walls hidden under the other bar's top face; a background plane ``a + gx X + gy Y``
-completes the model. The intensities (top face, four walls, four caps) and the plane are
-linear and are solved for at every evaluation (variable projection); the nonlinear
+bar's strips hidden under the other bar's top face; a background plane ``a + gx X + gy Y``
+completes the model. The intensities (:data:`LINEAR_NAMES`: top face, four walls, four
+caps, four halos, four mirrors) and the plane are linear and are solved for at every
+evaluation (variable projection); the nonlinear
 parameters are the top-face centre, the two axes, the blur and the arm lengths, plus
 ``p`` where the view is unknown. ``p = 0`` and ``t = 0`` is the plain 2-D cross.
 
@@ -53,7 +60,9 @@ from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 #: the amplitudes solved for at each evaluation, in the order of the design matrix
-LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-")
+LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-",
+                "halo1+", "halo1-", "halo2+", "halo2-", "mirror1+", "mirror1-", "mirror2+", "mirror2-")
+START_CANDIDATES = 2  # per bar, the grid's best top-axis offsets at least 0.75 px apart (with a view)
 _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
 _RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
 
@@ -107,6 +116,13 @@ def _box(z_lo, z_hi, s):
     return ndtr(z_lo / s) - ndtr(z_hi / s)
 
 
+def _halo(x, height):
+    """The sky a wall of ``height`` hides from a panel point ``x >= 0`` beyond its foot
+    (the cosine-weighted fraction for a long wall): the panel darkens, or its
+    polarization changes, near the base of a relief under diffuse light."""
+    return 1.0 - x / np.sqrt(x * x + height * height)
+
+
 def _bar_coordinates(dx, dy, phi):
     """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
     ux, uy = math.cos(phi), math.sin(phi)
@@ -149,11 +165,11 @@ class _Relief:
         return out
 
     def design(self, q):
-        """Design matrix (n, 12) of :data:`LINEAR_NAMES` at parameters ``q``."""
+        """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
         cx, cy, phi1, phi2, s, arms, p = self.unpack(q)
         geometry = self.bar_geometry((phi1, phi2), arms, p)
         dx, dy = self.xx - cx, self.yy - cy
-        tops, walls, caps = [], [], []
+        tops, features, caps = [], [], []
         for j, (phi, g) in enumerate(zip((phi1, phi2), geometry)):
             t, d = _bar_coordinates(dx, dy, phi)
             lp, lm = arms[2 * j], arms[2 * j + 1]
@@ -162,23 +178,32 @@ class _Relief:
             top = _box(d + half, d - half, s)
             e_plus = max(g.draft + g.offset, 0.0)
             e_minus = max(g.draft - g.offset, 0.0)
-            wall_plus = _box(d - half, d - half - e_plus, s) * along
-            wall_minus = _box(d + half + e_minus, d + half, s) * along
+            walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
+            # halo: the panel beyond the wall's outer edge sees less of the diffuse light
+            height = self.dims.height_mm * g.width / self.dims.bar_width_mm
+            outside = (d - half - e_plus, -(d + half + e_minus))
+            halos = tuple(ndtr(x / s) * _halo(np.maximum(x, 0.0), height) for x in outside)
+            # mirror: the visible wall's image in the glossy panel, from the base's edge to the
+            # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
+            b = g.offset
+            zero = np.zeros_like(d)
+            mirrors = (_box(d - half - g.draft - b, d - half - 2 * b, s) if b > g.draft else zero,
+                       _box(d + half - 2 * b, d + half + g.draft - b, s) if -b > g.draft else zero)
+            features.append([[f * along for f in pair] for pair in (walls, halos, mirrors)])
             b_along = -(p[0] * math.cos(phi) + p[1] * math.sin(phi))  # the base's offset along the bar
             f_plus = max(g.draft + b_along, 0.0)
             f_minus = max(g.draft - b_along, 0.0)
-            cap_plus = _box(t - lp, t - lp - f_plus, s) * top
-            cap_minus = _box(t + lm + f_minus, t + lm, s) * top
+            caps.append((_box(t - lp, t - lp - f_plus, s) * top, _box(t + lm + f_minus, t + lm, s) * top))
             tops.append(top * along)
-            walls.append((wall_plus, wall_minus))
-            caps.append((cap_plus, cap_minus))
         top_union = tops[0] + tops[1] - tops[0] * tops[1]
         cols = [np.ones_like(dx), dx, dy, top_union]
-        for j in range(2):
-            hidden = 1.0 - tops[1 - j]
-            cols += [walls[j][0] * hidden, walls[j][1] * hidden]
-        for j in range(2):
-            cols += [caps[j][0], caps[j][1]]
+        # each bar's walls, halos and mirrors are hidden under the other bar's top face
+        for kind in range(3):
+            if kind == 1:
+                cols += [c for pair in caps for c in pair]
+            for j in range(2):
+                hidden = 1.0 - tops[1 - j]
+                cols += [f * hidden for f in features[j][kind]]
         return np.stack(cols, axis=1), geometry
 
     def solve_linear(self, q):
@@ -196,7 +221,7 @@ class _Relief:
         return self.solve_linear(q)[1]
 
 
-def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry):
+def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1):
     """Per bar, the top axis's offset from the start's axis (and, without a view, the
     base offset ``b_j``) that best explain the bar's arms, by a grid search of 1-D models
     across the bar (blur ``s``; the top face reads as the background, see
@@ -211,8 +236,8 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         sel = (np.abs(d) <= 7.0) & (((t > inner) & (t < start.arms[2 * j] - 2.0))
                                     | ((t < -inner) & (t > -start.arms[2 * j + 1] + 2.0)))
         if sel.sum() < 20:
-            offsets.append(0.0)
-            base_offsets.append(0.0)
+            offsets.append([0.0])
+            base_offsets.append([0.0])
             continue
         dd, tt, vals = d[sel], t[sel], data[sel]
         if geometry is not None:
@@ -221,8 +246,9 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
             w = lengths[1 - j] * dims.bar_width_mm / dims.size_mm
             draft = w * dims.draft_extension_mm / dims.bar_width_mm
             b_grid = np.arange(-3.0, 3.01, 0.25)
-        best = (math.inf, 0.0, 0.0)
         half = 0.5 * w
+        height = dims.height_mm * w / dims.bar_width_mm
+        found = []
         for b in b_grid:
             e_plus, e_minus = max(draft + b, 0.0), max(draft - b, 0.0)
             for delta in np.arange(-4.0, 4.01, 0.25):
@@ -232,18 +258,25 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
                     cols.append(_box(z - half, z - half - e_plus, s))
                 if e_minus > 0:
                     cols.append(_box(z + half + e_minus, z + half, s))
+                for x in (z - half - e_plus, -(z + half + e_minus)):
+                    cols.append(ndtr(x / s) * _halo(np.maximum(x, 0.0), height))
                 m = np.stack(cols, axis=1)
                 coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
-                cost = float(np.sum((vals - m @ coef) ** 2))
-                if cost < best[0]:
-                    best = (cost, float(delta), float(b))
-        offsets.append(best[1])
-        base_offsets.append(best[2])
+                found.append((float(np.sum((vals - m @ coef) ** 2)), float(delta), float(b)))
+        found.sort()
+        distinct = []  # the best candidates, at least 0.75 px apart
+        for cost, delta, b in found:
+            if all(abs(delta - d0) >= 0.75 for _, d0, _ in distinct):
+                distinct.append((cost, delta, b))
+            if len(distinct) == candidates:
+                break
+        offsets.append([d0 for _, d0, _ in distinct])
+        base_offsets.append([b0 for _, _, b0 in distinct])
     return offsets, base_offsets
 
 
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
-               geometry: list[BarGeometry] | None = None, free_top: bool | None = None,
+               geometry: list[BarGeometry] | None = None, free_top: bool = False,
                max_nfev: int = 60) -> ReliefFit | str:
     """Fit the relief model to one crop.
 
@@ -258,11 +291,10 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     geometry : the two bars' :class:`BarGeometry` from a view (p known), or None (p
         estimated from the image).
     free_top : give the top face its own intensity (True), or make it read as the
-        background (False: the top face is parallel to the panel and of the same resin, so
-        it reflects, and polarizes, much as the panel does). None (default): free with a
-        view, where the walls' places are known relative to the top face, tied without
-        one, where a free top-face strip could stand in for a wall line (the 2-D model's
-        bias). The grid search that starts the fit always ties it, for the same reason.
+        background (False, the default: the top face is parallel to the panel and of the
+        same resin, so it reflects, and polarizes, much as the panel does; a free top-face
+        strip can stand in for a wall line, the 2-D model's bias). The grid search that
+        starts the fit always ties it, for the same reason.
     max_nfev : the optimiser's budget of residual evaluations, per round.
 
     Returns
@@ -274,18 +306,20 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         return "too few pixels in the bars' band"
     bx, by, data = xx[mask], yy[mask], pixels.ravel()[mask]
     s0 = max(start.s, 0.35)
-    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry)
+    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry,
+                                              candidates=START_CANDIDATES if geometry is not None else 1)
     normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in (start.phi1, start.phi2)])
     try:
-        shift = np.linalg.solve(normals, np.asarray(offsets))
-        if geometry is None:
-            p0, view_p = -np.linalg.solve(normals, np.asarray(base_offsets)), None
-        else:  # the view's p, from its offsets b_j = -p . n_j of both bars
-            p0, view_p = None, np.linalg.solve(normals, np.array([-g.offset for g in geometry]))
+        inverse = np.linalg.inv(normals)
     except np.linalg.LinAlgError:
         return "axes too close to parallel"
-    model = _Relief(bx, by, data, dims, geometry, view_p, geometry is not None if free_top is None else free_top)
-    q0 = [start.cx + shift[0], start.cy + shift[1], start.phi1, start.phi2, s0]
+    shifts = [inverse @ np.array([o1, o2]) for o1 in offsets[0] for o2 in offsets[1]]
+    if geometry is None:
+        p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
+    else:  # the view's p, from its offsets b_j = -p . n_j of both bars
+        p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
+    model = _Relief(bx, by, data, dims, geometry, view_p, free_top)
+    q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
     if geometry is not None:
         q0 += arms
@@ -294,7 +328,14 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
         lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 2 + [-np.inf] * 2
     upper = [np.inf] * len(q0)
-    q0 = np.asarray(q0, dtype=np.float64)
+    q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)  # a rejected 2-D start's arm may be short
+    if len(shifts) > 1:  # the grid's candidate pairs, judged by the whole model's cost
+        def start_cost(shift):
+            q = q0.copy()
+            q[:2] = [start.cx + shift[0], start.cy + shift[1]]
+            return float(np.sum(model.residual(q) ** 2)), q
+
+        q0 = min((start_cost(shift) for shift in shifts), key=lambda c: c[0])[1]
     starts = [q0]
     if geometry is None and np.any(p0 != 0):
         q_flat = q0.copy()

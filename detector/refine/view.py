@@ -39,6 +39,7 @@ class MarkerDims:
     bar_width_mm: float = 0.5
     height_mm: float = 1.5
     draft_deg: float = 5.0
+    fillet_mm: float = 0.05
 
     @property
     def draft_extension_mm(self) -> float:
@@ -128,6 +129,27 @@ class MarkerView:
         top, base = self.project(np.stack([X, X - self.dims.height_mm * n]))
         return top - base
 
+    def _top_jacobian(self, X, n):
+        """(2, 2) px per mm of the top face at ``X`` (normal ``n``) along its in-plane axes."""
+        e1 = np.cross([0.0, 1.0, 0.0], n)
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        q = self.project(np.stack([X + e1, X - e1, X + e2, X - e2]))
+        return np.stack([(q[0] - q[1]) / 2.0, (q[2] - q[3]) / 2.0], axis=1)
+
+    def perpendicular(self, x: float, y: float, phi: float) -> float | None:
+        """Image direction (radians, y down) of the bar perpendicular, on the panel, to the
+        bar whose image direction is ``phi``, for a marker seen at ``(x, y)``; None when
+        the ray misses the panel. A cross's bars are perpendicular on the panel, so one
+        bar's direction and the view give the other's."""
+        hit = self.top_point(x, y)
+        if hit is None:
+            return None
+        jac = self._top_jacobian(*hit)
+        v = np.linalg.solve(jac, [math.cos(phi), math.sin(phi)])
+        w = jac @ np.array([-v[1], v[0]])
+        return math.atan2(w[1], w[0])
+
     def bar_geometry(self, x: float, y: float, phis) -> list[BarGeometry] | None:
         """Across-bar geometry (:class:`BarGeometry`) of each bar whose image direction is
         ``(cos phi, sin phi)`` (radians, y down), for a marker seen at ``(x, y)``; None
@@ -192,7 +214,8 @@ def view_from_sample_meta(meta: dict, source: str = "meta.json") -> MarkerView:
         panel = scene["panel"]
         geom = scene["markers"]["geometry"]
         dims = MarkerDims(size_mm=float(geom["size_mm"]), bar_width_mm=float(geom["bar_width_mm"]),
-                          height_mm=float(geom["height_mm"]), draft_deg=float(geom["draft_deg"]))
+                          height_mm=float(geom["height_mm"]), draft_deg=float(geom["draft_deg"]),
+                          fillet_mm=float(geom.get("fillet_mm", 0.0)))
         radius = panel.get("curvature_radius_mm")
     except KeyError as exc:
         raise ConfigError(f"{source}: {exc.args[0]}: missing (needed for the marker's view)") from None
@@ -264,6 +287,9 @@ class LocalView:
 
     def height_vector(self, x: float, y: float) -> np.ndarray:
         return np.asarray(self.p, dtype=np.float64)
+
+    def perpendicular(self, x: float, y: float, phi: float) -> float:
+        return phi + 0.5 * math.pi
 
     def bar_geometry(self, x: float, y: float, phis) -> list[BarGeometry]:
         k = self.px_per_mm

@@ -65,3 +65,56 @@ def test_double_edge_bound_is_finite_and_positive():
 def test_zero_variance_is_refused():
     with pytest.raises(ValueError):
         cross_crlb(**dict(BASE, noise_sigma=0.0))
+
+
+def _relief_model_image(shape, centre, angles_deg, p, walls, blur, arm, width, draft):
+    """The relief model's own image (walls, caps at the level of their direction, no
+    halo or mirror) at the true parameters: the case where the fit can reach the bound."""
+    from detector.refine.relief import LINEAR_NAMES, _Relief
+    from detector.refine.view import BarGeometry, MarkerDims
+
+    phis = [-math.radians(a) for a in angles_deg]
+    normals = [np.array([-math.sin(f), math.cos(f)]) for f in phis]
+    geometry = [BarGeometry(width, draft, float(-np.asarray(p) @ n)) for n in normals]
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    relief = _Relief(xx.ravel(), yy.ravel(), np.zeros(xx.size), MarkerDims(), geometry, np.asarray(p), False)
+    design, _ = relief.design(np.array([*centre, *phis, math.sqrt(blur**2 + 1 / 12), arm, arm, arm, arm]))
+    directions = [normals[0], -normals[0], normals[1], -normals[1]]
+    caps = [walls[int(np.argmax([sign * np.array([math.cos(f), math.sin(f)]) @ d for d in directions]))]
+            for f in phis for sign in (1.0, -1.0)]
+    coef = np.zeros(len(LINEAR_NAMES))
+    coef[:12] = [1.0, 0.0, 0.0, 0.0, *walls, *caps]
+    return (design @ coef).reshape(shape)
+
+
+def test_relief_fit_with_a_view_reaches_the_relief_bound(rng):
+    """On images of the relief model itself (seen off-axis, |p| up to 1.5 px, walls at 6 to
+    20 noise sigmas), the relief fit with the view is efficient: its RMS centre error over
+    30 noise draws is within 1.5x the bound of :func:`relief_crlb` with p known (the RMS of
+    30 draws has a ~13 % sampling error), and knowing p never loosens the bound."""
+    from detector.crlb import relief_crlb
+    from detector.refine import refine_cross
+    from detector.refine.view import LocalView, MarkerDims
+
+    scale, dims, noise, blur = 3.29, MarkerDims(), 0.05, 0.5  # px per mm: the default scene at half resolution
+    width, arm, draft = dims.bar_width_mm * scale, dims.size_mm / 2 * scale, dims.draft_extension_mm * scale
+    for _ in range(2):
+        centre = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta, p = rng.uniform(0, 90), rng.uniform(-1.5, 1.5, 2)
+        walls = rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1])
+        angles = (theta, theta + 90)
+        clean = _relief_model_image((81, 81), centre, angles, p, walls, blur, arm, width, draft)
+        kwargs = dict(noise_sigma=noise, blur_sigma=blur, bar_width=width, arm_length=arm, draft=draft,
+                      height_vector=p, wall_levels=walls, angles_deg=angles, centre=centre, shape=(81, 81),
+                      background=1.0)
+        known, free = relief_crlb(p_free=False, **kwargs), relief_crlb(p_free=True, **kwargs)
+        assert np.all(np.diag(known)[:2] <= np.diag(free)[:2]) and np.all(np.diag(free) > 0)
+        box = (centre[0] - 36, centre[1] - 36, centre[0] + 36, centre[1] + 36)
+        errors = []
+        for _ in range(30):
+            fit = refine_cross(clean + rng.normal(0.0, noise, clean.shape), box, view=LocalView(tuple(p), scale))
+            assert fit.accepted, fit.reason
+            errors.append((fit.x - centre[0], fit.y - centre[1]))
+        rms = np.sqrt(np.mean(np.square(errors), axis=0))
+        print(f"relief, view: RMS {rms} px, bound {np.sqrt(np.diag(known)[:2])} px")
+        assert np.all(rms <= 1.5 * np.sqrt(np.diag(known)[:2]))

@@ -56,8 +56,10 @@ def test_refine_cli_bad_boxes_is_one_line(tmp_path, rng):
 def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
     """A relief cross drawn as a straight-down pinhole camera sees it off-axis (p from
     similar triangles, ``view.height_vector``), in a sample folder whose meta.json records
-    that camera and panel: ``moldsim refine`` finds the top-face centre with the view (its
-    default) and lands on the visible wall, > 1 px away, with ``--no-view``."""
+    that camera and panel: ``moldsim refine`` with the view (its default) gives exactly the
+    fit of ``refine_cross`` with the sample's view, and lands at least 5x closer to the
+    top-face centre than with ``--no-view``, whose 2-D cross sits on the visible wall
+    (> 1 px away). The relief fit's own accuracy is tested in test_refine_relief.py."""
     from detector.refine.view import MarkerDims, MarkerView
     from detector.synthetic import draw_relief_cross
 
@@ -98,4 +100,11 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
         fit = doc["fits"][0]
         assert fit["accepted"], fit["reason"]
         errors[flag] = float(np.hypot(fit["x"] - centre[0], fit["y"] - centre[1]))
-    assert errors["--view"] <= 0.1 and errors["--no-view"] > 1.0, errors
+    assert errors["--no-view"] > 1.0 and errors["--view"] < errors["--no-view"] / 5, errors
+    from detector.capture import read_capture
+    from detector.refine import refine_cross, view_for_capture
+
+    s0 = read_capture(d).stokes()[0]
+    api = refine_cross(s0, (centre[0] - 40, centre[1] - 40, centre[0] + 40, centre[1] + 40), view=view_for_capture(d))
+    cli = json.loads((tmp_path / "fits--view.json").read_text())["fits"][0]
+    assert (cli["x"], cli["y"]) == (api.x, api.y)
