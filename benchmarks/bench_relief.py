@@ -1,17 +1,26 @@
 """The relief refiner on clean renders: error to the top-face centre with the view, from
 the image alone, and for the 2-D cross fit, on the same markers (issue 10's check).
 
-Renders ``scenes/checks/relief_clean.yaml`` (textureless resin panel, ring + 3000 lux
-ambient light, seven crosses from the principal point to the frame's corners, 64 spp,
-half resolution) straight on and with the camera tilted 25 degrees, refines the noise-free
-S0 and DoLP of ``stokes.exr`` in the ground-truth boxes with ``method="model"`` three ways
-(``relief="off"``: the 2-D cross; ``view=``: the relief fit with the sample's view;
-``relief="image"``: the relief fit with p estimated from the image) and prints, per image
-and way, the markers accepted, the median and the largest distance to the top-face centre,
-and the mean time per marker.
+Two sets of renders, each straight on and tilted:
 
-Usage: ``python benchmarks/bench_relief.py [--work DIR]`` (``--work`` keeps and reuses the
-renders; ~1.5 min of rendering on 2 cores).
+- **development** (the relief model's halo, mirror strip, rescue and thresholds were chosen
+  on it): ``scenes/checks/relief_clean.yaml`` (textureless resin panel, ring + 3000 lux
+  ambient light, seven crosses from the principal point to the frame's corners, 550 mm),
+  straight and tilted 25 degrees;
+- **held-out** (nothing tuned on it): ``scenes/checks/relief_heldout.yaml`` (other marker
+  places and rotations, 620 mm), straight, and tilted 20 degrees on a cylindrical panel of
+  radius 1500 mm.
+
+Each is refined on the noise-free S0 and DoLP of ``stokes.exr`` and on the S0 and DoLP of
+its 10-frame burst (``raw.png`` + ``burst/``, read as ``moldsim score`` reads it), in the
+ground-truth boxes, with ``method="model"`` three ways (``relief="off"``: the 2-D cross;
+``view=``: the relief fit with the sample's view; ``relief="image"``: the relief fit with
+p estimated from the image); it prints, per render, image and way, the markers accepted,
+the median and the largest distance to the top-face centre, and the mean time per marker.
+
+Usage: ``python benchmarks/bench_relief.py [--work DIR] [--set development|held-out]
+[--no-image-only]`` (``--work`` keeps and reuses the renders; ~1 min of rendering each on
+2 cores).
 """
 
 from __future__ import annotations
@@ -28,32 +37,41 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-SCENE = REPO / "scenes" / "checks" / "relief_clean.yaml"
-VIEWS = {"straight": [], "tilt25": ["--set", "pose.tilt_deg=25"]}
+CHECKS = REPO / "scenes" / "checks"
+SETS = {
+    "development": (CHECKS / "relief_clean.yaml", {"straight": [], "tilt25": ["--set", "pose.tilt_deg=25"]}),
+    "held-out": (CHECKS / "relief_heldout.yaml", {"straight": [], "tilt20-curved": [
+        "--set", "pose.tilt_deg=20", "--set", "panel.curvature_radius_mm=1500"]}),
+}
 
 
-def render(work: Path, name: str, extra: list[str]) -> Path:
-    out = work / name
+def render(work: Path, scene: Path, name: str, extra: list[str]) -> Path:
+    out = work / f"{scene.stem}-{name}"
     if not (out / "samples" / "000000" / "meta.json").exists():
-        subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", str(SCENE), "--count", "1", "--seed", "0",
-                        "--out", str(out), "--set", "sensor.burst=1", "--no-progress", *extra], check=True, cwd=REPO)
+        subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", str(scene), "--count", "1", "--seed", "0",
+                        "--out", str(out), "--no-progress", *extra], check=True, cwd=REPO)
     return out / "samples" / "000000"
 
 
-def measure(sample: Path) -> list[tuple]:
+def measure(sample: Path, image_only: bool = True) -> list[tuple]:
+    from detector.capture import read_capture
     from detector.polarimetry import image_by_name
     from detector.refine import ModelParams, refine_cross, view_from_sample_meta
     from simgen.io import read_exr
 
     meta = json.loads((sample / "meta.json").read_text())
     stokes = read_exr(sample / "stokes.exr")
-    s0, s1, s2 = (stokes[k].astype(np.float64) for k in ("S0", "S1", "S2"))
+    noise_free = tuple(stokes[k].astype(np.float64) for k in ("S0", "S1", "S2"))
+    burst = read_capture(sample)
     view = view_from_sample_meta(meta, str(sample / "meta.json"))
-    ways = {"2-D cross": dict(params=ModelParams(relief="off")), "relief, view": dict(view=view),
-            "relief, image": dict(params=ModelParams(relief="image"))}
+    ways = {"2-D cross": dict(params=ModelParams(relief="off")), "relief, view": dict(view=view)}
+    if image_only:
+        ways["relief, image"] = dict(params=ModelParams(relief="image"))
+    images = [(f"{name}, {source}", image_by_name(s0, s1, s2, name))
+              for source, (s0, s1, s2) in (("noise-free", noise_free), (f"{burst.n_frames} frames", burst.stokes()))
+              for name in ("s0", "dolp")]
     rows = []
-    for name in ("s0", "dolp"):
-        img = image_by_name(s0, s1, s2, name)
+    for label, img in images:
         for way, kwargs in ways.items():
             errors, times = [], []
             for m in meta["markers"]:
@@ -64,7 +82,7 @@ def measure(sample: Path) -> list[tuple]:
                 errors.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan)
             e = np.array(errors)
             ok = e[np.isfinite(e)]
-            rows.append((name, way, ok.size, e.size, np.median(ok) if ok.size else math.nan,
+            rows.append((label, way, ok.size, e.size, np.median(ok) if ok.size else math.nan,
                          ok.max() if ok.size else math.nan, 1e3 * np.mean(times)))
     return rows
 
@@ -72,16 +90,27 @@ def measure(sample: Path) -> list[tuple]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=None, help="folder for the renders (kept; default: temporary)")
+    ap.add_argument("--set", dest="sets", action="append", choices=sorted(SETS), default=None,
+                    help="which set of renders (repeatable; default: both)")
+    ap.add_argument("--no-image-only", dest="image_only", action="store_false",
+                    help="skip the relief fit from the image alone (the slowest way)")
     args = ap.parse_args()
     tmp = None if args.work else tempfile.TemporaryDirectory()
     work = args.work or Path(tmp.name)
     work.mkdir(parents=True, exist_ok=True)
-    measure(render(work, "straight", VIEWS["straight"]))  # warm-up: numba kernels, imports
-    print("| view | image | refiner | accepted | median px | max px | ms per marker |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for view_name, extra in VIEWS.items():
-        for image, way, n_ok, n, median, largest, ms in measure(render(work, view_name, extra)):
-            print(f"| {view_name} | {image} | {way} | {n_ok}/{n} | {median:.2f} | {largest:.2f} | {ms:.0f} |")
+    print("| set | render | image | refiner | accepted | median px | max px | ms per marker |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    warm = False
+    for set_name in args.sets or list(SETS):
+        scene, views = SETS[set_name]
+        for view_name, extra in views.items():
+            sample = render(work, scene, view_name, extra)
+            if not warm:  # numba kernels, imports
+                measure(sample, image_only=False)
+                warm = True
+            for image, way, n_ok, n, median, largest, ms in measure(sample, args.image_only):
+                print(f"| {set_name} | {view_name} | {image} | {way} | {n_ok}/{n} | {median:.2f} | {largest:.2f} "
+                      f"| {ms:.0f} |", flush=True)
     if tmp:
         tmp.cleanup()
 

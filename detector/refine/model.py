@@ -95,6 +95,11 @@ _REACH = 7.0  # in sigmas: beyond it the profiles are 0 (or 1) to 1e-11, so they
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 _PRIOR_WEIGHT = 0.05  # arm-length prior: residual per px of length, in units of |C|
 _MAX_ASYMMETRY = 0.6  # largest wall-line asymmetry |E| of the texture-tolerant fit (_numba.py has it too)
+#: the 2-D fit's failures that a relief seen obliquely causes (a wall is not a bar; a faint
+#: bar of two thin wall lines drifts onto the strong bar): only these are rescued by the
+#: relief fit -- a missing arm, no contrast or a diverged fit are not
+RESCUABLE_REASONS = ("axes too close to parallel", "reduced chi2", "an arm's contrast disagrees", "arms of unequal",
+                     "bars too wide")
 EARLY_MIN_CNR = 1.5  # the plain fit's early speed gate on the binned fit's contrast-to-noise
 
 
@@ -135,9 +140,11 @@ class ModelParams:
     max_width_to_arm : largest accepted bar width over the median arm length [0.35].
     max_blur_px : largest accepted blur sigma (px) ("blurred" markers are rejected) [6].
     max_centre_sigma_px : largest accepted standard deviation of the texture-tolerant
-        fit's and the relief fit's centre [0.5].
+        fit's centre [0.5].
     max_plain_centre_sigma_px : largest accepted standard deviation of the plain fit's
         centre (its covariance is the Cramer-Rao bound's, measured within 1.25x) [0.1].
+    max_relief_centre_sigma_px : the same for the relief fit's centre [0.1] (measured:
+        real-capture crops the relief rescue would take have sigma 0.18-0.36 px).
     min_crop_px : smallest accepted crop side [12].
     max_nonfinite_fraction : largest fraction of NaN/inf pixels in the crop (pass
         saturated pixels as NaN) [0.25].
@@ -190,6 +197,7 @@ class ModelParams:
     max_blur_px: float = 6.0
     max_centre_sigma_px: float = 0.5
     max_plain_centre_sigma_px: float = 0.1
+    max_relief_centre_sigma_px: float = 0.1
     min_crop_px: int = 12
     max_nonfinite_fraction: float = 0.25
     texture_tolerant: bool = True
@@ -1493,7 +1501,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
     relief_on = params.relief == "image" or (params.relief == "view" and view is not None)
     origin = (crop.x0 + ref_x, crop.y0 + ref_y)
     fit = None
-    if best.reason and relief_on and params.relief_rescue:
+    if best.reason and relief_on and params.relief_rescue and plain.reason.startswith(RESCUABLE_REASONS):
         # the 2-D cross may fail only because it is not the relief (a wall beside the top
         # face is not a bar, a faint bar of two wall lines drifts onto the strong one): the
         # relief fit then starts from it, or from the coarse start, and is judged on its own
@@ -1631,13 +1639,20 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     if not shift <= params.max_relief_shift_px:
         return f"centre moved {shift:.1f} px from the 2-D fit's (> {params.max_relief_shift_px:g})"
     sigma = math.sqrt(max(_largest_eigenvalue_2x2(fit.cov[:2, :2]), 0.0))
-    if not sigma <= params.max_centre_sigma_px:
-        return f"centre sigma {sigma:.2f} px > {params.max_centre_sigma_px:g}"
+    if not sigma <= params.max_relief_centre_sigma_px:
+        return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
+    if not (abs(fit.centre[0]) <= half_extent[0] and abs(fit.centre[1]) <= half_extent[1]):
+        return "centre outside the crop"
     contrast = max(abs(fit.amplitudes[k]) for k in ("wall1+", "wall1-", "wall2+", "wall2-"))
     allowance = noise * noise + (params.mismatch_rel_relief * contrast) ** 2
     chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
     if not chi2 <= params.max_reduced_chi2:
         return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
+    for k, (amplitude, signal) in enumerate(zip(fit.arm_amplitudes, fit.arm_signals)):
+        if not params.min_arm_amplitude <= amplitude <= 1.0 / params.min_arm_amplitude:
+            return "an arm's contrast disagrees with the cross"
+        if noise > 0 and signal / noise < params.min_arm_snr:
+            return "an arm is too faint"
     expected = None
     if view is not None:  # the arm length the view predicts: half the marker's size, seen at the centre
         g = fit.geometry
@@ -1646,7 +1661,10 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
         for sign, arm in zip((1.0, -1.0), fit.arms[2 * j:2 * j + 2]):
             edge = _distance_to_edge(tuple(fit.centre), (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
             longest = expected[j] if expected is not None else max(fit.arms)
-            if min(arm, edge) < min(params.min_arm_ratio * longest, edge - 1.0):
+            # an arm cut by the crop must reach its edge, and show at least min_arm_ratio of itself
+            # or of the crop's extent beyond the centre, never less than min_arm_px
+            need = max(min(params.min_arm_ratio * longest, edge - 1.0), params.min_arm_px)
+            if min(arm, edge) < need:
                 return "an arm is missing or too short"
     if view is not None:  # the view's own p at the fitted centre (the fit used it at the start's)
         fit.p = np.asarray(view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1]), dtype=np.float64)

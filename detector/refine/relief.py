@@ -89,7 +89,10 @@ class ReliefFit:
     is 0 when p came from the view); ``phis`` axes; ``s`` blur incl. pixel area; ``arms``;
     ``geometry`` the two bars' :class:`BarGeometry`; ``amplitudes`` by
     :data:`LINEAR_NAMES`; ``residual_variance`` per degree of freedom; ``n_pixels``;
-    ``success`` of the optimiser; ``view`` whether p came from a view.
+    ``success`` of the optimiser; ``view`` whether p came from a view; per arm
+    ``(l1+, l1-, l2+, l2-)``, ``arm_amplitudes``: the arm's own least-squares scale of its
+    bar's fitted strips (1 when the arm is as strong as its bar) and ``arm_signals``: the
+    norm of those strips on the arm (image units; over the noise sigma, its SNR).
     """
 
     centre: np.ndarray
@@ -105,6 +108,8 @@ class ReliefFit:
     success: bool
     view: bool
     quality: dict = field(default_factory=dict)
+    arm_amplitudes: tuple = ()
+    arm_signals: tuple = ()
 
     @property
     def base(self) -> np.ndarray:
@@ -219,6 +224,31 @@ class _Relief:
 
     def residual(self, q):
         return self.solve_linear(q)[1]
+
+
+#: the design-matrix columns of each bar's own strips: walls, caps, halos, mirrors
+_BAR_COLUMNS = ([4, 5, 8, 9, 12, 13, 16, 17], [6, 7, 10, 11, 14, 15, 18, 19])
+
+
+def _arm_figures(model: _Relief, q, coef, residual):
+    """Per arm: the arm's own scale of its bar's fitted strips (beyond the other bar's
+    top face), and the norm of those strips there. A cross has four arms of one
+    strength; an L, a T, a line or texture has not."""
+    m, _ = model.design(q)
+    cx, cy, phi1, phi2, s, arms, p = model.unpack(q)
+    geometry = model.bar_geometry((phi1, phi2), arms, p)
+    amplitudes, signals = [], []
+    for j, phi in enumerate((phi1, phi2)):
+        cols = _BAR_COLUMNS[j]
+        component = m[:, cols] @ coef[cols]
+        t, _ = _bar_coordinates(model.xx - cx, model.yy - cy, phi)
+        overlap = 0.5 * geometry[1 - j].width + geometry[1 - j].draft + 2.0 * s
+        for arm in (t > overlap, t < -overlap):
+            part = np.where(arm, component, 0.0)
+            energy = float(part @ part)
+            amplitudes.append(1.0 + float(part @ residual) / energy if energy > 0 else 0.0)
+            signals.append(math.sqrt(energy))
+    return tuple(amplitudes), tuple(signals)
 
 
 def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1):
@@ -364,7 +394,9 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         cov[:2, 2:] = cov_q[:2, 7:9]
         cov[2:, :2] = cov_q[7:9, :2]
     amplitudes = dict(zip(LINEAR_NAMES, (float(c) for c in coef)))
+    arm_amplitudes, arm_signals = _arm_figures(model, best.x, coef, residual)
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
                      residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
-                     view=geometry is not None, quality={"relief_nfev": float(best.nfev)})
+                     view=geometry is not None, quality={"relief_nfev": float(best.nfev)},
+                     arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)

@@ -114,6 +114,30 @@ def test_relief_fit_with_the_view_finds_the_top_face_centre_where_the_2d_fit_lan
         np.testing.assert_allclose(fit.base_centre, (fit.x - p[0], fit.y - p[1]), atol=1e-12)
 
 
+def test_a_relief_the_2d_cross_rejects_is_kept_with_the_view():
+    """Relief crosses (walls at 6-20 noise sigmas, blur 0.5 px), every third with a bright
+    wall on one bar and a dark one on the other (a tilted view under a ring light): where
+    the 2-D fit rejects them (reduced chi^2: a wall beside the top face is not a bar; or
+    its axes collapse), the relief fit with the view, judged on its own, keeps every one,
+    on the top face: within a quarter of its width of the top-face centre, where the 2-D
+    cross sits on the wall, more than half a width away."""
+    rng = np.random.default_rng(3)  # a draw with several 2-D rejections among 16
+    rescued = 0
+    for k in range(16):
+        kwargs, box, p = _relief_case(rng)
+        kwargs["blur_sigma"] = 0.5
+        if k % 3 == 0:
+            kwargs["wall_levels"] = np.array([1.0, 0.8, -0.9, -0.7])
+        image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.05, kwargs["shape"])
+        if refine_cross(image, box, params=ModelParams(relief="off")).accepted:
+            continue
+        fit = refine_cross(image, box, view=LocalView(tuple(p), K_SCALE))
+        assert fit.accepted and fit.quality["relief_rescued"] == 1.0, fit.reason
+        assert math.hypot(fit.x - kwargs["centre"][0], fit.y - kwargs["centre"][1]) <= kwargs["bar_width"] / 4
+        rescued += 1
+    assert rescued >= 3  # the case exists
+
+
 def test_relief_fit_reports_the_scatter_of_its_centre(rng):
     """The covariance says how far the centre scatters over noise draws: the empirical
     standard deviation of 24 draws is within its own sampling error (~15 %, 3 sigma ~ 45 %)
@@ -152,31 +176,38 @@ def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(renderer, 
     """``scenes/checks/relief_clean.yaml`` (textureless panel, seven crosses to the corners,
     no tilt), noise-free S0 and DoLP of ``stokes.exr``, ground-truth boxes, with the view.
 
-    Measured (docs/refiner.md): median error to the top-face centre 0.22 px (S0), 0.18 px
-    (DoLP) with the view, against 2.0 and 2.3 px for the 2-D fit on the same markers.
-    The issue's goal, median <= 0.1 px, is not reached (see the xfail test below); this
-    test holds the part that is: the view's relief fit at least 5x closer than the 2-D fit.
+    Measured (docs/refiner.md, a development figure: this scene chose the model's halo,
+    mirror strip and rescue): median error to the top-face centre 0.08 px (S0, 7/7 kept),
+    0.18 px (DoLP, 5/7) with the view, against 2.0 and 2.3 px for the 2-D fit on the same
+    markers. The issue's goal is not reached in DoLP (the xfail test below); this test
+    holds the part that is: the view's relief fit at least 5x closer than the 2-D fit,
+    and at least as many markers kept.
     """
     errors = _clean_render_errors(tmp_path)
     for image in ("s0", "dolp"):
         relief, plain = errors[image]
-        assert len(relief) >= 4
-        assert np.median(plain) > 5 * np.median(relief), (image, np.median(plain), np.median(relief))
+        both = np.isfinite(relief) & np.isfinite(plain)
+        assert both.sum() >= 4 and np.isfinite(relief).sum() >= np.isfinite(plain).sum()
+        assert np.median(plain[both]) > 5 * np.median(relief[both]), (image, plain, relief)
 
 
 @pytest.mark.slow
 @pytest.mark.render
 @pytest.mark.xfail(reason="issue 10's goal (median <= 0.1 px, max <= 0.3 px, <= 1 of 7 rejected) not reached: "
-                          "measured median 0.22 / 0.18 px (S0 / DoLP), 2-3 of 7 rejected by the 2-D stage", strict=False)
+                          "measured S0 median 0.08 px but max 0.86 px (7/7 kept), DoLP median 0.18 px, max 0.97 px, "
+                          "5/7 kept", strict=False)
 def test_relief_fit_on_the_clean_render_meets_the_issue_goal(renderer, tmp_path):
     errors = _clean_render_errors(tmp_path)
     for image in ("s0", "dolp"):
         relief, _ = errors[image]
-        assert len(relief) >= 6
-        assert np.median(relief) <= 0.1 and np.max(relief) <= 0.3
+        kept = relief[np.isfinite(relief)]
+        assert kept.size >= 6
+        assert np.median(kept) <= 0.1 and np.max(kept) <= 0.3
 
 
 def _clean_render_errors(tmp_path):
+    """Per marker of the clean render, the distance to the top-face centre of the relief
+    fit with the view and of the 2-D fit (NaN where rejected), S0 and DoLP."""
     from simgen.io import read_exr
 
     from detector.polarimetry import image_by_name
@@ -196,10 +227,26 @@ def _clean_render_errors(tmp_path):
         for m in meta["markers"]:
             x, y, w, h = m["bbox"]
             box = (x, y, x + w, y + h)
-            fit = refine_cross(img, box, view=view)
-            old = refine_cross(img, box, params=ModelParams(relief="off"))
-            if fit.accepted and old.accepted:
-                relief.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]))
-                plain.append(math.hypot(old.x - m["top"][0], old.y - m["top"][1]))
+            for fit, out_list in ((refine_cross(img, box, view=view), relief),
+                                  (refine_cross(img, box, params=ModelParams(relief="off")), plain)):
+                out_list.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan)
         errors[name] = (np.array(relief), np.array(plain))
     return errors
+
+
+@pytest.mark.slow
+def test_false_acceptance_with_a_view_on_500_non_marker_crops(real_capture_crops):
+    """With a view the relief fit also rescues 2-D rejections, so it is a new way to accept
+    a non-marker: on the 300 synthetic and 200 real-capture crops of test_refine_model.py,
+    at most 1 % accepted (measured 0 of 500; before the relief fit's own per-arm and
+    0.1 px sigma tests, 6 of 500). ~10 min: the rescue tries several starts per crop."""
+    from detector.synthetic import NEGATIVE_KINDS, random_negative_crop
+
+    rng = np.random.default_rng(20251)
+    view = LocalView((1.0, -0.6), K_SCALE)
+    crops = [random_negative_crop(rng, NEGATIVE_KINDS[i % len(NEGATIVE_KINDS)], int(rng.integers(40, 81)))
+             for i in range(300)]
+    crops += real_capture_crops(rng, 200)
+    accepted = sum(refine_cross(c, (0, 0, c.shape[1] - 1, c.shape[0] - 1), view=view).accepted for c in crops)
+    print(f"model with a view: {accepted}/{len(crops)} non-marker crops accepted")
+    assert accepted <= 5
