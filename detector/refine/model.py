@@ -1611,7 +1611,7 @@ def _rescue(pixels, finite, xx, yy, binned, vecs, origin, params: ModelParams, v
             start = None if other is None else _unsigned_start(pixels, finite, xx, yy, (phi, other), midpoint)
             if start is None or not _rescuable(start, params, box_local):
                 continue
-        fit = _relief(pixels, finite, xx, yy, start, origin, params, view, noise, half_extent)
+        fit = _relief(pixels, finite, xx, yy, start, origin, params, view, noise, half_extent, rescued=True)
         if not isinstance(fit, str):
             return fit, start
         reason = fit
@@ -1619,7 +1619,7 @@ def _rescue(pixels, finite, xx, yy, binned, vecs, origin, params: ModelParams, v
 
 
 def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None, noise: float,
-            half_extent) -> ReliefFit | str:
+            half_extent, rescued: bool = False) -> ReliefFit | str:
     """The relief fit (:func:`detector.refine.relief.fit_relief`) on the bars' band, started
     from the accepted 2-D fit ``vec``, in crop-local pixels (``origin``: the crop's reference
     point in the image), with its acceptance figures in ``quality``; or a reason string."""
@@ -1638,6 +1638,14 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     shift = math.hypot(fit.centre[0] - vec[CX], fit.centre[1] - vec[CY])
     if not shift <= params.max_relief_shift_px:
         return f"centre moved {shift:.1f} px from the 2-D fit's (> {params.max_relief_shift_px:g})"
+    if view is not None and not rescued:
+        # an accepted 2-D cross's bar lies on its top face, a wall or the wall's mirror image:
+        # across bar j within 2 |b_j| + draft + half the top face of the top-face axis (a
+        # weave's steps can pull the relief fit further, along the other bar)
+        for phi, g in zip(fit.phis, fit.geometry):
+            across = abs(-math.sin(phi) * (fit.centre[0] - vec[CX]) + math.cos(phi) * (fit.centre[1] - vec[CY]))
+            if across > 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 0.5:
+                return f"centre moved {across:.1f} px across a bar from the 2-D fit's, beyond its walls"
     sigma = math.sqrt(max(_largest_eigenvalue_2x2(fit.cov[:2, :2]), 0.0))
     if not sigma <= params.max_relief_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
