@@ -7,7 +7,8 @@ from moldsim.paths import ROOT
 from simgen.scenario import load_scenario, parse_overrides, sample_rng, scenario_from_dict
 from simgen.schema import Scene
 
-REPO_SCENES = ["scenes/default.yaml", "scenes/paper.yaml"]
+REPO_SCENES = ["scenes/default.yaml", "scenes/paper.yaml", "scenes/checks/relief_clean.yaml",
+               "scenes/checks/relief_heldout.yaml"]
 
 
 def _write(tmp_path, text):
