@@ -1505,8 +1505,8 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
         # the 2-D cross may fail only because it is not the relief (a wall beside the top
         # face is not a bar, a faint bar of two wall lines drifts onto the strong one): the
         # relief fit then starts from it, or from the coarse start, and is judged on its own
-        fit, rescue_from = _rescue(pixels, finite, xx, yy, binned, (plain.vec, vec_start), origin, params, view,
-                                   noise, box_local, half_extent, kern)
+        fit, rescue_from = _rescue(pixels, finite, xx, yy, (plain.vec, vec_start), origin, params, view, noise,
+                                   box_local, half_extent)
         if not isinstance(fit, str):
             fit.quality["relief_rescued"] = 1.0
             best = _Outcome(rescue_from, plain.profile, "", plain.cov, plain.residual_variance, plain.reduced_chi2,
@@ -1590,8 +1590,7 @@ def _unsigned_start(pixels, finite, xx, yy, phis, midpoint: bool = False):
     return vec
 
 
-def _rescue(pixels, finite, xx, yy, binned, vecs, origin, params: ModelParams, view, noise, box_local, half_extent,
-            kern):
+def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noise, box_local, half_extent):
     """The relief fit from a rejected 2-D fit: from each of ``vecs`` (the 2-D fit, the
     coarse start) that is usable, then, with a view, from the coarse start redone with each
     of its axes and the axis perpendicular to it on the panel (a faint bar of two thin wall
@@ -1656,7 +1655,7 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
     if not chi2 <= params.max_reduced_chi2:
         return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
-    for k, (amplitude, signal) in enumerate(zip(fit.arm_amplitudes, fit.arm_signals)):
+    for amplitude, signal in zip(fit.arm_amplitudes, fit.arm_signals):
         if not params.min_arm_amplitude <= amplitude <= 1.0 / params.min_arm_amplitude:
             return "an arm's contrast disagrees with the cross"
         if noise > 0 and signal / noise < params.min_arm_snr:

@@ -358,7 +358,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
         lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 2 + [-np.inf] * 2
     upper = [np.inf] * len(q0)
-    q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)  # a rejected 2-D start's arm may be short
+    # a rejected 2-D fit's arm may be shorter than the bound
+    q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)
     if len(shifts) > 1:  # the grid's candidate pairs, judged by the whole model's cost
         def start_cost(shift):
             q = q0.copy()

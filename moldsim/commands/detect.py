@@ -46,7 +46,8 @@ def _image_id(path, fallback: int) -> int:
               help="Give the model refiner each capture's view (a sample's meta.json, or --view-file): the top "
                    "face's centre of the 3-D relief; --no-view fits the relief from the image alone.")
 @click.option("--view-file", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="JSON/YAML with a meta.json's camera and scene fields (see `moldsim refine --help`), for every capture.")
+              help="JSON/YAML with a meta.json's camera and scene fields (see `moldsim refine --help`), "
+                   "for every capture.")
 @click.option("--tta", is_flag=True,
               help="Test-time augmentation: also detect on the frame's three mirror images (polarization mirrored "
                    "with them) and fuse the boxes; about 4x the time, usually a few points more mAP50.")
@@ -84,7 +85,8 @@ def command(model_path, captures, camera_path, out_path, score_threshold, refine
     write_text_atomic(out, json.dumps(results, indent=1))
     args = {"command": "detect", "model": str(model_path), "captures": [str(c) for c in captures],
             "camera": camera_path, "score_threshold": score_threshold, "out": str(out),
-            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "view": use_view, "view_file": view_file, "tta": tta,
+            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "view": use_view,
+            "view_file": view_file, "tta": tta,
             "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},
             "per_capture": per_capture}
     write_text_atomic(out.with_suffix(".args.json"), json.dumps(args, indent=2, default=str))

@@ -59,7 +59,8 @@ def test_view_from_sample_meta_names_the_missing_field():
 def _meta_of(view: MarkerView) -> dict:
     d = dict(zip(("k1", "k2", "p1", "p2", "k3"), view.dist.tolist()))
     g = view.dims
-    return {"camera": {"K_per_angle": view.K.tolist(), "distortion": d, "world_to_camera": view.world_to_camera.tolist()},
+    camera = {"K_per_angle": view.K.tolist(), "distortion": d, "world_to_camera": view.world_to_camera.tolist()}
+    return {"camera": camera,
             "scene": {"panel": {"curvature_radius_mm": None}, "markers": {"geometry": {
                 "size_mm": g.size_mm, "bar_width_mm": g.bar_width_mm, "height_mm": g.height_mm,
                 "draft_deg": g.draft_deg}}}}
