@@ -96,6 +96,24 @@ def cross_crlb(*, contrast: float, noise_sigma: float, blur_sigma: float, bar_wi
     return np.linalg.inv(fisher)[:2, :2]
 
 
+def relief_amplitudes(phis, wall_levels, background: float = 0.0) -> np.ndarray:
+    """The relief model's intensities (:data:`detector.refine.relief.LINEAR_NAMES`) of a
+    :func:`detector.synthetic.draw_relief_cross` cross with axes ``phis`` (radians, y
+    down): the background, the top face at its level, the walls at ``wall_levels``, each
+    end wall at the level of its direction, no halo or mirror."""
+    from detector.refine.relief import LINEAR_NAMES
+
+    normals = [np.array([-math.sin(phi), math.cos(phi)]) for phi in phis]
+    directions = [normals[0], -normals[0], normals[1], -normals[1]]
+    caps = []
+    for phi in phis:
+        u = np.array([math.cos(phi), math.sin(phi)])
+        caps += [wall_levels[int(np.argmax([sign * u @ d for d in directions]))] for sign in (1.0, -1.0)]
+    coef = np.zeros(len(LINEAR_NAMES))
+    coef[:12] = [background, 0.0, 0.0, 0.0, *wall_levels, *caps]
+    return coef
+
+
 def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_length: float, draft: float,
                 height_vector, wall_levels, angles_deg=(0.0, 90.0), centre=None, shape=None,
                 background: float = 0.0, p_free: bool = True, relative_step: float = 1e-5) -> np.ndarray:
@@ -119,7 +137,7 @@ def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_
     together, ``J`` by central differences; walls hidden at this view carry no
     information and are left out. Angles and pixels as :func:`cross_crlb`.
     """
-    from detector.refine.relief import LINEAR_NAMES, _Relief
+    from detector.refine.relief import _Relief
     from detector.refine.view import BarGeometry, MarkerDims
 
     if shape is None:
@@ -142,15 +160,7 @@ def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_
                                 offset=float(-p @ np.array([-math.sin(phi), math.cos(phi)]))) for phi in phis]
         relief = _Relief(xx, yy, np.zeros(xx.size), MarkerDims(), geometry, p, free_top=False)
         q = np.array([*centre, *phis, s, *([arm_length] * 4)])
-    # the true amplitudes: a, gx, gy, top, four walls, four caps (end walls take the level of their direction)
-    normals = [np.array([-math.sin(phi), math.cos(phi)]) for phi in phis]
-    directions = [normals[0], -normals[0], normals[1], -normals[1]]
-    caps = []
-    for phi in phis:
-        u = np.array([math.cos(phi), math.sin(phi)])
-        caps += [wall_levels[int(np.argmax([sign * u @ d for d in directions]))] for sign in (1.0, -1.0)]
-    coef = np.zeros(len(LINEAR_NAMES))  # the halos (and anything else) at 0
-    coef[:12] = [background, 0.0, 0.0, 0.0, *wall_levels, *caps]
+    coef = relief_amplitudes(phis, wall_levels, background)
 
     def image(qq):
         m, _ = relief.design(qq)

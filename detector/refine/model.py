@@ -636,18 +636,10 @@ def _coarse_start(pixels: np.ndarray, xx: np.ndarray, yy: np.ndarray, finite: np
     bars = [_bar_across(polarity * p, lo) for p, lo in projections]
     if any(b is None for b in bars):
         return "no bar in the projections"
-    (off1, w1, kind1), (off2, w2, kind2) = bars
-    cx, cy = np.linalg.solve(normals, [off1, off2])  # the two bar lines meet at the centre
+    (off1, _, kind1), (off2, _, kind2) = bars
+    centre = np.linalg.solve(normals, [off1, off2])  # the two bar lines meet at the centre
     kind = "double_edge" if kind1 == kind2 == "double_edge" else "bar"
-    width = 0.5 * (w1 + w2)
-    vec = np.zeros(14)
-    vec[[CX, CY, PHI1, PHI2, W, S]] = cx, cy, phis[0], phis[1], width, 1.0
-    start = overlap_extent(phis[0], phis[1], width)
-    for k, (off, wid) in enumerate(((off1, w1), (off2, w2))):
-        band = np.abs(offsets[k] - off) <= 0.5 * wid + 1.5
-        t = math.cos(phis[k]) * (xx[band] - cx) + math.sin(phis[k]) * (yy[band] - cy)
-        for (length, cut), index in zip(_arm_extent(t, polarity * flat[band], start), (L1P + 2 * k, L1M + 2 * k)):
-            vec[index] = length + 1.0 if cut else length  # an arm cut by the crop reaches past it
+    vec = _start_geometry(polarity * flat, xx, yy, phis, offsets, bars, centre)
     # contrast and plane by linear least squares at that geometry, on the binned crop
     values, bx, by = binned
     mask = _band_mask(vec, bx, by) & np.isfinite(values)
@@ -660,6 +652,24 @@ def _coarse_start(pixels: np.ndarray, xx: np.ndarray, yy: np.ndarray, finite: np
     except np.linalg.LinAlgError:
         return "degenerate crop"
     return vec, kind
+
+
+def _start_geometry(signal, xx, yy, phis, offsets, bars, centre) -> np.ndarray:
+    """A start vector's geometry (centre, axes, width, blur 1 px, arm lengths; the rest 0)
+    from each bar's ``(offset, width, kind)`` across its axis (``offsets``: (2, N) signed
+    distances of the pixels across each axis) and the ``centre``; the arms are followed
+    along each bar in ``signal`` (bright bars)."""
+    cx, cy = centre
+    width = 0.5 * (bars[0][1] + bars[1][1])
+    vec = np.zeros(14)
+    vec[[CX, CY, PHI1, PHI2, W, S]] = cx, cy, phis[0], phis[1], width, 1.0
+    start = overlap_extent(phis[0], phis[1], width)
+    for k, (off, wid, _) in enumerate(bars):
+        band = np.abs(offsets[k] - off) <= 0.5 * wid + 1.5
+        t = math.cos(phis[k]) * (xx[band] - cx) + math.sin(phis[k]) * (yy[band] - cy)
+        for (length, cut), index in zip(_arm_extent(t, signal[band], start), (L1P + 2 * k, L1M + 2 * k)):
+            vec[index] = length + 1.0 if cut else length  # an arm cut by the crop reaches past it
+    return vec
 
 
 _COARSE_REASONS = ("", "crop too small for projections", "no bar in the projections", "degenerate crop")
@@ -904,6 +914,12 @@ def _median(values) -> float:
     return float(ordered[half]) if len(ordered) % 2 else (ordered[half - 1] + ordered[half]) / 2.0
 
 
+def _axis_separation_deg(vec) -> float:
+    """The angle between the fit's two axes, degrees in [0, 90]."""
+    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
+    return min(separation, 180 - separation)
+
+
 def _largest_eigenvalue_2x2(cov: np.ndarray) -> float:
     """Largest eigenvalue of a symmetric 2x2 matrix (its lower triangle, as eigvalsh)."""
     a, b, c = float(cov[0, 0]), float(cov[1, 0]), float(cov[1, 1])
@@ -948,8 +964,7 @@ def _early_geometry_reason(vec, params: ModelParams, box_local) -> str:
     x0, y0, x1, y1 = box_local
     if not (x0 - 1 <= vec[CX] <= x1 + 1 and y0 - 1 <= vec[CY] <= y1 + 1):
         return "centre outside the box"
-    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
-    if min(separation, 180 - separation) < 0.8 * params.min_axis_separation_deg:
+    if _axis_separation_deg(vec) < 0.8 * params.min_axis_separation_deg:
         return "axes too close to parallel"
     return ""
 
@@ -1001,13 +1016,12 @@ def _judge(vec, profile, problem: _Problem, residual, hessian, noise, params: Mo
     for i, (visible, amplitude, snr) in enumerate(arms):
         quality.update({f"arm{i}_visible_length": visible, f"arm{i}_amplitude": amplitude, f"arm{i}_snr": snr})
     visible = [v for v, _, _ in arms]
-    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
     x0, y0, x1, y1 = box_local
     finite_cov = bool(np.all(np.isfinite(cov)))
     sigma_max = math.sqrt(max(_largest_eigenvalue_2x2(cov), 0.0)) if finite_cov else np.inf
     tests = [
         (bool(np.all(np.isfinite(vec))), "fit diverged"),
-        (min(separation, 180 - separation) >= params.min_axis_separation_deg, "axes too close to parallel"),
+        (_axis_separation_deg(vec) >= params.min_axis_separation_deg, "axes too close to parallel"),
         (x0 <= vec[CX] <= x1 and y0 <= vec[CY] <= y1, "centre outside the box"),
         (chi2 <= params.max_reduced_chi2, f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"),
         (blur <= params.max_blur_px, f"blurred: sigma {blur:.1f} px > {params.max_blur_px:g}"),
@@ -1410,12 +1424,11 @@ def _robust_judge(vec, profile, tophat, xx, yy, params: ModelParams, box_local, 
     for i, (visible, amplitude, snr) in enumerate(arms):
         quality.update({f"arm{i}_visible_length": visible, f"arm{i}_amplitude": amplitude, f"arm{i}_snr": snr})
     visible = [v for v, _, _ in arms]
-    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
     x0, y0, x1, y1 = box_local
     finite_cov = bool(np.all(np.isfinite(cov)))
     sigma_max = math.sqrt(max(_largest_eigenvalue_2x2(cov), 0.0)) if finite_cov else np.inf
     tests = [
-        (min(separation, 180 - separation) >= params.min_axis_separation_deg, "axes too close to parallel"),
+        (_axis_separation_deg(vec) >= params.min_axis_separation_deg, "axes too close to parallel"),
         (x0 <= vec[CX] <= x1 and y0 <= vec[CY] <= y1, "centre outside the box"),
         (min(cnrs) >= params.min_cnr, f"contrast-to-clutter {min(cnrs):.1f} < {params.min_cnr:g}"),
         (chi2 <= params.max_reduced_chi2, f"local reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"),
@@ -1513,8 +1526,6 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                             dict(plain.quality))
         elif fit:
             best.reason = f"{best.reason}; relief fit: {fit}"
-    else:
-        fit = None
     vec = best.vec
     x, y = origin[0] + vec[CX], origin[1] + vec[CY]
     if best.reason:
@@ -1525,7 +1536,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
             fit = _relief(pixels, finite, xx, yy, vec, origin, params, view, noise, half_extent)
         if isinstance(fit, str):
             return rejected(f"relief fit: {fit}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
-        x, y = crop.x0 + ref_x + fit.centre[0], crop.y0 + ref_y + fit.centre[1]
+        x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
         best.cov = fit.cov[:2, :2].copy()
         best.quality.update(fit.quality)
         relief = dict(height_vector=(float(fit.p[0]), float(fit.p[1])),
@@ -1545,9 +1556,8 @@ def _rescuable(vec, params: ModelParams, box_local) -> bool:
     if vec is None or not np.all(np.isfinite(vec[:14])):
         return False
     x0, y0, x1, y1 = box_local
-    separation = math.degrees(abs(vec[PHI2] - vec[PHI1])) % 180.0
     return bool(x0 <= vec[CX] <= x1 and y0 <= vec[CY] <= y1
-                and min(separation, 180 - separation) >= params.min_axis_separation_deg)
+                and _axis_separation_deg(vec) >= params.min_axis_separation_deg)
 
 
 def _unsigned_start(pixels, finite, xx, yy, phis, midpoint: bool = False):
@@ -1569,25 +1579,16 @@ def _unsigned_start(pixels, finite, xx, yy, phis, midpoint: bool = False):
             return None
         bars.append(bar)
     try:
-        cx, cy = np.linalg.solve(normals, [bars[0][0], bars[1][0]])
+        centre = np.linalg.solve(normals, [bars[0][0], bars[1][0]])
     except np.linalg.LinAlgError:
         return None
     if midpoint:
         u = np.array([math.cos(phis[0]), math.sin(phis[0])])
         band = np.abs(offsets[0] - bars[0][0]) <= 0.5 * bars[0][1] + 1.5
-        t = u[0] * (xx[band] - cx) + u[1] * (yy[band] - cy)
+        t = u[0] * (xx[band] - centre[0]) + u[1] * (yy[band] - centre[1])
         (plus, _), (minus, _) = _arm_extent(t, flat[band], 0.0)
-        cx, cy = np.array([cx, cy]) + 0.5 * (plus - minus) * u
-    vec = np.zeros(14)
-    width = 0.5 * (bars[0][1] + bars[1][1])
-    vec[[CX, CY, PHI1, PHI2, W, S]] = cx, cy, phis[0], phis[1], width, 1.0
-    start = overlap_extent(phis[0], phis[1], width)
-    for k, (off, wid, _) in enumerate(bars):
-        band = np.abs(offsets[k] - off) <= 0.5 * wid + 1.5
-        t = math.cos(phis[k]) * (xx[band] - cx) + math.sin(phis[k]) * (yy[band] - cy)
-        for (length, cut), index in zip(_arm_extent(t, flat[band], start), (L1P + 2 * k, L1M + 2 * k)):
-            vec[index] = length + 1.0 if cut else length
-    return vec
+        centre = centre + 0.5 * (plus - minus) * u
+    return _start_geometry(flat, xx, yy, phis, offsets, bars, centre)
 
 
 def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noise, box_local, half_extent):

@@ -128,6 +128,23 @@ def _halo(x, height):
     return 1.0 - x / np.sqrt(x * x + height * height)
 
 
+def _wall_reaches(draft, offset):
+    """How far each wall reaches beyond the top face's edge, ``(+n side, -n side)``: the
+    draft plus or minus the base axis's offset, 0 where the wall is hidden."""
+    return max(draft + offset, 0.0), max(draft - offset, 0.0)
+
+
+def _wall_and_halo_strips(d, half, reaches, height, s):
+    """Across a bar (``d`` from the top-face axis, top face ``half`` wide each side, walls
+    reaching ``reaches`` beyond it): the two walls and the two halos beyond their outer
+    edges, each ``(+n side, -n side)``."""
+    e_plus, e_minus = reaches
+    walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
+    outside = (d - half - e_plus, -(d + half + e_minus))
+    halos = tuple(ndtr(x / s) * _halo(np.maximum(x, 0.0), height) for x in outside)
+    return walls, halos
+
+
 def _bar_coordinates(dx, dy, phi):
     """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
     ux, uy = math.cos(phi), math.sin(phi)
@@ -181,13 +198,9 @@ class _Relief:
             along = _box(t + lm, t - lp, s)
             half = 0.5 * g.width
             top = _box(d + half, d - half, s)
-            e_plus = max(g.draft + g.offset, 0.0)
-            e_minus = max(g.draft - g.offset, 0.0)
-            walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
             # halo: the panel beyond the wall's outer edge sees less of the diffuse light
             height = self.dims.height_mm * g.width / self.dims.bar_width_mm
-            outside = (d - half - e_plus, -(d + half + e_minus))
-            halos = tuple(ndtr(x / s) * _halo(np.maximum(x, 0.0), height) for x in outside)
+            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(g.draft, g.offset), height, s)
             # mirror: the visible wall's image in the glossy panel, from the base's edge to the
             # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
             b = g.offset
@@ -201,26 +214,29 @@ class _Relief:
             caps.append((_box(t - lp, t - lp - f_plus, s) * top, _box(t + lm + f_minus, t + lm, s) * top))
             tops.append(top * along)
         top_union = tops[0] + tops[1] - tops[0] * tops[1]
-        cols = [np.ones_like(dx), dx, dy, top_union]
         # each bar's walls, halos and mirrors are hidden under the other bar's top face
-        for kind in range(3):
-            if kind == 1:
-                cols += [c for pair in caps for c in pair]
-            for j in range(2):
-                hidden = 1.0 - tops[1 - j]
-                cols += [f * hidden for f in features[j][kind]]
+        shown = [[[f * (1.0 - tops[1 - j]) for f in pair] for pair in features[j]] for j in range(2)]
+        cols = [np.ones_like(dx), dx, dy, top_union, *shown[0][0], *shown[1][0], *[c for pair in caps for c in pair]]
+        for kind in (1, 2):  # halos, mirrors
+            cols += [*shown[0][kind], *shown[1][kind]]
         return np.stack(cols, axis=1), geometry
 
     def solve_linear(self, q):
         """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
         m, geometry = self.design(q)
+        coef, residual = self.solve(m)
+        return coef, residual, geometry
+
+    def solve(self, m):
+        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
+        place when the top face is tied)."""
         if not self.free_top:
             m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
         ridge = np.zeros(m.shape[1])
         ridge[3:] = _RIDGE * max(float(np.diag(gram).max()), 1e-12)
         coef = np.linalg.solve(gram + np.diag(ridge), m.T @ self.data)
-        return coef, self.data - m @ coef, geometry
+        return coef, self.data - m @ coef
 
     def residual(self, q):
         return self.solve_linear(q)[1]
@@ -230,13 +246,11 @@ class _Relief:
 _BAR_COLUMNS = ([4, 5, 8, 9, 12, 13, 16, 17], [6, 7, 10, 11, 14, 15, 18, 19])
 
 
-def _arm_figures(model: _Relief, q, coef, residual):
+def _arm_figures(model: _Relief, q, m, geometry, coef, residual):
     """Per arm: the arm's own scale of its bar's fitted strips (beyond the other bar's
-    top face), and the norm of those strips there. A cross has four arms of one
-    strength; an L, a T, a line or texture has not."""
-    m, _ = model.design(q)
-    cx, cy, phi1, phi2, s, arms, p = model.unpack(q)
-    geometry = model.bar_geometry((phi1, phi2), arms, p)
+    top face), and the norm of those strips there, from the design matrix ``m`` at ``q``.
+    A cross has four arms of one strength; an L, a T, a line or texture has not."""
+    cx, cy, phi1, phi2, s, _, _ = model.unpack(q)
     amplitudes, signals = [], []
     for j, phi in enumerate((phi1, phi2)):
         cols = _BAR_COLUMNS[j]
@@ -280,17 +294,12 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         height = dims.height_mm * w / dims.bar_width_mm
         found = []
         for b in b_grid:
-            e_plus, e_minus = max(draft + b, 0.0), max(draft - b, 0.0)
+            reaches = _wall_reaches(draft, b)
             for delta in np.arange(-4.0, 4.01, 0.25):
                 z = dd - delta
-                cols = [np.ones_like(z), z, tt]
-                if e_plus > 0:
-                    cols.append(_box(z - half, z - half - e_plus, s))
-                if e_minus > 0:
-                    cols.append(_box(z + half + e_minus, z + half, s))
-                for x in (z - half - e_plus, -(z + half + e_minus)):
-                    cols.append(ndtr(x / s) * _halo(np.maximum(x, 0.0), height))
-                m = np.stack(cols, axis=1)
+                walls, halos = _wall_and_halo_strips(z, half, reaches, height, s)
+                shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
+                m = np.stack([np.ones_like(z), z, tt, *shown, *halos], axis=1)
                 coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
                 found.append((float(np.sum((vals - m @ coef) ** 2)), float(delta), float(b)))
         found.sort()
@@ -379,7 +388,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                             max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
         if best is None or res.cost < best.cost:
             best = res
-    coef, residual, geom = model.solve_linear(best.x)
+    m, geom = model.design(best.x)
+    coef, residual = model.solve(m)
     n_lin = int(np.sum(np.abs(coef[3:]) > 0)) + 3
     dof = max(residual.size - best.x.size - n_lin, 1)
     residual_variance = float(residual @ residual) / dof
@@ -395,7 +405,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         cov[:2, 2:] = cov_q[:2, 7:9]
         cov[2:, :2] = cov_q[7:9, :2]
     amplitudes = dict(zip(LINEAR_NAMES, (float(c) for c in coef)))
-    arm_amplitudes, arm_signals = _arm_figures(model, best.x, coef, residual)
+    arm_amplitudes, arm_signals = _arm_figures(model, best.x, m, geom, coef, residual)
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
                      residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),

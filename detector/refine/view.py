@@ -129,13 +129,15 @@ class MarkerView:
         top, base = self.project(np.stack([X, X - self.dims.height_mm * n]))
         return top - base
 
-    def _top_jacobian(self, X, n):
-        """(2, 2) px per mm of the top face at ``X`` (normal ``n``) along its in-plane axes."""
+    def _local_projection(self, point, n):
+        """``(q (2,), jac (2, 2))``: the projection of the world ``point`` on a surface of
+        normal ``n``, and its px per mm along the surface's in-plane axes (central
+        differences over +-1 mm)."""
         e1 = np.cross([0.0, 1.0, 0.0], n)
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(n, e1)
-        q = self.project(np.stack([X + e1, X - e1, X + e2, X - e2]))
-        return np.stack([(q[0] - q[1]) / 2.0, (q[2] - q[3]) / 2.0], axis=1)
+        q = self.project(np.stack([point, point + e1, point - e1, point + e2, point - e2]))
+        return q[0], np.stack([(q[1] - q[2]) / 2.0, (q[3] - q[4]) / 2.0], axis=1)
 
     def perpendicular(self, x: float, y: float, phi: float) -> float | None:
         """Image direction (radians, y down) of the bar perpendicular, on the panel, to the
@@ -145,7 +147,7 @@ class MarkerView:
         hit = self.top_point(x, y)
         if hit is None:
             return None
-        jac = self._top_jacobian(*hit)
+        _, jac = self._local_projection(*hit)
         v = np.linalg.solve(jac, [math.cos(phi), math.sin(phi)])
         w = jac @ np.array([-v[1], v[0]])
         return math.atan2(w[1], w[0])
@@ -163,19 +165,8 @@ class MarkerView:
         if hit is None:
             return None
         X, n = hit
-        h = self.dims.height_mm
-        e1 = np.cross([0.0, 1.0, 0.0], n)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
-        centres = (X, X - h * n)
-        out_top, out_base = [], []
-        for centre, store in zip(centres, (out_top, out_base)):
-            pts = np.stack([centre, centre + e1, centre - e1, centre + e2, centre - e2])
-            q = self.project(pts)
-            jac = np.stack([(q[1] - q[2]) / 2.0, (q[3] - q[4]) / 2.0], axis=1)  # px per mm, (2, 2)
-            store.append((q[0], jac))
-        top_px, a_top = out_top[0]
-        base_px, a_base = out_base[0]
+        top_px, a_top = self._local_projection(X, n)
+        base_px, a_base = self._local_projection(X - self.dims.height_mm * n, n)
         p = top_px - base_px
         result = []
         half_top = self.dims.bar_width_mm / 2.0
@@ -232,8 +223,8 @@ def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0,
     ``view_file`` (a JSON or YAML file with a sample meta.json's ``camera`` and ``scene``
     fields, see :func:`view_from_sample_meta`: how a real capture's calibrated camera and
     panel pose are given) wins; else a simgen sample folder's ``meta.json`` (``capture``
-    the folder, or a frame inside it) when it records the camera pose; else None. ``crop_origin`` (sensor pixels, even)
-    shifts the principal point for a cropped file.
+    the folder, or a frame inside it) when it records the camera pose; else None.
+    ``crop_origin`` (sensor pixels, even) shifts the principal point for a cropped file.
 
     Raises
     ------

@@ -70,7 +70,8 @@ def test_zero_variance_is_refused():
 def _relief_model_image(shape, centre, angles_deg, p, walls, blur, arm, width, draft):
     """The relief model's own image (walls, caps at the level of their direction, no
     halo or mirror) at the true parameters: the case where the fit can reach the bound."""
-    from detector.refine.relief import LINEAR_NAMES, _Relief
+    from detector.crlb import relief_amplitudes
+    from detector.refine.relief import _Relief
     from detector.refine.view import BarGeometry, MarkerDims
 
     phis = [-math.radians(a) for a in angles_deg]
@@ -79,12 +80,7 @@ def _relief_model_image(shape, centre, angles_deg, p, walls, blur, arm, width, d
     yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
     relief = _Relief(xx.ravel(), yy.ravel(), np.zeros(xx.size), MarkerDims(), geometry, np.asarray(p), False)
     design, _ = relief.design(np.array([*centre, *phis, math.sqrt(blur**2 + 1 / 12), arm, arm, arm, arm]))
-    directions = [normals[0], -normals[0], normals[1], -normals[1]]
-    caps = [walls[int(np.argmax([sign * np.array([math.cos(f), math.sin(f)]) @ d for d in directions]))]
-            for f in phis for sign in (1.0, -1.0)]
-    coef = np.zeros(len(LINEAR_NAMES))
-    coef[:12] = [1.0, 0.0, 0.0, 0.0, *walls, *caps]
-    return (design @ coef).reshape(shape)
+    return (design @ relief_amplitudes(phis, walls, 1.0)).reshape(shape)
 
 
 def test_relief_fit_with_a_view_reaches_the_relief_bound(rng):
