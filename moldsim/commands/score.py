@@ -116,7 +116,8 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
         page = out / write_report(result, stage, title=f"moldsim score — {dataset}").relative_to(stage)
     append_run_args(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
                                    "refine": list(images), "methods": list(methods), "frames": list(frames),
-                                   "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference, "view": not no_view,
+                                   "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference,
+                                   "view": not no_view,
                                    "min_iou": min_iou, "score_threshold": score_threshold, "min_visible": min_visible,
                                    "image_type": image_type, "score_rejected": score_rejected, "crlb": not no_crlb})
     click.echo(headline(result.summary))
