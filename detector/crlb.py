@@ -1,7 +1,7 @@
 """Cramer-Rao lower bound on the centre of a cross marker.
 
 The bound comes from the Fisher information of the full parametric cross model of the
-"model" refiner (:func:`detector.refine.model.evaluate`: centre, two axis angles, bar
+"model" refiner (:func:`detector.refine.cross.evaluate`: centre, two axis angles, bar
 width, blur, contrast, background plane, four arm lengths), every nuisance parameter
 included, with a numerical (central-difference) Jacobian of that same model:
 
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from detector.refine import model
+from detector.refine import cross
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 
@@ -68,16 +68,16 @@ def cross_crlb(*, contrast: float, noise_sigma: float, blur_sigma: float, bar_wi
     if centre is None:
         centre = ((shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0)
     n = int(supersample)
-    s = math.sqrt(blur_sigma**2 + model.PIXEL_AREA_VARIANCE) if n == 1 else max(blur_sigma, 1e-3)
+    s = math.sqrt(blur_sigma**2 + cross.PIXEL_AREA_VARIANCE) if n == 1 else max(blur_sigma, 1e-3)
     vec = np.zeros(14)
-    vec[[model.CX, model.CY]] = centre
-    vec[[model.PHI1, model.PHI2]] = [-math.radians(a) for a in angles_deg]  # image frame (y down)
-    vec[[model.W, model.S, model.C, model.A]] = bar_width, s, contrast, background
-    vec[[model.L1P, model.L1M, model.L2P, model.L2M]] = lengths
+    vec[[cross.CX, cross.CY]] = centre
+    vec[[cross.PHI1, cross.PHI2]] = [-math.radians(a) for a in angles_deg]  # image frame (y down)
+    vec[[cross.W, cross.S, cross.C, cross.A]] = bar_width, s, contrast, background
+    vec[[cross.L1P, cross.L1M, cross.L2P, cross.L2M]] = lengths
     xx, yy = _grid(shape, n)
 
     def pixels(p):
-        values, _ = model.evaluate(p, xx, yy, profile)
+        values, _ = cross.evaluate(p, xx, yy, profile)
         return values.reshape(-1, n * n).mean(axis=1)
 
     jac = np.empty((shape[0] * shape[1], 14))
@@ -147,7 +147,7 @@ def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_
         centre = ((shape[1] - 1) / 2.0, (shape[0] - 1) / 2.0)
     p = np.asarray(height_vector, dtype=np.float64)
     phis = [-math.radians(a) for a in angles_deg]  # image frame (y down)
-    s = math.sqrt(blur_sigma**2 + model.PIXEL_AREA_VARIANCE)
+    s = math.sqrt(blur_sigma**2 + cross.PIXEL_AREA_VARIANCE)
     yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
     xx, yy = xx.ravel(), yy.ravel()
     if p_free:  # the CAD ratios of this cross, in px (1 "mm" = 1 px): height 1, tan(draft angle) = draft

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from detector.refine import ModelParams, refine_cross
-from detector.refine import model
+from detector.refine import ModelParams, backend, cross, model, refine_cross, solve
+from detector.refine.common import crop_box
+from detector.refine.start import binned_crop, grids
 from detector.synthetic import NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry, random_negative_crop
 
 SIZE = 64
@@ -69,13 +70,20 @@ def test_compiled_model_and_jacobian_agree_with_numpy(rng):
         params[model.C] *= (-1) ** trial
         params[model.L1P:] = rng.uniform(5.0, 35.0, 4)  # tips inside and outside the grid
         for code, profile in enumerate(model.PROFILES):
-            reference, reference_jac = model.evaluate(params, xx, yy, profile, jacobian=True)
-            values, jac = kern.evaluate(params, xx, yy, code, True)
-            scale = abs(params[model.C])
-            assert np.abs(values - reference).max() <= TOLERANCE * scale
-            assert np.abs(jac - reference_jac).max() <= TOLERANCE * max(scale, np.abs(reference_jac).max())
-            values_only, _ = kern.evaluate(params, xx, yy, code, False)
-            assert np.abs(values_only - reference).max() <= TOLERANCE * scale
+            # the plain vector and the extended ones (own contrast and width, wall asymmetries)
+            extended = cross.extend(params, profile)
+            extended[cross.C2:cross.W2 + 1] = -0.7 * params[model.C], 0.8 * params[model.W]
+            if profile == "double_edge":
+                extended[cross.E1:] = rng.uniform(-0.5, 0.5, 2)
+            for vec in (params, extended):
+                reference, reference_jac = model.evaluate(vec, xx, yy, profile, jacobian=True)
+                values, jac = kern.evaluate(vec, xx, yy, code, True)
+                scale = abs(params[model.C])
+                assert jac.shape == reference_jac.shape == (xx.size, vec.size)
+                assert np.abs(values - reference).max() <= TOLERANCE * scale
+                assert np.abs(jac - reference_jac).max() <= TOLERANCE * max(scale, np.abs(reference_jac).max())
+                values_only, _ = kern.evaluate(vec, xx, yy, code, False)
+                assert np.abs(values_only - reference).max() <= TOLERANCE * scale
 
 
 @needs_numba
@@ -87,30 +95,37 @@ def test_compiled_normal_equations_agree_with_numpy(rng):
     for code, profile in enumerate(model.PROFILES):
         start = vec.copy()
         start[:2] += 0.3
-        problem = model._Problem(xx, yy, data, profile, start, 1.0, 25.0)
-        q = problem.to_internal(start)
-        cost, hessian, gradient, residual = problem.normal_equations(q)
-        out_h, out_g, out_r, jt = np.empty((14, 14)), np.empty(14), np.empty(xx.size), np.empty((14, xx.size))
-        cost_k = kern.normal_equations(q, xx, yy, data, code, problem.prior_centre, 1.0, True, out_r, out_h, out_g, jt)
-        assert_same(cost_k, cost)
-        assert np.abs(out_r - residual).max() <= TOLERANCE * 20.0
-        assert np.abs(out_h - hessian).max() <= TOLERANCE * np.abs(hessian).max()
-        assert np.abs(out_g - gradient).max() <= TOLERANCE * np.abs(gradient).max()
+        # plain and unweighted; extended with IRLS weights and one prior weight per arm
+        weights = rng.uniform(0.2, 1.0, xx.size)
+        cases = ((start, None, 1.0), (cross.extend(start, profile), weights, [1.0, 1.0, 0.5, 0.5]))
+        for vector, sqrt_w, prior in cases:
+            prior = np.broadcast_to(np.asarray(prior, dtype=float), (4,)).copy()
+            problem = solve.Problem(xx, yy, data, profile, vector, prior, 25.0, sqrt_w)
+            q = problem.to_internal(vector)
+            cost, hessian, gradient, residual = problem.normal_equations(q)
+            p = vector.size
+            out_h, out_g, out_r, jt = np.empty((p, p)), np.empty(p), np.empty(xx.size), np.empty((p, xx.size))
+            cost_k = kern.normal_equations(q, xx, yy, data, weights, sqrt_w is not None, code, problem.prior_centre,
+                                           prior, True, out_r, out_h, out_g, jt)
+            assert_same(cost_k, cost)
+            assert np.abs(out_r - residual).max() <= TOLERANCE * 20.0
+            assert np.abs(out_h - hessian).max() <= TOLERANCE * np.abs(hessian).max()
+            assert np.abs(out_g - gradient).max() <= TOLERANCE * np.abs(gradient).max()
 
 
 @needs_numba
 def test_compiled_coarse_start_agrees_with_numpy(rng):
-    kern = model.kernels("numba")
-    params = ModelParams()
+    numpy_backend, numba_backend = backend.get_backend("numpy"), backend.get_backend("numba")
+    separation = ModelParams().min_axis_separation_deg
     for image, box in crops(rng, 12):
-        crop = model.crop_box(image, box)
+        crop = crop_box(image, box)
         pixels = crop.pixels
         h, w = pixels.shape
-        xx, yy, bx, by = model._grids(h, w)
-        binned = (model._binned(pixels), bx, by)
+        xx, yy, bx, by = grids(h, w)
+        binned = (binned_crop(pixels), bx, by)
         finite = np.isfinite(pixels)
-        reference = model._coarse_start(pixels, xx, yy, finite, binned, params, None)
-        compiled = model._coarse_start(pixels, xx, yy, finite, binned, params, kern)
+        reference = numpy_backend.coarse_start(pixels, xx, yy, finite, binned, separation)
+        compiled = numba_backend.coarse_start(pixels, xx, yy, finite, binned, separation)
         assert type(reference) is type(compiled)
         if isinstance(reference, str):
             assert compiled == reference
@@ -146,7 +161,7 @@ def test_numba_and_numpy_backends_give_the_same_fits(rng):
 
 def test_numpy_backend_runs_without_numba(monkeypatch, rng):
     # as if numba could not be imported: "auto" falls back to numpy, "numba" says why
-    monkeypatch.setattr(model, "_NUMBA", [None, ImportError("No module named 'numba'")])
+    monkeypatch.setattr(backend, "_NUMBA", [None, ImportError("No module named 'numba'")])
     assert model.kernels("auto") is None and model.kernels("numpy") is None
     with pytest.raises(ImportError, match="numba"):
         model.kernels("numba")

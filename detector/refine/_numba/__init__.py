@@ -1,0 +1,56 @@
+"""The numba kernels of the "model" refiner (:class:`detector.refine.backend.NumbaBackend`
+calls them): :mod:`.fit` (the cross model, its normal equations, the Levenberg-Marquardt
+loop, the band and the arm figures) and :mod:`.start` (the coarse start).
+
+Importing this package imports numba; :mod:`detector.refine.backend` imports it lazily and
+falls back to numpy when that fails.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from detector.refine._numba.fit import (W, S, C, L1P, BAR, DOUBLE_EDGE, arm_figures, band_mask,
+                                        centre_covariance_block, evaluate, levenberg_marquardt, normal_equations,
+                                        select_band)
+from detector.refine._numba.start import axis_directions, binned_mean, coarse_start
+
+__all__ = ["arm_figures", "axis_directions", "band_mask", "binned_mean", "centre_covariance_block", "coarse_start",
+           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "select_band"]
+
+
+def compile_all() -> None:
+    """Compile (or load from the cache) every kernel, with the argument types the refiner
+    passes, by calling each once on a tiny problem."""
+    vec = np.array([0.1, -0.2, 0.3, 1.9, 2.0, 1.1, 10.0, 1.0, 0.0, 0.0, 8.0, 8.0, 8.0, 8.0])
+    yy, xx = (a.ravel().astype(np.float64) for a in np.mgrid[-10:11, -10:11])
+    data = np.zeros(xx.size)
+    prior = vec[L1P:].copy()
+    kernel = np.full(5, 0.2)
+    for profile in (BAR, DOUBLE_EDGE):
+        arm_figures(vec, xx, yy, data, profile, 2.0, 10.5, 10.5, 1.0)
+        ext = np.concatenate((vec, np.array([vec[C], vec[W], 0.1, -0.1])))[: 18 if profile == DOUBLE_EDGE else 16]
+        for v in (vec, ext):
+            evaluate(v, xx, yy, profile, True)
+            evaluate(v, xx, yy, profile, False)
+            q = v.copy()
+            q[W], q[S] = math.log(v[W]), math.log(v[S])
+            if v.shape[0] > 14:
+                q[15] = math.log(v[15])
+            for weighted in (False, True):
+                levenberg_marquardt(q, xx, yy, data, np.ones(xx.size), weighted, profile, prior, np.full(4, 0.5),
+                                    10.5, 2, 0.01, 0.01)
+            band_mask(v, xx, yy, 4.0)
+            select_band(v, xx, yy, data, 4.0)
+    centre_covariance_block(np.eye(14))
+    binned_mean(xx * 0.7, data)
+    phis = axis_directions(xx, yy, xx, kernel, 30.0)
+    coarse_start(data, phis, xx, yy, data, xx, yy, kernel, kernel, 0.25)
+
+
+def dispatchers():
+    """The compiled functions (numba dispatchers), for compile statistics."""
+    return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures,
+            centre_covariance_block, binned_mean, axis_directions, coarse_start)

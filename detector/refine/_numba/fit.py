@@ -1,0 +1,536 @@
+"""Compiled kernels of the "model" refiner's fit (numba): the cross model of
+:mod:`detector.refine.cross`, its normal equations and the Levenberg-Marquardt loop of
+:mod:`detector.refine.solve`, the band selection and the arm figures, written as loops
+over pixels. One kernel per step: the plain 14-parameter cross is the extended vector's
+tied case (``C2 = C``, ``W2 = W``, no asymmetry), as in :mod:`detector.refine.cross`.
+
+The numpy path spends its time in per-call overhead (~100 small array operations per
+model evaluation, ~10 evaluations per marker, and as many again in the coarse start and
+the acceptance figures); here one call runs the whole Levenberg-Marquardt loop (model,
+Jacobian and normal equations in one pass over the band pixels per evaluation), one the
+coarse start after the image gradients, one the arm figures. The arithmetic is the numpy
+path's, step by step (same formulas, band and reach tests, binning, thresholds and
+convergence rules), so the two agree to rounding
+(``tests/detector/test_refine_speedpath.py`` checks 1e-9); only the order of some sums
+(as BLAS reorders them) and the Gaussian tails beyond 9 sigma (below 1e-17) differ.
+
+``cache=True``: the compiled code is stored beside this file (``__pycache__``), or in
+numba's user-wide cache when that is not writable, so the compile (~20 s on one core)
+happens once per machine and version of this file, not once per process; loading it from
+the cache takes ~0.3 s. :func:`detector.refine._numba.compile_all` does either up front.
+
+Importing this module imports numba; :mod:`detector.refine.backend` imports it lazily and
+falls back to numpy when that fails.
+
+Convention: pixels
+    As :mod:`detector.refine.cross`: crop-local pixel-centre coordinates ``(X, Y)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+
+# parameter indices, as detector.refine.cross (not imported: numba needs them as globals
+# of this module, and cross.py stays importable without numba)
+CX, CY, PHI1, PHI2, W, S, C, A, BX, BY, L1P, L1M, L2P, L2M = range(14)
+C2, W2, E1, E2 = 14, 15, 16, 17
+_MAX_ASYMMETRY = 0.6  # cross.MAX_ASYMMETRY
+BAR, DOUBLE_EDGE = 0, 1  # profile codes
+_REACH = 7.0
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_INV_SQRT_2 = 1.0 / math.sqrt(2.0)
+
+# error_model="numpy": x / 0 gives inf / nan as in numpy (no ZeroDivisionError); no
+# fastmath: NaN tests and the operation order must stay as written.
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+# helpers called per pixel: inlined by numba itself (no call, no reference counting of
+# the arrays they take)
+_INLINE = dict(_JIT, inline="always")
+
+
+# Beyond |z| = 9 (standardised distance from an edge) exp(-z^2 / 2) < 2.6e-18 and the
+# normal CDF is within 1.2e-19 of 0 or 1 (1 exactly in float64): both are taken as such,
+# which skips the transcendental functions on most pixels (an arm's middle is 9 s from
+# its tips). The numpy path computes them; the difference is below 1e-17 absolute.
+_TAIL = 9.0
+
+
+@numba.njit(**_INLINE)
+def _gauss_cdf(z):
+    """``(exp(-z^2 / 2), Phi(z))``, Phi the standard normal CDF.
+
+    Phi as cephes ``ndtr`` (scipy.special.ndtr): ``0.5 + 0.5 erf(x)`` for ``|x| < 1``,
+    else ``0.5 erfc(|x|)`` (reflected for ``x > 0``), ``x = z / sqrt(2)``, with cephes'
+    rational approximations of erf (T / U) and erfc (P / Q, ``1 <= |x| < 8``); the
+    ``exp(-x^2)`` of erfc is the Gaussian returned (one exp for both). Accurate to
+    ~1e-16, and ~2x cheaper than a libm ``erfc`` call.
+    """
+    if z > _TAIL:
+        return 0.0, 1.0
+    if z < -_TAIL:
+        return 0.0, 0.0
+    g = math.exp(-0.5 * z * z)
+    x = z * _INV_SQRT_2
+    ax = abs(x)
+    if ax < 1.0:
+        x2 = x * x
+        t = ((((9.60497373987051638749E0 * x2 + 9.00260197203842689217E1) * x2 + 2.23200534594684319226E3) * x2
+              + 7.00332514112805075473E3) * x2 + 5.55923013010394962768E4)
+        u = (((((x2 + 3.35617141647503099647E1) * x2 + 5.21357949780152679795E2) * x2 + 4.59432382970980127987E3)
+              * x2 + 2.26290000613890934246E4) * x2 + 4.92673942608635921086E4)
+        return g, 0.5 + 0.5 * (x * t / u)
+    p = ((((((((2.46196981473530512524E-10 * ax + 5.64189564831068821977E-1) * ax + 7.46321056442269912687E0)
+               * ax + 4.86371970985681366614E1) * ax + 1.96520832956077098242E2) * ax
+             + 5.26445194995477358631E2) * ax + 9.34528527171957607540E2) * ax + 1.02755188689515710272E3) * ax
+         + 5.57535335369399327526E2)
+    q = ((((((((ax + 1.32281951154744992508E1) * ax + 8.67072140885989742329E1) * ax + 3.54937778887819891062E2)
+              * ax + 9.75708501743205489753E2) * ax + 1.82390916687909736289E3) * ax
+            + 2.24633760818710981792E3) * ax + 1.65666309194161350182E3) * ax + 5.57535340817727675546E2)
+    y = 0.5 * g * p / q  # 0.5 erfc(|x|), |x| < 9 / sqrt(2) < 8
+    return g, (1.0 - y if x > 0 else y)
+
+
+@numba.njit(**_INLINE)
+def _gauss(z):
+    """``exp(-z^2 / 2)`` (0 beyond ``|z| > 9``, see ``_TAIL``)."""
+    if abs(z) > _TAIL:
+        return 0.0
+    return math.exp(-0.5 * z * z)
+
+
+@numba.njit(**_JIT)
+def _bar(d, t, w, s, lp, lm, e, profile):
+    """One bar at one pixel: value and its derivatives w.r.t. (d, t, w, s, lp, lm, e), as
+    ``cross._bar`` (``e``: the wall-line asymmetry of "double_edge", whose lines weigh
+    ``1 -+ e``; "bar" ignores it)."""
+    inv_s = 1.0 / s
+    z0 = (d + 0.5 * w) * inv_s
+    z1 = (d - 0.5 * w) * inv_s
+    z2 = (t + lm) * inv_s
+    z3 = (t - lp) * inv_s
+    g2, cdf2 = _gauss_cdf(z2)
+    g3, cdf3 = _gauss_cdf(z3)
+    along = cdf2 - cdf3
+    pdf2, pdf3 = g2 * _INV_SQRT_2PI, g3 * _INV_SQRT_2PI
+    if profile == BAR:
+        g0, cdf0 = _gauss_cdf(z0)
+        g1, cdf1 = _gauss_cdf(z1)
+        across = cdf0 - cdf1
+        pdf0, pdf1 = g0 * _INV_SQRT_2PI, g1 * _INV_SQRT_2PI
+        d_across = (pdf0 - pdf1) * inv_s
+        w_across = 0.5 * (pdf0 + pdf1) * inv_s
+        s_across = (z1 * pdf1 - z0 * pdf0) * inv_s
+        e_across = 0.0
+    else:
+        g0, g1 = _gauss(z0), _gauss(z1)
+        lo, hi = 1.0 - e, 1.0 + e
+        across = lo * g0 + hi * g1
+        zg0, zg1 = z0 * g0, z1 * g1
+        d_across = -(lo * zg0 + hi * zg1) * inv_s
+        w_across = 0.5 * (hi * zg1 - lo * zg0) * inv_s
+        s_across = (lo * z0 * zg0 + hi * z1 * zg1) * inv_s
+        e_across = g1 - g0
+    return (across * along, d_across * along, across * (pdf2 - pdf3) * inv_s, w_across * along,
+            s_across * along + across * (z3 * pdf3 - z2 * pdf2) * inv_s, across * pdf3 * inv_s,
+            across * pdf2 * inv_s, e_across * along)
+
+
+@numba.njit(**_JIT)
+def _bar_value(d, t, w, s, lp, lm, e, profile):
+    """One bar at one pixel, value only (no derivatives)."""
+    inv_s = 1.0 / s
+    z0 = (d + 0.5 * w) * inv_s
+    z1 = (d - 0.5 * w) * inv_s
+    along = _gauss_cdf((t + lm) * inv_s)[1] - _gauss_cdf((t - lp) * inv_s)[1]
+    if along == 0.0:
+        return 0.0
+    if profile == BAR:
+        return (_gauss_cdf(z0)[1] - _gauss_cdf(z1)[1]) * along
+    return ((1.0 - e) * _gauss(z0) + (1.0 + e) * _gauss(z1)) * along
+
+
+@numba.njit(**_INLINE)
+def _one_bar(c, s, lp, lm, w, sigma, e, dx, dy, reach, half, profile, want_jac):
+    """One bar at one pixel: ``(inside, d, t, value, dd, dt, dw, ds, dlp, dlm, de)``, all 0
+    outside its band (``7 s`` beyond its edges and tips, as ``cross.evaluate``); ``c, s``:
+    cosine and sine of its direction, ``dx, dy``: the pixel minus the centre. Scalars
+    only (arrays passed per pixel would cost a reference count each)."""
+    t = c * dx + s * dy
+    d = -s * dx + c * dy
+    if not (abs(d) < half and t > -lm - reach and t < lp + reach):
+        return False, d, t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if want_jac:
+        value, dd, dt, dw, ds, dlp, dlm, de = _bar(d, t, w, sigma, lp, lm, e, profile)
+        return True, d, t, value, dd, dt, dw, ds, dlp, dlm, de
+    return True, d, t, _bar_value(d, t, w, sigma, lp, lm, e, profile), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@numba.njit(**_JIT)
+def _fill(vec, xx, yy, profile, want_jac, model, jt):
+    """``cross.evaluate`` into ``model`` (N,) and, with ``want_jac``, the transposed
+    Jacobian ``jt`` (p, >= N), p = 14 (tied: one contrast and width, the bars' union
+    ``I = a + bx X + by Y + C (B1 + B2 - B1 B2)``), 16 (each bar its contrast and width:
+    ``C1 B1 + C2 B2 - (C1 + C2) / 2 B1 B2``) or 18 (+ each bar's wall asymmetry). Each
+    bar is evaluated only inside its band."""
+    p = vec.shape[0]
+    tied = p == 14
+    cx, cy, sigma = vec[CX], vec[CY], vec[S]
+    c1, a, bx, by = vec[C], vec[A], vec[BX], vec[BY]
+    w1 = vec[W]
+    c2, w2, iw2 = c1, w1, W  # the second bar's contrast, width and width row
+    if not tied:
+        c2, w2, iw2 = vec[C2], vec[W2], W2
+    e1, e2 = 0.0, 0.0
+    if p >= 18:
+        e1, e2 = vec[E1], vec[E2]
+    mean_c = 0.5 * (c1 + c2)
+    l1p, l1m, l2p, l2m = vec[L1P], vec[L1M], vec[L2P], vec[L2M]
+    co1, si1, co2, si2 = math.cos(vec[PHI1]), math.sin(vec[PHI1]), math.cos(vec[PHI2]), math.sin(vec[PHI2])
+    reach = _REACH * abs(sigma)
+    half1, half2 = 0.5 * abs(w1) + reach, 0.5 * abs(w2) + reach
+    for i in range(xx.shape[0]):
+        x, y = xx[i], yy[i]
+        dx, dy = x - cx, y - cy
+        in1, d1, t1, b1, dd1, dt1, dw1, ds1, dlp1, dlm1, de1 = _one_bar(co1, si1, l1p, l1m, w1, sigma, e1, dx, dy,
+                                                                        reach, half1, profile, want_jac)
+        in2, d2, t2, b2, dd2, dt2, dw2, ds2, dlp2, dlm2, de2 = _one_bar(co2, si2, l2p, l2m, w2, sigma, e2, dx, dy,
+                                                                        reach, half2, profile, want_jac)
+        if tied:
+            union = b1 + b2 - b1 * b2
+            model[i] = a + bx * x + by * y + c1 * union
+        else:
+            model[i] = a + bx * x + by * y + c1 * b1 + c2 * b2 - mean_c * b1 * b2
+        if not want_jac:
+            continue
+        for k in range(p):
+            jt[k, i] = 0.0
+        # factor = dI/dB_k
+        if tied:
+            jt[C, i] = union
+            factor1, factor2 = c1 * (1.0 - b2), c1 * (1.0 - b1)
+        else:
+            jt[C, i], jt[C2, i] = b1 - 0.5 * b1 * b2, b2 - 0.5 * b1 * b2
+            factor1, factor2 = c1 - mean_c * b2, c2 - mean_c * b1
+        jt[A, i], jt[BX, i], jt[BY, i] = 1.0, x, y
+        # d = -sin(phi) dx + cos(phi) dy, t = cos(phi) dx + sin(phi) dy, dx = X - cx
+        if in1:
+            dd, dt = dd1 * factor1, dt1 * factor1
+            jt[CX, i] += si1 * dd - co1 * dt
+            jt[CY, i] += -co1 * dd - si1 * dt
+            jt[W, i] += dw1 * factor1
+            jt[S, i] += ds1 * factor1
+            jt[PHI1, i] = -t1 * dd + d1 * dt
+            jt[L1P, i] = dlp1 * factor1
+            jt[L1M, i] = dlm1 * factor1
+            if p >= 18:
+                jt[E1, i] = de1 * factor1
+        if in2:
+            dd, dt = dd2 * factor2, dt2 * factor2
+            jt[CX, i] += si2 * dd - co2 * dt
+            jt[CY, i] += -co2 * dd - si2 * dt
+            jt[iw2, i] += dw2 * factor2
+            jt[S, i] += ds2 * factor2
+            jt[PHI2, i] = -t2 * dd + d2 * dt
+            jt[L2P, i] = dlp2 * factor2
+            jt[L2M, i] = dlm2 * factor2
+            if p >= 18:
+                jt[E2, i] = de2 * factor2
+
+
+@numba.njit(**_JIT)
+def evaluate(vec, xx, yy, profile, want_jac):
+    """``cross.evaluate``: model ``(N,)`` and Jacobian ``(N, p)`` (``(0, p)`` unless
+    ``want_jac``)."""
+    n, p = xx.shape[0], vec.shape[0]
+    model = np.empty(n)
+    jt = np.zeros((p, n if want_jac else 1))
+    _fill(vec, xx, yy, profile, want_jac, model, jt)
+    if not want_jac:
+        return model, np.zeros((0, p))
+    return model, np.ascontiguousarray(jt.T)
+
+
+# fastmath "reassoc" (and "contract": fused multiply-adds): the sums may be reordered,
+# i.e. vectorised, as BLAS reorders those of the numpy path's ``jac.T @ jac``
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+def _gram(jt, residual, n, hessian, gradient):
+    """``hessian = jt[:, :n] jt[:, :n]^T`` (upper triangle) and ``gradient = jt[:, :n]
+    residual[:n]``, for ``p = hessian.shape[0]`` parameters."""
+    p = hessian.shape[0]
+    for a in range(p):
+        acc = 0.0
+        for i in range(n):
+            acc += jt[a, i] * residual[i]
+        gradient[a] = acc
+        for b in range(a, p):
+            acc = 0.0
+            for i in range(n):
+                acc += jt[a, i] * jt[b, i]
+            hessian[a, b] = acc
+
+
+@numba.njit(**_JIT)
+def to_full(q):
+    """``solve.Problem.to_full``: the widths and the blur from their logarithms (clipped)."""
+    vec = q.copy()
+    vec[W] = math.exp(min(max(q[W], -30.0), 30.0))
+    vec[S] = math.exp(min(max(q[S], -30.0), 30.0))
+    if q.shape[0] > 14:
+        vec[W2] = math.exp(min(max(q[W2], -30.0), 30.0))
+    return vec
+
+
+@numba.njit(**_JIT)
+def plausible(vec, size):
+    """``solve.Problem.plausible``."""
+    longest = max(max(abs(vec[L1P]), abs(vec[L1M])), max(abs(vec[L2P]), abs(vec[L2M])))
+    ok = (abs(vec[CX]) <= size and abs(vec[CY]) <= size and 0.05 <= vec[W] <= 2 * size
+          and 0.2 <= vec[S] <= 0.5 * size and longest <= 4 * size)
+    if ok and vec.shape[0] > 14:
+        ok = 0.05 <= vec[W2] <= 2 * size
+    if ok and vec.shape[0] >= 18:
+        ok = max(abs(vec[E1]), abs(vec[E2])) <= _MAX_ASYMMETRY
+    return ok
+
+
+@numba.njit(**_JIT)
+def normal_equations(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, prior_weights, want_jac, residual,
+                     hessian, gradient, jt):
+    """``solve.Problem.normal_equations``: fills ``residual`` (N,; times ``sqrt_w``, the
+    IRLS weights' square roots, when ``weighted``), and with ``want_jac`` the transposed
+    Jacobian ``jt`` (p, >= N, the widths and the blur in log units), ``hessian`` (p, p)
+    = J^T J and ``gradient`` (p,) = J^T r, the arm-length prior's terms included (one
+    weight per arm); returns the cost (squared residuals plus the prior's)."""
+    vec = to_full(q)
+    n, p = xx.shape[0], q.shape[0]
+    _fill(vec, xx, yy, profile, want_jac, residual, jt)
+    cost = 0.0
+    for i in range(n):
+        r = residual[i] - data[i]
+        if weighted:
+            r *= sqrt_w[i]
+        residual[i] = r
+        cost += r * r
+    if want_jac:
+        for i in range(n):
+            jt[W, i] *= vec[W]
+            jt[S, i] *= vec[S]
+            if p > 14:
+                jt[W2, i] *= vec[W2]
+            if weighted:
+                for k in range(p):
+                    jt[k, i] *= sqrt_w[i]
+        _gram(jt, residual, n, hessian, gradient)
+    for j in range(4):
+        prior = prior_weights[j] * (vec[L1P + j] - prior_centre[j])
+        cost += prior * prior
+        if want_jac:
+            hessian[L1P + j, L1P + j] += prior_weights[j] * prior_weights[j]
+            gradient[L1P + j] += prior_weights[j] * prior
+    if want_jac:
+        for a in range(p):
+            for b in range(a):
+                hessian[a, b] = hessian[b, a]
+    return cost
+
+
+@numba.njit(**_JIT)
+def _solve(matrix, rhs):
+    """Solve ``matrix x = rhs`` (LU with partial pivoting, as LAPACK gesv); ``ok`` is
+    False where numpy raises LinAlgError (an exactly zero pivot)."""
+    n = rhs.shape[0]
+    lu = matrix.copy()
+    x = rhs.copy()
+    for k in range(n):
+        p = k
+        best = abs(lu[k, k])
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > best:
+                best, p = abs(lu[i, k]), i
+        if lu[p, k] == 0.0:
+            return x, False
+        if p != k:
+            for j in range(n):
+                lu[k, j], lu[p, j] = lu[p, j], lu[k, j]
+            x[k], x[p] = x[p], x[k]
+        inv = 1.0 / lu[k, k]
+        for i in range(k + 1, n):
+            f = lu[i, k] * inv
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    lu[i, j] -= f * lu[k, j]
+                x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        acc = x[k]
+        for j in range(k + 1, n):
+            acc -= lu[k, j] * x[j]
+        x[k] = acc / lu[k, k]
+    return x, True
+
+
+@numba.njit(**_JIT)
+def levenberg_marquardt(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, prior_weights, half_size,
+                        max_iterations, centre_tolerance, cost_tolerance):
+    """``solve.levenberg_marquardt``, step by step. Returns ``(q, data residual, J^T J,
+    iterations)`` (the residual weighted when ``weighted``)."""
+    n, p = xx.shape[0], q.shape[0]
+    residual, hessian, gradient = np.empty(n), np.empty((p, p)), np.empty(p)
+    residual_new, hessian_new, gradient_new = np.empty(n), np.empty((p, p)), np.empty(p)
+    jt = np.empty((p, n))
+    cost = normal_equations(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, prior_weights, True, residual,
+                            hessian, gradient, jt)
+    if not plausible(to_full(q), half_size):
+        return q, residual, hessian, 0
+    damping = 1e-4
+    iterations = 0
+    step = np.zeros(p)
+    system = np.empty((p, p))
+    for iteration in range(1, max_iterations + 1):
+        iterations = iteration
+        largest = hessian[0, 0]
+        for a in range(1, p):
+            largest = max(largest, hessian[a, a])
+        while True:
+            cost_new, last = np.inf, False
+            for a in range(p):
+                for b in range(p):
+                    system[a, b] = hessian[a, b]
+                system[a, a] += damping * max(hessian[a, a], 1e-12 * largest)
+            step, ok = _solve(system, -gradient)
+            if ok:
+                predicted = -(2.0 * (gradient @ step) + step @ (hessian @ step))
+                last = (damping < 1e-2 and max(abs(step[0]), abs(step[1])) < centre_tolerance
+                        and predicted <= cost_tolerance * cost)
+                trial = q + step
+                if plausible(to_full(trial), half_size):
+                    cost_new = normal_equations(trial, xx, yy, data, sqrt_w, weighted, profile, prior_centre,
+                                                prior_weights, not last, residual_new, hessian_new, gradient_new, jt)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            damping *= 10.0
+            if damping > 1e6:
+                return q, residual, hessian, iterations
+        decrease = cost - cost_new
+        q = q + step
+        residual, residual_new = residual_new, residual
+        cost = cost_new
+        if last:
+            break
+        hessian, hessian_new = hessian_new, hessian
+        gradient, gradient_new = gradient_new, gradient
+        damping = max(damping / 10.0, 1e-9)
+        if decrease <= 1e-6 * cost:
+            break
+    return q, residual, hessian, iterations
+
+
+@numba.njit(**_JIT)
+def band_mask(vec, xx, yy, margin):
+    """``cross.band_mask``: pixels within ``w_k/2 + margin`` of either bar and as far past
+    its tips (``w_2 = W2`` of an extended vector)."""
+    n = xx.shape[0]
+    mask = np.zeros(n, np.bool_)
+    for k in range(2):
+        width = vec[W2] if k == 1 and vec.shape[0] > 14 else vec[W]
+        half = 0.5 * width + margin
+        phi = vec[PHI1 + k]
+        c, s = math.cos(phi), math.sin(phi)
+        lp, lm = vec[L1P + 2 * k], vec[L1M + 2 * k]
+        for i in range(n):
+            dx, dy = xx[i] - vec[CX], yy[i] - vec[CY]
+            d = -s * dx + c * dy
+            t = c * dx + s * dy
+            if abs(d) <= half and t >= -lm - margin and t <= lp + margin:
+                mask[i] = True
+    return mask
+
+
+@numba.njit(**_JIT)
+def select_band(vec, xx, yy, data, margin):
+    """The pixels a fit uses: ``band_mask(vec, xx, yy, margin)`` and finite ``data``, as
+    compacted ``(xx, yy, data)`` copies."""
+    mask = band_mask(vec, xx, yy, margin)
+    n = 0
+    for i in range(xx.size):
+        mask[i] = mask[i] and np.isfinite(data[i])
+        n += mask[i]
+    sx, sy, sd = np.empty(n), np.empty(n), np.empty(n)
+    n = 0
+    for i in range(xx.size):
+        if mask[i]:
+            sx[n], sy[n], sd[n] = xx[i], yy[i], data[i]
+            n += 1
+    return sx, sy, sd
+
+
+@numba.njit(**_JIT)
+def _distance_to_edge(px, py, ux, uy, hx, hy):
+    """``accept.distance_to_edge``: from ``(px, py)`` along unit ``(ux, uy)`` to the
+    border of the crop ``|X| <= hx, |Y| <= hy``."""
+    distance = np.inf
+    if abs(ux) > 1e-9:
+        distance = min(distance, (math.copysign(hx, ux) - px) / ux)
+    if abs(uy) > 1e-9:
+        distance = min(distance, (math.copysign(hy, uy) - py) / uy)
+    return distance
+
+
+@numba.njit(**_JIT)
+def arm_figures(vec, xx, yy, data, profile, extent, hx, hy, noise):
+    """``accept.arm_figures`` of a plain 14-vector: per arm (+u1, -u1, +u2, -u2) a row ``(visible length,
+    amplitude, snr)``. The sums run over the pixels within ``w/2 + 2 s`` of the bar's
+    axis and more than ``extent + 2 s`` from the centre along it."""
+    energy = np.zeros(4)
+    product = np.zeros(4)
+    near = 0.5 * vec[W] + 2 * vec[S]
+    for k in range(2):
+        phi = vec[PHI1 + k]
+        c, s = math.cos(phi), math.sin(phi)
+        lp, lm = vec[L1P + 2 * k], vec[L1M + 2 * k]
+        for i in range(xx.shape[0]):
+            dx, dy = xx[i] - vec[CX], yy[i] - vec[CY]
+            d = -s * dx + c * dy
+            if abs(d) > near:
+                continue
+            t = c * dx + s * dy
+            if t > extent + 2 * vec[S]:
+                arm = 2 * k
+            elif -t > extent + 2 * vec[S]:
+                arm = 2 * k + 1
+            else:
+                continue
+            signal = _bar_value(d, t, vec[W], vec[S], lp, lm, 0.0, profile) * vec[C]
+            excess = data[i] - (vec[A] + vec[BX] * xx[i] + vec[BY] * yy[i])
+            energy[arm] += signal * signal
+            product[arm] += excess * signal
+    figures = np.empty((4, 3))
+    for arm in range(4):
+        k, sign = arm // 2, 1.0 if arm % 2 == 0 else -1.0
+        phi = vec[PHI1 + k]
+        edge = _distance_to_edge(vec[CX], vec[CY], sign * math.cos(phi), sign * math.sin(phi), hx, hy)
+        figures[arm, 0] = min(vec[L1P + arm], edge) - extent
+        figures[arm, 1] = product[arm] / energy[arm] if energy[arm] > 0 else 0.0
+        figures[arm, 2] = math.sqrt(energy[arm]) / noise if noise > 0 else np.inf
+    return figures
+
+
+@numba.njit(**_JIT)
+def centre_covariance_block(hessian):
+    """The (x, y) block of ``inv(hessian)`` (two LU solves); NaN where numpy's inv raises
+    (a zero pivot)."""
+    n = hessian.shape[0]
+    block = np.empty((2, 2))
+    for j in range(2):
+        unit = np.zeros(n)
+        unit[j] = 1.0
+        column, ok = _solve(hessian, unit)
+        if not ok:
+            block[:, :] = np.nan
+            return block
+        block[0, j], block[1, j] = column[0], column[1]
+    return block

@@ -1,0 +1,146 @@
+"""The two implementations of the "model" refiner's hot steps, behind one interface.
+
+:class:`NumpyBackend` is the reference (the code of :mod:`detector.refine.cross`,
+:mod:`detector.refine.start` and :mod:`detector.refine.solve`); :class:`NumbaBackend`
+runs the same steps as compiled loops (:mod:`detector.refine._numba`: the whole
+Levenberg-Marquardt loop in one call, the coarse start after the image gradients, the
+band selection, the arm figures), ~4x faster per marker. The two give the same fits to
+rounding (1e-9 is tested). ``ModelParams.backend`` picks one: :func:`get_backend`.
+
+Convention: pixels
+    As :mod:`detector.refine.cross`: crop-local pixel-centre coordinates ``(X, Y)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from detector.refine import cross, start
+from detector.refine.cross import PROFILES, S
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+
+BACKENDS = ("auto", "numba", "numpy")
+_NUMBA = []  # [module or None, the import error] once tried
+
+
+def kernels(backend: str = "auto"):
+    """The compiled kernels (:mod:`detector.refine._numba`) for ``backend``, or None for the
+    numpy path. Imported on first use (importing numba ~1 s; each kernel is compiled on
+    its first call, ~20 s in all once per machine, or loaded from numba's cache, ~0.3 s).
+
+    Raises ImportError when ``backend == "numba"`` and numba cannot be imported.
+    """
+    if backend == "numpy":
+        return None
+    if not _NUMBA:
+        try:
+            from detector.refine import _numba
+            _NUMBA[:] = [_numba, None]
+        except Exception as exc:  # numba missing, broken or without a cache directory: numpy
+            if not isinstance(exc, ImportError):
+                warnings.warn(f"detector.refine: numba kernels unavailable ({exc!r}); using numpy", RuntimeWarning,
+                              stacklevel=2)
+            _NUMBA[:] = [None, exc]
+    if _NUMBA[0] is None and backend == "numba":
+        raise ImportError(f"ModelParams(backend='numba') needs numba: {_NUMBA[1]}")
+    return _NUMBA[0]
+
+
+class NumpyBackend:
+    """The reference implementation (numpy)."""
+
+    name = "numpy"
+
+    def evaluate(self, vec, xx, yy, profile: str) -> np.ndarray:
+        """Model values (N,) of a 14-, 16- or 18-vector (:func:`detector.refine.cross.evaluate`)."""
+        return cross.evaluate(vec, xx, yy, profile)[0]
+
+    def select_band(self, vec, xx, yy, data, margin_sigmas: float, margin_px: float):
+        """``(xx, yy, data)`` of the finite pixels in :func:`detector.refine.cross.band_mask`."""
+        mask = cross.band_mask(vec, xx, yy, margin_sigmas, margin_px) & np.isfinite(data)
+        return xx[mask], yy[mask], data[mask]
+
+    def coarse_start(self, pixels, xx, yy, finite, binned, min_separation_deg: float, phis=None):
+        """:func:`detector.refine.start.coarse_start`."""
+        return start.coarse_start(pixels, xx, yy, finite, binned, min_separation_deg, phis)
+
+    def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
+        """:func:`detector.refine.solve.levenberg_marquardt`."""
+        from detector.refine.solve import levenberg_marquardt
+        return levenberg_marquardt(problem, q, max_iterations, tolerance)
+
+    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent):
+        """:func:`detector.refine.accept.arm_figures` of a plain (14-) vector, unweighted."""
+        from detector.refine.accept import arm_figures
+        return arm_figures(vec, profile, xx, yy, data, None, noise, half_extent)
+
+    def centre_covariance(self, hessian: np.ndarray) -> np.ndarray:
+        """The (x, y) block of ``inv(hessian)``; NaN where it is singular."""
+        try:
+            return np.linalg.inv(hessian)[:2, :2]
+        except np.linalg.LinAlgError:
+            return np.full((2, 2), np.nan)
+
+
+class NumbaBackend(NumpyBackend):
+    """The compiled implementation (:mod:`detector.refine._numba`)."""
+
+    name = "numba"
+
+    def __init__(self, kern):
+        self.kern = kern
+
+    def evaluate(self, vec, xx, yy, profile: str) -> np.ndarray:
+        return self.kern.evaluate(vec, xx, yy, PROFILES.index(profile), False)[0]
+
+    def select_band(self, vec, xx, yy, data, margin_sigmas: float, margin_px: float):
+        return self.kern.select_band(vec, xx, yy, data, margin_sigmas * vec[S] + margin_px)
+
+    def coarse_start(self, pixels, xx, yy, finite, binned, min_separation_deg: float, phis=None):
+        residual = start.centred(pixels, finite)
+        if phis is None:
+            gx, gy = start.gradients(residual)
+            gx, gy = gx.ravel(), gy.ravel()
+            phis = self.kern.axis_directions(np.arctan2(gy, gx), gx, gy, start.smoothing_kernel(2.0),
+                                             float(min_separation_deg))
+        else:
+            phis = np.asarray(phis, dtype=np.float64)
+        values, bx, by = binned
+        status, vec, double_edge = self.kern.coarse_start(residual.ravel(), phis, xx, yy, values, bx, by,
+                                                          start.smoothing_kernel(2.0), start.smoothing_kernel(0.7),
+                                                          start.BIN_VARIANCE)
+        if status:
+            return start.COARSE_REASONS[status]
+        return vec, "double_edge" if double_edge else "bar"
+
+    def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
+        weighted = problem.sqrt_weights is not None
+        weights = problem.sqrt_weights if weighted else np.ones(problem.data.size)
+        prior_weights = np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy()
+        q, residual, hessian, iterations = self.kern.levenberg_marquardt(
+            q, problem.xx, problem.yy, problem.data, weights, weighted, PROFILES.index(problem.profile),
+            problem.prior_centre, prior_weights, float(problem.half_size), int(max_iterations), float(tolerance[0]),
+            float(tolerance[1]))
+        return q, residual, hessian, int(iterations)
+
+    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent):
+        extent = cross.overlap_extent(vec[cross.PHI1], vec[cross.PHI2], vec[cross.W])
+        rows = self.kern.arm_figures(vec, xx, yy, data, PROFILES.index(profile), extent, float(half_extent[0]),
+                                     float(half_extent[1]), float(noise))
+        return [tuple(row) for row in rows.tolist()]
+
+    def centre_covariance(self, hessian: np.ndarray) -> np.ndarray:
+        return self.kern.centre_covariance_block(hessian)
+
+
+def get_backend(name: str = "auto") -> NumpyBackend:
+    """The backend ``name`` ("auto": numba when it can be imported, else numpy)."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
+    kern = kernels(name)
+    return NumpyBackend() if kern is None else NumbaBackend(kern)
+
+
+__all__ = ["BACKENDS", "NumbaBackend", "NumpyBackend", "get_backend", "kernels"]
