@@ -27,7 +27,7 @@ Convention: Stokes
     image up (-y). A polarization direction at angle theta points along
     ``(cos theta, -sin theta)`` in ``(x, y-down)`` pixel coordinates. AoLP is in
     ``[0, 180)`` degrees. This is Mitsuba's ``stokes`` integrator convention (SPIE).
-    Equations (DESIGN.md, theta = polarizer angle):
+    Equations (theta = polarizer angle; tested in tests/moldsim/test_conventions.py):
 
     1. ``S0 = (I0 + I45 + I90 + I135) / 2``, ``S1 = I0 - I90``, ``S2 = I45 - I135``
     2. ``I(theta) = (S0 + S1 cos 2theta + S2 sin 2theta) / 2``

@@ -9,6 +9,7 @@
 - :mod:`validation.paper_tables`: Tables 2 and 3 of the paper (``moldsim paper-tables``);
 - :mod:`validation.sweep`: vary scene fields, generate, refine, score, plot (``moldsim sweep``).
 
-It imports both ``simgen`` and ``detector`` (DESIGN.md's layers); heavy libraries are
-imported where they are used. See docs/validation.md.
+It imports both ``simgen`` and ``detector`` (the layers: README.md, pyproject.toml's
+``[tool.importlinter]``); heavy libraries are imported where they are used. See
+docs/validation.md.
 """

@@ -27,7 +27,8 @@ import numpy as np
 
 from validation.refine_dataset import TABLE3_IMAGES
 
-#: Paper Table 3 (DESIGN.md): image -> (10-frame average, single frame).
+#: Paper Table 3, rows in the order its text implies (compared in docs/validation.md):
+#: image -> (10-frame average, single frame).
 PAPER_TABLE3 = {"i0": (0.10, 0.06), "i45": (0.59, 0.56), "i90": (0.36, 0.33), "i135": (0.59, 0.57),
                 "s0": (0.48, 0.47), "s1": (0.15, 0.13), "s2": (0.01, 0.006), "aolp": (0.09, 0.03),
                 "dolp": (0.86, 0.79)}
