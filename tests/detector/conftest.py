@@ -5,15 +5,7 @@ a noisy, weakly polarized background, mosaicked in the documented layout, 12-bit
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
-
-# tests/ has a conftest.py, so pytest puts tests/ on sys.path, where tests/moldsim,
-# tests/detector ... would shadow the real packages as namespace packages (the editable
-# install's finder comes after the path finder). Put the checkout first.
-_REPO = Path(__file__).resolve().parents[2]
-if str(_REPO) not in sys.path[:1]:
-    sys.path.insert(0, str(_REPO))
 
 import cv2
 import numpy as np
@@ -76,7 +68,7 @@ def mosaic_frame(rng, s0, s1, s2, layout=SONY_MOSAIC_LAYOUT, noise_dn=8.0, black
 
 
 def make_tiny_dataset(root: Path, rng, n_images=8, width=128, height=96, burst=2):
-    """Write a dataset in the moldsim format (DESIGN.md) under ``root``; return root."""
+    """Write a dataset in the moldsim format (README.md, "Dataset format") under ``root``; return root."""
     from pycocotools import mask as mask_utils
 
     root = Path(root)
