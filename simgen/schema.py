@@ -29,8 +29,11 @@ class _Model(BaseModel):
 class Weave(_Model):
     """Carbon-fibre weave on the panel's top face; fibres follow the mesh UVs."""
 
-    pattern: Literal["twill_2x2", "plain", "unidirectional"] = "twill_2x2"
-    tow_width_mm: float = Field(3.0, gt=0.1, le=50)
+    pattern: Literal["twill_2x2", "plain", "unidirectional"] = Field(
+        "twill_2x2", description="how the tows cross: 2x2 twill, plain (over one, under one), or unidirectional "
+        "(all fibres one way, no crossings)")
+    tow_width_mm: float = Field(3.0, gt=0.1, le=50, description="width of one fibre tow (the weave repeats every "
+                                "4, 2 or 1 tow widths)")
     gap_fraction: float = Field(0.0, ge=0, lt=0.5, description="resin-rich gap along tow sides and at float ends (crossovers), fraction of a tow width")
     angle_deg: float = Field(0.0, ge=-180, le=180, description="warp direction w.r.t. the panel x axis")
 
@@ -38,7 +41,7 @@ class Weave(_Model):
 class CfrpMaterial(_Model):
     """CFRP as resin over anisotropic fibres (both polarization-preserving BSDFs)."""
 
-    resin_ior: float = Field(1.55, ge=1.2, le=2.0)
+    resin_ior: float = Field(1.55, ge=1.2, le=2.0, description="refractive index of the resin over the fibres")
     resin_roughness: float = Field(0.06, gt=0, le=1, description="Beckmann alpha of the resin surface")
     diffuse_reflectance: float = Field(0.02, ge=0, le=1, description="bulk (subsurface) albedo below the resin")
     fibre_eta: float = Field(2.4, gt=0.5, le=5, description="carbon fibre refractive index (real part)")
@@ -50,8 +53,10 @@ class CfrpMaterial(_Model):
 
 
 class Panel(_Model):
-    size_mm: tuple[float, float] = (400.0, 300.0)
-    thickness_mm: float = Field(3.0, gt=0, le=100)
+    size_mm: tuple[float, float] = Field((400.0, 300.0), description="width (along panel x) and height (along "
+                                         "panel y) of the top face, centred at the origin; on a curved panel the "
+                                         "width is the arc length (0 < each <= 5000)")
+    thickness_mm: float = Field(3.0, gt=0, le=100, description="thickness below the top face (z = 0)")
     curvature_radius_mm: float | None = Field(None, description="cylindrical bend about the panel y axis; null = flat")
     material: CfrpMaterial = CfrpMaterial()
 
@@ -74,7 +79,7 @@ class MarkerGeometry(_Model):
 
     size_mm: float = Field(20.0, gt=1, le=200, description="cross tip-to-tip length on the top face")
     bar_width_mm: float = Field(0.5, gt=0.05, le=20, description="bar width on the top face")
-    height_mm: float = Field(1.5, gt=0.05, le=20)
+    height_mm: float = Field(1.5, gt=0.05, le=20, description="height of the top face above the panel surface")
     draft_deg: float = Field(5.0, ge=0, le=30, description="wall draft: the base is wider than the top")
     fillet_mm: float = Field(0.05, ge=0, le=2, description="top-edge fillet radius (0 = sharp)")
     dot_diameter_mm: float = Field(3.0, gt=0.1, le=100, description="top-face diameter of 'dot' markers")
@@ -89,17 +94,21 @@ class MarkerGeometry(_Model):
 
 
 class PlacedMarker(_Model):
-    shape: Literal["cross", "dot"] = "cross"
-    position_mm: tuple[float, float] = (0.0, 0.0)
-    rotation_deg: float = Field(0.0, ge=-360, le=360)
+    shape: Literal["cross", "dot"] = Field("cross", description="a cross, or a round dot of "
+                                           "`markers.geometry.dot_diameter_mm`")
+    position_mm: tuple[float, float] = Field((0.0, 0.0), description="centre on the panel (x, y; on a curved panel x "
+                                             "is the arc length from the centre line); must lie on the panel")
+    rotation_deg: float = Field(0.0, ge=-360, le=360, description="counter-clockwise seen from above, from the "
+                                "panel x axis")
 
 
 class RandomLayout(_Model):
-    count: int = Field(4, ge=1, le=200)
+    count: int = Field(4, ge=1, le=200, description="number of markers placed (refused if they cannot fit)")
     min_spacing_mm: float = Field(40.0, ge=0, le=2000, description="minimum centre-to-centre distance")
     rotation_deg: tuple[float, float] = Field((0.0, 90.0), description="uniform rotation range")
     margin_mm: float = Field(15.0, ge=0, le=1000, description="keep-out band along the panel edges")
-    shapes: tuple[Literal["cross", "dot"], ...] = ("cross",)
+    shapes: tuple[Literal["cross", "dot"], ...] = Field(("cross",), description="shapes to draw from, uniformly "
+                                                        "per marker")
     region_mm: tuple[float, float] | None = Field(None, description="centred region to place markers in; null = whole panel")
 
     def placement_half_extent(self, panel_size_mm: tuple[float, float]) -> tuple[float, float]:
@@ -122,9 +131,10 @@ class RandomLayout(_Model):
 
 
 class Markers(_Model):
-    layout: Literal["random", "explicit"] = "random"
+    layout: Literal["random", "explicit"] = Field("random", description="random: placed as `markers.random` says; "
+                                                  "explicit: the list `markers.explicit`")
     random: RandomLayout = RandomLayout()
-    explicit: tuple[PlacedMarker, ...] = ()
+    explicit: tuple[PlacedMarker, ...] = Field((), description="the markers of an explicit layout")
     geometry: MarkerGeometry = MarkerGeometry()
     material: Literal["resin", "cfrp"] = Field("resin", description="molded markers are resin-rich by default")
 
@@ -140,22 +150,25 @@ class Markers(_Model):
 class Distortion(_Model):
     """Brown-Conrady distortion, OpenCV order and normalised-coordinate convention."""
 
-    k1: float = 0.0
-    k2: float = 0.0
-    p1: float = 0.0
-    p2: float = 0.0
-    k3: float = 0.0
+    k1: float = Field(0.0, description="radial coefficient of r^2")
+    k2: float = Field(0.0, description="radial coefficient of r^4")
+    p1: float = Field(0.0, description="tangential coefficient (OpenCV p1)")
+    p2: float = Field(0.0, description="tangential coefficient (OpenCV p2)")
+    k3: float = Field(0.0, description="radial coefficient of r^6")
 
     def coefficients(self) -> tuple[float, float, float, float, float]:
         return (self.k1, self.k2, self.p1, self.p2, self.k3)
 
 
 class SensorGeometry(_Model):
-    width_px: int = Field(4096, ge=16, le=20000)
-    height_px: int = Field(3000, ge=16, le=20000)
-    pixel_pitch_mm: float = Field(0.00345, gt=0.0005, le=0.05)
-    bit_depth: int = Field(12, ge=8, le=16)
-    mosaic_layout: tuple[tuple[int, int], tuple[int, int]] = ((90, 45), (135, 0))
+    width_px: int = Field(4096, ge=16, le=20000, description="sensor pixels across, polarizer mosaic (even)")
+    height_px: int = Field(3000, ge=16, le=20000, description="sensor pixels down, polarizer mosaic (even)")
+    pixel_pitch_mm: float = Field(0.00345, gt=0.0005, le=0.05, description="centre-to-centre distance of sensor "
+                                  "pixels")
+    bit_depth: int = Field(12, ge=8, le=16, description="ADC bits of the raw values (full scale 2^bits - 1 DN)")
+    mosaic_layout: tuple[tuple[int, int], tuple[int, int]] = Field(
+        ((90, 45), (135, 0)), description="polarizer angle (deg) of each pixel of the 2x2 superpixel whose top-left "
+        "pixel is (0, 0), `layout[row][col]` (moldsim/conventions.py)")
 
     @model_validator(mode="after")
     def _check(self):
@@ -166,17 +179,19 @@ class SensorGeometry(_Model):
 
 
 class Lens(_Model):
-    focal_length_mm: float = Field(25.0, gt=1, le=500)
-    f_number: float = Field(8.0, ge=0.7, le=64)
+    focal_length_mm: float = Field(25.0, gt=1, le=500, description="lens focal length")
+    f_number: float = Field(8.0, ge=0.7, le=64, description="focal length / aperture diameter")
     focus_distance_mm: float | None = Field(None, description="null = focused at the pose distance")
     distortion: Distortion = Distortion(k1=-0.02)
-    principal_point_offset_px: tuple[float, float] = (0.0, 0.0)
+    principal_point_offset_px: tuple[float, float] = Field((0.0, 0.0), description="principal point minus the "
+                                                           "sensor centre (x right, y down), in native sensor pixels")
     thin_lens: bool = Field(True, description="sample the aperture (depth of field); false = pinhole")
     diffraction: bool = Field(True, description="Airy-equivalent Gaussian blur of the optics")
 
 
 class Camera(_Model):
-    model: str = "FLIR BFS-PGE-123S6P-C"
+    model: str = Field("FLIR BFS-PGE-123S6P-C", description="a name, recorded in each sample's meta.json (no "
+                       "effect on the render)")
     sensor: SensorGeometry = SensorGeometry()
     lens: Lens = Lens()
 
@@ -189,7 +204,8 @@ class Pose(_Model):
     tilt_azimuth_deg: float = Field(0.0, ge=-360, le=360, description="direction of the tilt in the panel plane")
     roll_deg: float = Field(0.0, ge=-360, le=360, description="camera rotation about its optical axis, "
                             "counter-clockwise as seen from behind the camera")
-    look_at_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    look_at_mm: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="the point the camera looks at "
+                                                   "(panel frame: top face at z = 0, centred at the origin)")
 
 
 # --- lighting -------------------------------------------------------------------------------
@@ -197,33 +213,35 @@ class Pose(_Model):
 class RingLight(_Model):
     """A ring of narrow-angle white LEDs around the lens, aimed along the optical axis."""
 
-    enabled: bool = True
-    led_count: int = Field(16, ge=1, le=512)
-    radius_mm: float = Field(40.0, gt=0, le=1000)
+    enabled: bool = Field(True, description="false = no ring light")
+    led_count: int = Field(16, ge=1, le=512, description="LEDs, evenly spaced on the ring")
+    radius_mm: float = Field(40.0, gt=0, le=1000, description="ring radius about its centre (the lens axis, moved by "
+                             "offset_mm)")
     beam_angle_deg: float = Field(20.0, gt=0.5, le=170, description="full cone angle of each LED")
     power_w: float = Field(0.03, ge=0, le=100, description="radiant power of each LED")
     offset_mm: tuple[float, float] = Field((0.0, 0.0), description="lateral offset of the ring from the lens axis (camera x, y)")
-    spectrum: Literal["white_led", "d65", "flat"] = "white_led"
+    spectrum: Literal["white_led", "d65", "flat"] = Field("white_led", description="white_led: assets/spectra/white_led.csv; d65: CIE D65; flat: equal power per nm")
 
 
 class Ambient(_Model):
     illuminance_lux: float = Field(0.0, ge=0, le=200000, description="uniform unpolarized ambient light")
-    spectrum: Literal["white_led", "d65", "flat"] = "d65"
+    spectrum: Literal["white_led", "d65", "flat"] = Field("d65", description="white_led: assets/spectra/white_led.csv; d65: CIE D65; flat: equal power per nm")
 
 
 class OverheadLight(_Model):
     """A Lambertian rectangular area light facing down (-z)."""
 
-    position_mm: tuple[float, float, float] = (0.0, 0.0, 1500.0)
-    size_mm: tuple[float, float] = (600.0, 600.0)
-    power_w: float = Field(5.0, ge=0, le=10000)
-    spectrum: Literal["white_led", "d65", "flat"] = "white_led"
+    position_mm: tuple[float, float, float] = Field((0.0, 0.0, 1500.0), description="centre of the rectangle "
+                                                    "(panel frame)")
+    size_mm: tuple[float, float] = Field((600.0, 600.0), description="extent along x and y")
+    power_w: float = Field(5.0, ge=0, le=10000, description="radiant power emitted (downwards)")
+    spectrum: Literal["white_led", "d65", "flat"] = Field("white_led", description="white_led: assets/spectra/white_led.csv; d65: CIE D65; flat: equal power per nm")
 
 
 class Lighting(_Model):
     ring: RingLight = RingLight()
     ambient: Ambient = Ambient()
-    overhead: tuple[OverheadLight, ...] = ()
+    overhead: tuple[OverheadLight, ...] = Field((), description="rectangular area lights facing down; none by default")
 
 
 # --- sensor electronics and render ------------------------------------------------------------
@@ -231,13 +249,15 @@ class Lighting(_Model):
 class Sensor(_Model):
     """EMVA 1288 sensor model (defaults: Sony IMX253MZR in a FLIR BFS-PGE-123S6P-C)."""
 
-    exposure_ms: float = Field(60.0, gt=0, le=10000)
+    exposure_ms: float = Field(60.0, gt=0, le=10000, description="exposure time (signal and dark charge grow with it)")
     quantum_efficiency: float = Field(0.6, gt=0, le=1, description="peak QE incl. the polarizer's transmission")
-    full_well_e: float = Field(10500.0, gt=10, le=1e7)
-    read_noise_e: float = Field(2.3, ge=0, le=1000)
-    dark_current_e_per_s: float = Field(3.0, ge=0, le=1e6)
+    full_well_e: float = Field(10500.0, gt=10, le=1e7, description="full-well capacity: the charge clips here")
+    read_noise_e: float = Field(2.3, ge=0, le=1000, description="read noise (Gaussian std)")
+    dark_current_e_per_s: float = Field(3.0, ge=0, le=1e6, description="dark current (its charge is Poisson, like "
+                                        "the signal)")
     gain_dn_per_e: float | None = Field(None, description="system gain K; null = full well maps to full scale")
-    black_level_dn: float = Field(0.0, ge=0, le=65535)
+    black_level_dn: float = Field(0.0, ge=0, le=65535, description="offset added to every raw value; must stay below "
+                                  "full scale")
     prnu_pct: float = Field(0.5, ge=0, le=20, description="photo-response non-uniformity (std, %)")
     dsnu_e: float = Field(1.0, ge=0, le=1000, description="dark-signal non-uniformity (std, electrons)")
     extinction_ratio: float = Field(300.0, ge=1, le=1e6, description="polarizer Tmax/Tmin")
@@ -247,9 +267,12 @@ class Sensor(_Model):
 
 class Render(_Model):
     spp: int = Field(16, ge=1, le=65536, description="samples per pixel")
-    max_depth: int = Field(4, ge=1, le=64)
+    max_depth: int = Field(4, ge=1, le=64, description="longest light path of Mitsuba's path tracer (1: emitters "
+                           "seen directly, 2: direct light, each more: one more bounce)")
     resolution_scale: float = Field(1.0, gt=0.01, le=1.0, description="scales the sensor's pixel count (the pitch grows; signal and noise per pixel stay those of the native pixel)")
-    variant: Literal["auto", "llvm_ad_spectral_polarized", "scalar_spectral_polarized"] = "auto"
+    variant: Literal["auto", "llvm_ad_spectral_polarized", "scalar_spectral_polarized"] = Field(
+        "auto", description="Mitsuba variant; auto: the LLVM one where libLLVM >= 16 is found, else the scalar one "
+        "(with a warning)")
     sampler: Literal["multijitter", "ldsampler", "orthogonal", "stratified", "independent"] = Field(
         "multijitter", description="Mitsuba sampler; stratified ones spread the ring's LEDs evenly over the "
         "samples of a pixel (one emitter is picked per light sample)")

@@ -16,17 +16,21 @@ def scene_reference_markdown() -> str:
              "`_mm`, `_deg`, `_ms`, `_w` (watts), `_e` (electrons), `_dn` (digital numbers). "
              "Any field may be a value, `{range: [lo, hi]}` or `{choice: [a, b, ...]}`.", ""]
 
-    def walk(model: type[BaseModel], prefix: str):
+    def walk(model: type[BaseModel], prefix: str, defaults: BaseModel | None):
+        """``defaults``: the value the enclosing default gives this model (e.g. the lens's
+        ``Distortion(k1=-0.02)``), whose fields are then the defaults; None for list items."""
         rows, subs = [], []
         for name, f in model.model_fields.items():
             ann = f.annotation
             if isinstance(ann, type) and issubclass(ann, BaseModel):
-                subs.append((ann, f"{prefix}{name}."))
+                subs.append((ann, f"{prefix}{name}.", getattr(defaults, name) if defaults else ann()))
                 continue
-            default = f.default
-            if isinstance(default, tuple) and default and isinstance(default[0], BaseModel):
-                default = "[...]"
-            t = _type_name(ann)
+            default = getattr(defaults, name) if defaults else f.default
+            item = _item_model(ann)
+            if item is not None:  # a list of models: its item fields get a section of their own
+                subs.append((item, f"{prefix}{name}[].", None))
+                default = "[...]" if default else default
+            t = f"list of `{prefix}{name}[]` (below)" if item is not None else _type_name(ann)
             ops = {"Gt": ">", "Ge": ">=", "Lt": "<", "Le": "<="}
             limits = ", ".join(f"{ops[type(m).__name__]} {getattr(m, type(m).__name__.lower())}"
                                for m in f.metadata if type(m).__name__ in ops)
@@ -35,11 +39,24 @@ def scene_reference_markdown() -> str:
         if rows:
             lines.extend([f"## `{prefix.rstrip('.') or 'scene'}`", "", "| field | type | default | meaning |",
                           "|---|---|---|---|", *rows, ""])
-        for sub, p in subs:
-            walk(sub, p)
+        for sub, p, d in subs:
+            walk(sub, p, d)
 
-    walk(Scene, "")
+    walk(Scene, "", Scene())
     return "\n".join(lines)
+
+
+def _item_model(ann):
+    """The model of a ``tuple[Model, ...]`` annotation, else None."""
+    import typing
+
+    from pydantic import BaseModel
+
+    args = typing.get_args(ann)
+    if typing.get_origin(ann) is tuple and len(args) == 2 and args[1] is Ellipsis \
+            and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+        return args[0]
+    return None
 
 
 def _type_name(ann) -> str:
