@@ -54,8 +54,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.special import ndtr
 
+from detector.refine import _dual as dual
+from detector.refine._dual import Dual
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -117,21 +118,22 @@ class ReliefFit:
 
 
 def _box(z_lo, z_hi, s):
-    """Blurred indicator of ``[z_lo, z_hi]`` (arrays of the coordinate minus the edges)."""
-    return ndtr(z_lo / s) - ndtr(z_hi / s)
+    """Blurred indicator of ``[z_lo, z_hi]`` (arrays of the coordinate minus the edges;
+    arrays or :class:`~detector.refine._dual.Dual`)."""
+    return dual.ndtr(z_lo / s) - dual.ndtr(z_hi / s)
 
 
 def _halo(x, height):
     """The sky a wall of ``height`` hides from a panel point ``x >= 0`` beyond its foot
     (the cosine-weighted fraction for a long wall): the panel darkens, or its
     polarization changes, near the base of a relief under diffuse light."""
-    return 1.0 - x / np.sqrt(x * x + height * height)
+    return 1.0 - x / dual.sqrt(x * x + height * height)
 
 
 def _wall_reaches(draft, offset):
     """How far each wall reaches beyond the top face's edge, ``(+n side, -n side)``: the
     draft plus or minus the base axis's offset, 0 where the wall is hidden."""
-    return max(draft + offset, 0.0), max(draft - offset, 0.0)
+    return dual.positive_part(draft + offset), dual.positive_part(draft - offset)
 
 
 def _wall_and_halo_strips(d, half, reaches, height, s):
@@ -141,13 +143,13 @@ def _wall_and_halo_strips(d, half, reaches, height, s):
     e_plus, e_minus = reaches
     walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
     outside = (d - half - e_plus, -(d + half + e_minus))
-    halos = tuple(ndtr(x / s) * _halo(np.maximum(x, 0.0), height) for x in outside)
+    halos = tuple(dual.ndtr(x / s) * _halo(dual.positive_part_array(x), height) for x in outside)
     return walls, halos
 
 
 def _bar_coordinates(dx, dy, phi):
     """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
-    ux, uy = math.cos(phi), math.sin(phi)
+    ux, uy = dual.cos(phi), dual.sin(phi)
     return dx * ux + dy * uy, -dx * uy + dy * ux
 
 
@@ -163,63 +165,79 @@ class _Relief:
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
-        """``(cx, cy, phi1, phi2, s, arms, p)``; p is the view's with a view."""
+        """``(cx, cy, phi1, phi2, s, arms, p)``; p is the view's with a view. Works on
+        floats and on :class:`Dual` parameters alike."""
         cx, cy, phi1, phi2, s = q[:5]
         if self.geometry is not None:
             arms = tuple(q[5:9])
             p = self.view_p
         else:
             arms = (q[5], q[5], q[6], q[6])
-            p = np.array(q[7:9])
+            p = (q[7], q[8]) if isinstance(q[7], Dual) else np.array(q[7:9])
         return cx, cy, phi1, phi2, s, arms, p
 
-    def bar_geometry(self, phis, arms, p) -> list[BarGeometry]:
+    def _bar_terms(self, phis, arms, p):
+        """Per bar ``(width, draft, offset)``: the view's, or from the arm lengths and ``p``
+        (floats or :class:`Dual`)."""
         if self.geometry is not None:
-            return self.geometry
+            return [(g.width, g.draft, g.offset) for g in self.geometry]
         ratio = self.dims.bar_width_mm / self.dims.size_mm
         draft = self.dims.draft_extension_mm / self.dims.bar_width_mm
         lengths = (arms[0] + arms[1], arms[2] + arms[3])
         out = []
         for j, phi in enumerate(phis):
             w = lengths[1 - j] * ratio
-            nrm = np.array([-math.sin(phi), math.cos(phi)])
-            out.append(BarGeometry(width=w, draft=w * draft, offset=float(-p @ nrm)))
+            out.append((w, w * draft, -(p[0] * -dual.sin(phi) + p[1] * dual.cos(phi))))
         return out
 
-    def design(self, q):
-        """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
+    def bar_geometry(self, phis, arms, p) -> list[BarGeometry]:
+        if self.geometry is not None:
+            return self.geometry
+        return [BarGeometry(width=float(dual.value(w)), draft=float(dual.value(t)), offset=float(dual.value(b)))
+                for w, t, b in self._bar_terms(phis, arms, p)]
+
+    def _columns(self, q, derivatives: bool):
+        """The design matrix's columns (:data:`LINEAR_NAMES`) as :class:`Dual` (with their
+        derivatives by parameter index when ``derivatives``), and the bars' geometry."""
+        q = [Dual.variable(float(x), i if derivatives else None) for i, x in enumerate(q)]
         cx, cy, phi1, phi2, s, arms, p = self.unpack(q)
-        geometry = self.bar_geometry((phi1, phi2), arms, p)
         dx, dy = self.xx - cx, self.yy - cy
         tops, features, caps = [], [], []
-        for j, (phi, g) in enumerate(zip((phi1, phi2), geometry)):
+        for j, (phi, (width, draft, offset)) in enumerate(zip((phi1, phi2), self._bar_terms((phi1, phi2), arms, p))):
             t, d = _bar_coordinates(dx, dy, phi)
             lp, lm = arms[2 * j], arms[2 * j + 1]
             along = _box(t + lm, t - lp, s)
-            half = 0.5 * g.width
+            half = 0.5 * width
             top = _box(d + half, d - half, s)
             # halo: the panel beyond the wall's outer edge sees less of the diffuse light
-            height = self.dims.height_mm * g.width / self.dims.bar_width_mm
-            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(g.draft, g.offset), height, s)
+            height = self.dims.height_mm * width / self.dims.bar_width_mm
+            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(draft, offset), height, s)
             # mirror: the visible wall's image in the glossy panel, from the base's edge to the
             # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
-            b = g.offset
-            zero = np.zeros_like(d)
-            mirrors = (_box(d - half - g.draft - b, d - half - 2 * b, s) if b > g.draft else zero,
-                       _box(d + half - 2 * b, d + half + g.draft - b, s) if -b > g.draft else zero)
+            b = offset
+            zero = Dual(np.zeros_like(d.v))
+            mirrors = (_box(d - half - draft - b, d - half - 2 * b, s) if dual.value(b) > dual.value(draft) else zero,
+                       _box(d + half - 2 * b, d + half + draft - b, s) if -dual.value(b) > dual.value(draft) else zero)
             features.append([[f * along for f in pair] for pair in (walls, halos, mirrors)])
-            b_along = -(p[0] * math.cos(phi) + p[1] * math.sin(phi))  # the base's offset along the bar
-            f_plus = max(g.draft + b_along, 0.0)
-            f_minus = max(g.draft - b_along, 0.0)
+            b_along = -(p[0] * dual.cos(phi) + p[1] * dual.sin(phi))  # the base's offset along the bar
+            f_plus = dual.positive_part(draft + b_along)
+            f_minus = dual.positive_part(draft - b_along)
             caps.append((_box(t - lp, t - lp - f_plus, s) * top, _box(t + lm + f_minus, t + lm, s) * top))
             tops.append(top * along)
         top_union = tops[0] + tops[1] - tops[0] * tops[1]
         # each bar's walls, halos and mirrors are hidden under the other bar's top face
         shown = [[[f * (1.0 - tops[1 - j]) for f in pair] for pair in features[j]] for j in range(2)]
-        cols = [np.ones_like(dx), dx, dy, top_union, *shown[0][0], *shown[1][0], *[c for pair in caps for c in pair]]
+        cols = [Dual(np.ones_like(dx.v)), dx, dy, top_union, *shown[0][0], *shown[1][0],
+                *[c for pair in caps for c in pair]]
         for kind in (1, 2):  # halos, mirrors
             cols += [*shown[0][kind], *shown[1][kind]]
-        return np.stack(cols, axis=1), geometry
+        return cols, self.bar_geometry((phi1, phi2), [dual.value(a) for a in arms],
+                                       [dual.value(c) for c in p])
+
+    def design(self, q):
+        """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
+        cols, geometry = self._columns(q, False)
+        return np.stack([c.v for c in cols], axis=1), geometry
 
     def solve_linear(self, q):
         """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
@@ -227,19 +245,56 @@ class _Relief:
         coef, residual = self.solve(m)
         return coef, residual, geometry
 
-    def solve(self, m):
-        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
-        place when the top face is tied)."""
+    def _normal_equations(self, m):
+        """``(gram + ridge, the column whose diagonal sets the ridge or None)`` of ``m`` (its
+        top-face column zeroed in place when the top face is tied)."""
         if not self.free_top:
             m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
+        diagonal = np.diag(gram)
+        largest = int(np.argmax(diagonal))
+        scale = float(diagonal[largest])
         ridge = np.zeros(m.shape[1])
-        ridge[3:] = _RIDGE * max(float(np.diag(gram).max()), 1e-12)
-        coef = np.linalg.solve(gram + np.diag(ridge), m.T @ self.data)
+        ridge[3:] = _RIDGE * max(scale, 1e-12)
+        return gram + np.diag(ridge), (largest if scale > 1e-12 else None)
+
+    def solve(self, m):
+        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
+        place when the top face is tied)."""
+        lhs, _ = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
         return coef, self.data - m @ coef
 
     def residual(self, q):
         return self.solve_linear(q)[1]
+
+    def jacobian(self, q):
+        """(n, len(q)) exact Jacobian of :meth:`residual` (variable projection, Golub and
+        Pereyra: the amplitudes' own change with ``q`` included, the ridge's too).
+
+        With ``G c = M^T y`` (``G = M^T M + R``) and ``r = y - M c``, per parameter ``k``:
+        ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``.
+        """
+        cols, _ = self._columns(q, True)
+        m = np.stack([c.v for c in cols], axis=1)
+        lhs, largest = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
+        residual = self.data - m @ coef
+        derivatives = [{} if (c == 3 and not self.free_top) else col.d for c, col in enumerate(cols)]
+        dm_coef = np.zeros((len(q), m.shape[0]))  # dM_k c
+        dm_r = np.zeros((len(q), m.shape[1]))  # dM_k^T r
+        for c, d in enumerate(derivatives):
+            for k, g in d.items():
+                dm_coef[k] += coef[c] * g
+                dm_r[k, c] = g @ residual if np.ndim(g) else g * residual.sum()
+        rhs = dm_r - dm_coef @ m  # (P, 20): dM_k^T r - M^T dM_k c
+        if largest is not None:  # the ridge follows the largest diagonal of the gram matrix
+            d_ridge = np.zeros(len(q))
+            for k, g in derivatives[largest].items():
+                d_ridge[k] = 2.0 * _RIDGE * (g @ m[:, largest] if np.ndim(g) else g * m[:, largest].sum())
+            rhs[:, 3:] -= d_ridge[:, None] * coef[3:]
+        d_coef = np.linalg.solve(lhs, rhs.T)  # (20, P)
+        return -(dm_coef.T + m @ d_coef)
 
 
 #: the design-matrix columns of each bar's own strips: walls, caps, halos, mirrors
@@ -316,7 +371,7 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
 
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
-               max_nfev: int = 60) -> ReliefFit | str:
+               max_nfev: int = 60, jacobian: str = "analytic") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -335,6 +390,9 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         strip can stand in for a wall line, the 2-D model's bias). The grid search that
         starts the fit always ties it, for the same reason.
     max_nfev : the optimiser's budget of residual evaluations, per round.
+    jacobian : ``"analytic"`` (:meth:`_Relief.jacobian`, the default) or ``"2-point"``
+        (scipy's finite differences: the reference the analytic one is checked and timed
+        against, ``benchmarks/bench_refine.py --relief``).
 
     Returns
     -------
@@ -384,7 +442,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         starts.append(q_flat)
     best = None
     for q in starts:
-        res = least_squares(model.residual, q, bounds=(lower, upper), method="trf", x_scale="jac",
+        res = least_squares(model.residual, q, jac=model.jacobian if jacobian == "analytic" else jacobian,
+                            bounds=(lower, upper), method="trf", x_scale="jac",
                             max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
         if best is None or res.cost < best.cost:
             best = res

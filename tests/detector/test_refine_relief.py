@@ -252,3 +252,70 @@ def test_false_acceptance_with_a_view_on_500_non_marker_crops(real_capture_crops
     accepted = sum(refine_cross(c, (0, 0, c.shape[1] - 1, c.shape[0] - 1), view=view).accepted for c in crops)
     print(f"model with a view: {accepted}/{len(crops)} non-marker crops accepted")
     assert accepted <= 5
+
+
+def _relief_model(rng, geometry_from_view: bool, free_top: bool = False):
+    """A noisy relief crop, its fitting model (:class:`detector.refine.relief._Relief`) on
+    the pixels within 38 px of the centre, and parameters near (not at) the truth."""
+    from detector.refine.relief import _Relief
+    from detector.refine.view import BarGeometry
+
+    kwargs, _, p = _relief_case(rng)
+    image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.03, kwargs["shape"])
+    yy, xx = np.mgrid[:81, :81].astype(np.float64)
+    (cx, cy), phi = kwargs["centre"], math.radians(kwargs["angles_deg"][0])
+    use = (np.hypot(xx - cx, yy - cy) < 38.0).ravel()
+    bx, by, data = xx.ravel()[use], yy.ravel()[use], image.ravel()[use]
+    phis = (phi + 0.01, phi + math.pi / 2 - 0.02)
+    start = [cx + 0.3, cy - 0.2, *phis, 0.7]
+    if geometry_from_view:
+        geometry = [BarGeometry(kwargs["bar_width"], kwargs["draft"], float(-p @ [-math.sin(f), math.cos(f)]))
+                    for f in phis]
+        return _Relief(bx, by, data, DIMS, geometry, p, free_top), np.array([*start, 33.0, 32.0, 34.0, 31.0])
+    return _Relief(bx, by, data, DIMS, None, None, free_top), np.array([*start, 33.0, 32.0, p[0] + 0.2, p[1] - 0.1])
+
+
+@pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (False, True)])
+def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_view, free_top):
+    """The analytic variable-projection Jacobian (amplitudes re-solved, ridge included)
+    against central differences of the residual: per parameter, the largest difference is
+    below 1e-6 of the column's largest entry (the differences' own error, at steps of 1e-6
+    of the parameter, is ~1e-9 relative)."""
+    from scipy.optimize._numdiff import approx_derivative
+
+    model, q = _relief_model(rng, geometry_from_view, free_top)
+    analytic = model.jacobian(q)
+    numeric = approx_derivative(model.residual, q, method="3-point", rel_step=1e-6)
+    scale = np.abs(numeric).max(axis=0)
+    assert np.all(scale > 0)
+    np.testing.assert_array_less(np.abs(analytic - numeric).max(axis=0), 1e-6 * scale)
+
+
+def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_find(rng):
+    """The same fit (centre, p, covariance) whichever Jacobian the optimiser is given: both
+    converge to the one least-squares minimum, to within the optimiser's tolerance (ftol
+    1e-10 of a cost of ~dof/2 noise variances leaves ~sqrt(2e-10 dof) ~ 1e-3 of a standard
+    deviation); the covariance is that of the same model: at the fit's parameters, the
+    covariance from central differences of the residual to 1e-6, and the one the
+    finite-difference fit reports to the error of its one-sided differences (~1e-4)."""
+    from scipy.optimize._numdiff import approx_derivative
+
+    from detector.refine.relief import ReliefStart, fit_relief
+
+    model, q = _relief_model(rng, geometry_from_view=False)
+    image = np.full(81 * 81, np.nan)
+    yy, xx = np.mgrid[:81, :81].astype(np.float64)
+    use = np.zeros(81 * 81, bool)
+    flat = (np.round(model.yy) * 81 + np.round(model.xx)).astype(int)
+    image[flat], use[flat] = model.data, True
+    start = ReliefStart(q[0], q[1], q[2], q[3], q[4], (q[5], q[5], q[6], q[6]))
+    fits = [fit_relief(image, use, xx.ravel(), yy.ravel(), start, DIMS, jacobian=j) for j in ("analytic", "2-point")]
+    sigma = np.sqrt(np.diag(fits[1].cov))
+    np.testing.assert_array_less(np.abs(np.r_[fits[0].centre - fits[1].centre, fits[0].p - fits[1].p]), 2e-3 * sigma)
+    np.testing.assert_allclose(np.sqrt(np.diag(fits[0].cov)), np.sqrt(np.diag(fits[1].cov)), rtol=1e-3)
+    fit = fits[0]
+    q_fit = np.array([*fit.centre, *fit.phis, fit.s, fit.arms[0], fit.arms[2], *fit.p])
+    numeric = approx_derivative(model.residual, q_fit, method="3-point", rel_step=1e-6)
+    cov = fit.residual_variance * np.linalg.pinv(numeric.T @ numeric, rcond=1e-12, hermitian=True)
+    np.testing.assert_allclose(fit.cov[:2, :2], cov[:2, :2], rtol=1e-6)
+    np.testing.assert_allclose(fit.cov[2:, 2:], cov[7:, 7:], rtol=1e-6)
