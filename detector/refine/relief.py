@@ -50,6 +50,7 @@ Convention: pixels
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,12 +157,15 @@ def _bar_coordinates(dx, dy, phi):
 class _Relief:
     """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
 
-    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool):
-        self.xx, self.yy, self.data = xx, yy, data
+    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool,
+                 kernel=None):
+        self.xx, self.yy, self.data = (np.ascontiguousarray(a, dtype=np.float64) for a in (xx, yy, data))
         self.dims = dims
         self.geometry = geometry
         self.view_p = view_p  # the view's p (2,), or None
         self.free_top = free_top
+        self.kernel = kernel  # detector.refine._relief_numba, or None: the numpy (dual) path
+        self._last = None  # (q, m, lhs, largest, coef, residual) of the last residual evaluation
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
@@ -236,8 +240,56 @@ class _Relief:
 
     def design(self, q):
         """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
+        if self.kernel is not None:
+            return self._kernel_columns(q, False)[0], self._geometry_at(q)
         cols, geometry = self._columns(q, False)
         return np.stack([c.v for c in cols], axis=1), geometry
+
+    def _geometry_at(self, q):
+        _, _, phi1, phi2, _, arms, p = self.unpack(np.asarray(q, dtype=np.float64))
+        return self.bar_geometry((phi1, phi2), arms, p)
+
+    def _edge_offsets(self, q):
+        """Per bar the offsets of the edges of :data:`detector.refine._relief_numba.EDGES`
+        (2, 13), their derivatives (2, 13, P), the halo heights (2,) and derivatives (2, P),
+        and which mirror strips are shown (2, 2): the geometry of :meth:`_columns`, on
+        scalar duals."""
+        n_par = len(q)
+        qd = [Dual.variable(float(x), i) for i, x in enumerate(q)]
+        _, _, phi1, phi2, _, arms, p = self.unpack(qd)
+        n_edges = 13
+        offsets, d_offsets = np.zeros((2, n_edges)), np.zeros((2, n_edges, n_par))
+        heights, d_heights, mirrors = np.zeros(2), np.zeros((2, n_par)), np.zeros((2, 2), dtype=np.bool_)
+        for j, (phi, (width, draft, b)) in enumerate(zip((phi1, phi2), self._bar_terms((phi1, phi2), arms, p))):
+            lp, lm = arms[2 * j], arms[2 * j + 1]
+            half = 0.5 * width
+            e_plus, e_minus = _wall_reaches(draft, b)
+            b_along = -(p[0] * dual.cos(phi) + p[1] * dual.sin(phi))
+            f_plus, f_minus = dual.positive_part(draft + b_along), dual.positive_part(draft - b_along)
+            edges = (lm, -lp, half, -half, -half - e_plus, half + e_minus, -half - e_minus, -half - draft - b,
+                     -half - 2 * b, half - 2 * b, half + draft - b, -lp - f_plus, lm + f_minus)
+            for e, edge in enumerate(edges + (self.dims.height_mm * width / self.dims.bar_width_mm,)):
+                edge = edge if isinstance(edge, Dual) else Dual(edge)
+                values, grads, at = (offsets[j], d_offsets[j], e) if e < n_edges else (heights, d_heights, j)
+                values[at] = edge.v
+                for k, g in edge.d.items():
+                    grads[at, k] = g
+            mirrors[j] = dual.value(b) > dual.value(draft), -dual.value(b) > dual.value(draft)
+        return offsets, d_offsets, heights, d_heights, mirrors
+
+    def _kernel_columns(self, q, derivatives, coef=None, residual=None):
+        """The compiled kernel's design matrix, and with ``derivatives`` its ``(dM_k c,
+        dM_k^T r, d diag(M^T M))`` at the amplitudes ``coef`` and residual ``residual``."""
+        q = np.asarray(q, dtype=np.float64)
+        n, n_par = self.xx.size, len(q)
+        m = np.empty((n, 20))
+        if derivatives:
+            sums = np.empty((n, n_par)), np.empty((n_par, 20)), np.empty((n_par, 20))
+        else:
+            coef, residual, sums = np.zeros(20), np.zeros(1), (np.empty((0, 0)),) * 3
+        self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edge_offsets(q),
+                                   derivatives, coef, residual, m, *sums)
+        return m, sums
 
     def solve_linear(self, q):
         """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
@@ -266,7 +318,14 @@ class _Relief:
         return coef, self.data - m @ coef
 
     def residual(self, q):
-        return self.solve_linear(q)[1]
+        if self.kernel is None:
+            return self.solve_linear(q)[1]
+        m = self._kernel_columns(q, False)[0]
+        lhs, largest = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
+        residual = self.data - m @ coef
+        self._last = (np.array(q, dtype=np.float64), m, lhs, largest, coef, residual)
+        return residual
 
     def jacobian(self, q):
         """(n, len(q)) exact Jacobian of :meth:`residual` (variable projection, Golub and
@@ -275,6 +334,8 @@ class _Relief:
         With ``G c = M^T y`` (``G = M^T M + R``) and ``r = y - M c``, per parameter ``k``:
         ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``.
         """
+        if self.kernel is not None:
+            return self._kernel_jacobian(q)
         cols, _ = self._columns(q, True)
         m = np.stack([c.v for c in cols], axis=1)
         lhs, largest = self._normal_equations(m)
@@ -295,6 +356,50 @@ class _Relief:
             rhs[:, 3:] -= d_ridge[:, None] * coef[3:]
         d_coef = np.linalg.solve(lhs, rhs.T)  # (20, P)
         return -(dm_coef.T + m @ d_coef)
+
+    def _kernel_jacobian(self, q):
+        """:meth:`jacobian` by the compiled kernel (the amplitudes of the last
+        :meth:`residual` evaluation reused when it was at ``q``, as the optimiser asks)."""
+        q = np.asarray(q, dtype=np.float64)
+        if self._last is None or not np.array_equal(self._last[0], q):
+            self.residual(q)
+        _, m, lhs, largest, coef, residual = self._last
+        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, residual)
+        if not self.free_top:
+            dm_r[:, 3] = 0.0
+            d_diag[:, 3] = 0.0
+        rhs = dm_r - dm_coef.T @ m
+        if largest is not None:
+            rhs[:, 3:] -= _RIDGE * d_diag[:, largest][:, None] * coef[3:]
+        d_coef = np.linalg.solve(lhs, rhs.T)
+        return -(dm_coef + m @ d_coef)
+
+
+_KERNEL = []  # [module or None, the import's exception or None], once per process
+
+
+def relief_kernel(backend: str = "auto"):
+    """The compiled relief kernel (:mod:`detector.refine._relief_numba`) for ``backend``, or
+    None for the numpy path (as :func:`detector.refine.model.kernels`).
+
+    Raises ImportError when ``backend == "numba"`` and numba cannot be imported.
+    """
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"backend must be one of auto, numba, numpy, not {backend!r}")
+    if backend == "numpy":
+        return None
+    if not _KERNEL:
+        try:
+            from detector.refine import _relief_numba
+            _KERNEL[:] = [_relief_numba, None]
+        except Exception as exc:  # numba missing, broken or without a cache directory: numpy
+            if not isinstance(exc, ImportError):
+                warnings.warn(f"detector.refine.relief: numba kernel unavailable ({exc!r}); using numpy",
+                              RuntimeWarning, stacklevel=2)
+            _KERNEL[:] = [None, exc]
+    if _KERNEL[0] is None and backend == "numba":
+        raise ImportError(f"the relief kernel needs numba: {_KERNEL[1]}")
+    return _KERNEL[0]
 
 
 #: the design-matrix columns of each bar's own strips: walls, caps, halos, mirrors
@@ -371,7 +476,7 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
 
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
-               max_nfev: int = 60, jacobian: str = "analytic") -> ReliefFit | str:
+               max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -393,6 +498,9 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     jacobian : ``"analytic"`` (:meth:`_Relief.jacobian`, the default) or ``"2-point"``
         (scipy's finite differences: the reference the analytic one is checked and timed
         against, ``benchmarks/bench_refine.py --relief``).
+    backend : ``"auto"`` (the compiled kernel, :mod:`detector.refine._relief_numba`, where
+        numba imports; else numpy), ``"numba"`` (ImportError without it) or ``"numpy"``
+        (the reference path, :mod:`detector.refine._dual`); they agree to rounding.
 
     Returns
     -------
@@ -415,7 +523,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
     else:  # the view's p, from its offsets b_j = -p . n_j of both bars
         p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
-    model = _Relief(bx, by, data, dims, geometry, view_p, free_top)
+    model = _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend))
     q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
     if geometry is not None:

@@ -319,3 +319,46 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
     cov = fit.residual_variance * np.linalg.pinv(numeric.T @ numeric, rcond=1e-12, hermitian=True)
     np.testing.assert_allclose(fit.cov[:2, :2], cov[:2, :2], rtol=1e-6)
     np.testing.assert_allclose(fit.cov[2:, 2:], cov[7:, 7:], rtol=1e-6)
+
+
+@pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (True, True)])
+def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free_top):
+    """The compiled kernel (``detector.refine._relief_numba``) against its numpy reference
+    (duals on arrays): the same design matrix, residual and variable-projection Jacobian
+    to 1e-9, at a point near the truth and at one 0.2 further (other walls shown)."""
+    pytest.importorskip("numba")
+    from detector.refine import _relief_numba
+
+    reference, q = _relief_model(rng, geometry_from_view, free_top)
+    compiled = type(reference)(reference.xx, reference.yy, reference.data, DIMS, reference.geometry,
+                               reference.view_p, free_top, kernel=_relief_numba)
+    for step in (np.zeros(q.size), rng.normal(0.0, 0.2, q.size)):  # two points: other walls shown
+        at = q + step
+        m_ref, geometry_ref = reference.design(at)
+        m, geometry = compiled.design(at)
+        np.testing.assert_allclose(m, m_ref, rtol=0, atol=1e-9)
+        assert geometry == geometry_ref
+        np.testing.assert_allclose(compiled.residual(at), reference.residual(at), rtol=0, atol=1e-9)
+        jac_ref = reference.jacobian(at)
+        np.testing.assert_allclose(compiled.jacobian(at), jac_ref, rtol=0, atol=1e-9 * np.abs(jac_ref).max())
+        compiled._last = None  # the Jacobian without the residual's cached amplitudes
+        np.testing.assert_allclose(compiled.jacobian(at), jac_ref, rtol=0, atol=1e-9 * np.abs(jac_ref).max())
+
+
+def test_relief_fit_is_the_same_with_either_backend(rng):
+    """The whole fit (start grid, optimiser, covariance) by the kernel and by numpy: the
+    same centre to 1e-7 px (rounding of 1e-15 in the Jacobian may change the optimiser's
+    last steps, which are below its tolerance, 1e-3 of the centre's sigma, ~1e-5 px)."""
+    pytest.importorskip("numba")
+    from detector.refine.relief import ReliefStart, fit_relief
+
+    model, q = _relief_model(rng, geometry_from_view=True)
+    yy, xx = np.mgrid[:81, :81].astype(np.float64)
+    image, use = np.full(81 * 81, np.nan), np.zeros(81 * 81, bool)
+    flat = (np.round(model.yy) * 81 + np.round(model.xx)).astype(int)
+    image[flat], use[flat] = model.data, True
+    start = ReliefStart(*q[:5], tuple(q[5:9]))
+    fits = [fit_relief(image, use, xx.ravel(), yy.ravel(), start, DIMS, model.geometry, backend=b)
+            for b in ("numba", "numpy")]
+    np.testing.assert_allclose(fits[0].centre, fits[1].centre, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(fits[0].cov, fits[1].cov, rtol=1e-6, atol=0)

@@ -1,0 +1,211 @@
+"""Compiled kernel of the relief model (numba): :meth:`detector.refine.relief._Relief._columns`
+written as one loop over the band's pixels.
+
+The numpy path (forward-mode duals on arrays, :mod:`detector.refine._dual`) spends its
+time in ~150 array operations per evaluation and in the normal CDF of every pixel for
+every edge; here each pixel's 20 design-matrix columns and their derivatives by the
+``P`` nonlinear parameters are formed in registers-sized work arrays, edges more than 9
+blur widths away skip the transcendental functions (:func:`detector.refine._numba._gauss_cdf`),
+and the Jacobian's two sums over pixels (``dM_k c`` and ``dM_k^T r``) are accumulated on
+the way, so the (P, 20, n) derivative array is never stored. The arithmetic is the numpy
+path's (same edges, same products, in the same order up to the grouping of the edges'
+offsets); ``tests/detector/test_refine_relief.py`` checks the two agree to 1e-9.
+
+Every edge of a bar is an argument ``z = sign * u + offset`` of the normal CDF, ``u`` the
+pixel's coordinate along (``t``) or across (``d``) the bar, ``offset`` pixel-independent:
+the caller passes the offsets and their derivatives by the parameters (computed by the
+numpy path's own geometry code on scalar duals), so this kernel knows only the fixed
+order of the edges (:data:`EDGES`) and that ``cx, cy, phi1, phi2, s`` are parameters 0-4.
+
+``cache=True`` as :mod:`detector.refine._numba` (compiled once per machine, ~5 s).
+
+Convention: pixels
+    As :mod:`detector.refine.relief`: crop-local pixel-centre coordinates ``(X, Y)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from detector.refine._numba import _gauss_cdf
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+#: per bar, the edges ``(on t (1) or d (0), sign)`` in the order of the offsets the caller
+#: passes: 0 t + lm, 1 t - lp, 2 d + half, 3 d - half, 4 d - half - e+, 5 d + half + e-,
+#: 6 -(d + half + e-), 7 d - half - draft - b, 8 d - half - 2b, 9 d + half - 2b,
+#: 10 d + half + draft - b, 11 t - lp - f+, 12 t + lm + f- (each edge once: the top face's
+#: edges are also the walls' inner edges, the arm ends the caps' inner edges)
+EDGES = ((1, 1.0), (1, 1.0), (0, 1.0), (0, 1.0), (0, 1.0), (0, 1.0), (0, -1.0), (0, 1.0), (0, 1.0), (0, 1.0),
+         (0, 1.0), (1, 1.0), (1, 1.0))
+N_EDGES = len(EDGES)
+_ON_T = np.array([e[0] for e in EDGES], dtype=np.int64)
+_SIGN = np.array([e[1] for e in EDGES])
+# per bar quantities in the work arrays: the bar's factors, then its top face times along
+ALONG, TOP, WALLP, WALLM, HALOP, HALOM, MIRP, MIRM, CAPP, CAPM, TOPALONG = range(11)
+#: the blurred boxes ``Phi(first) - Phi(second)``: (quantity, first edge, second edge)
+BOXES = ((ALONG, 0, 1), (TOP, 2, 3), (WALLP, 3, 4), (WALLM, 5, 2), (MIRP, 7, 8), (MIRM, 9, 10), (CAPP, 1, 11),
+         (CAPM, 12, 0))
+HALO_EDGES = (4, 6)  # the halos' arguments x: beyond the + wall's outer edge, beyond the - wall's
+
+
+@numba.njit(**_JIT)
+def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heights, mirrors, derivatives,
+                   coef, residual, m_out, dm_coef, dm_r, d_diag):
+    """The design matrix (and, with ``derivatives``, the Jacobian's sums) at one parameter point.
+
+    Parameters
+    ----------
+    xx, yy : (n,) pixel coordinates; cx, cy, s : floats; phis : (2,) the axes.
+    offsets : (2, N_EDGES) per bar the edges' offsets (:data:`EDGES`); d_offsets : (2,
+        N_EDGES, P) their derivatives by the parameters.
+    heights, d_heights : (2,), (2, P): the halo's wall height per bar and its derivatives.
+    mirrors : (2, 2) bool: per bar whether the + and - mirror strips are shown.
+    derivatives : bool; coef (20,), residual (n,): the amplitudes and residual at this
+        point (read only with ``derivatives``).
+    m_out : (n, 20) out: the design matrix. With ``derivatives``, also (all out):
+        dm_coef (n, P) ``dM_k c``; dm_r (P, 20) ``dM_k^T r``; d_diag (P, 20) the
+        derivatives of the gram matrix's diagonal ``sum_i M_ic^2``.
+    """
+    n = xx.size
+    n_par = d_offsets.shape[2]
+    acc_r = np.zeros((20, n_par))  # dM_k^T r and d diag, accumulated here (in cache), stored at the end
+    acc_diag = np.zeros((20, n_par))
+    ux = np.array([math.cos(phis[0]), math.cos(phis[1])])
+    uy = np.array([math.sin(phis[0]), math.sin(phis[1])])
+    ev = np.empty((2, N_EDGES))  # Phi(z / s)
+    eg = np.zeros((2, N_EDGES, n_par))  # its derivatives
+    xv = np.empty(2)  # halo+ / halo- argument (the edge's z)
+    qv = np.empty((2, 11))
+    qg = np.zeros((2, 11, n_par))
+    cv = np.empty(20)
+    cg = np.zeros((20, n_par))
+    gu = np.zeros((2, n_par))  # derivatives of t and of d
+    inv_s = 1.0 / s
+    for i in range(n):
+        dx = xx[i] - cx
+        dy = yy[i] - cy
+        for j in range(2):
+            t = dx * ux[j] + dy * uy[j]
+            d = -dx * uy[j] + dy * ux[j]
+            if derivatives:
+                gu[:] = 0.0
+                gu[1, 0], gu[1, 1], gu[1, 2 + j] = -ux[j], -uy[j], d  # t
+                gu[0, 0], gu[0, 1], gu[0, 2 + j] = uy[j], -ux[j], -t  # d
+            for e in range(N_EDGES):
+                if (e == 7 or e == 8) and not mirrors[j, 0] or (e == 9 or e == 10) and not mirrors[j, 1]:
+                    continue  # a hidden mirror strip's edges
+                u = t if _ON_T[e] == 1 else d
+                z = _SIGN[e] * u + offsets[j, e]
+                w = z * inv_s
+                g, cdf = _gauss_cdf(w)
+                ev[j, e] = cdf
+                if e == 4:
+                    xv[0] = z
+                elif e == 6:
+                    xv[1] = z
+                if derivatives:
+                    pdf = g * _INV_SQRT_2PI * inv_s
+                    row = _ON_T[e]
+                    for k in range(n_par):
+                        eg[j, e, k] = pdf * (_SIGN[e] * gu[row, k] + d_offsets[j, e, k])
+                    eg[j, e, 4] -= pdf * w
+            # boxes: along, top, walls, mirrors, cap edges
+            for quantity, first, second in BOXES:
+                shown = True
+                if quantity == MIRP:
+                    shown = mirrors[j, 0]
+                elif quantity == MIRM:
+                    shown = mirrors[j, 1]
+                if shown:
+                    qv[j, quantity] = ev[j, first] - ev[j, second]
+                    if derivatives:
+                        for k in range(n_par):
+                            qg[j, quantity, k] = eg[j, first, k] - eg[j, second, k]
+                else:
+                    qv[j, quantity] = 0.0
+                    if derivatives:
+                        qg[j, quantity, :] = 0.0
+            # halos: Phi(x / s) (1 - xp / sqrt(xp^2 + H^2)), xp = max(x, 0)
+            height = heights[j]
+            for side in range(2):
+                x = xv[side]
+                xp = max(x, 0.0)
+                root = math.sqrt(xp * xp + height * height)
+                halo = 1.0 - xp / root
+                e = HALO_EDGES[side]
+                quantity = HALOP + side
+                qv[j, quantity] = ev[j, e] * halo
+                if derivatives:
+                    cube = root * root * root
+                    dh_dx = -height * height / cube if x > 0.0 else 0.0
+                    dh_dh = xp * height / cube
+                    for k in range(n_par):
+                        dx_k = _SIGN[e] * gu[0, k] + d_offsets[j, e, k]
+                        qg[j, quantity, k] = (eg[j, e, k] * halo
+                                              + ev[j, e] * (dh_dx * dx_k + dh_dh * d_heights[j, k]))
+            # caps times the top face; the top face times along
+            top = qv[j, TOP]
+            along = qv[j, ALONG]
+            for quantity in (CAPP, CAPM):
+                value = qv[j, quantity]
+                qv[j, quantity] = value * top
+                if derivatives:
+                    for k in range(n_par):
+                        qg[j, quantity, k] = qg[j, quantity, k] * top + value * qg[j, TOP, k]
+            qv[j, TOPALONG] = top * along
+            if derivatives:
+                for k in range(n_par):
+                    qg[j, TOPALONG, k] = qg[j, TOP, k] * along + top * qg[j, ALONG, k]
+        # the columns, in the order of relief.LINEAR_NAMES
+        t0, t1 = qv[0, TOPALONG], qv[1, TOPALONG]
+        cv[0], cv[1], cv[2] = 1.0, dx, dy
+        cv[3] = t0 + t1 - t0 * t1
+        if derivatives:
+            cg[0:3, :] = 0.0
+            cg[1, 0] = -1.0
+            cg[2, 1] = -1.0
+            for k in range(n_par):
+                cg[3, k] = qg[0, TOPALONG, k] * (1.0 - t1) + qg[1, TOPALONG, k] * (1.0 - t0)
+        for j in range(2):
+            hide = 1.0 - qv[1 - j, TOPALONG]
+            along = qv[j, ALONG]
+            # walls (4 + 2j), halos (12 + 2j), mirrors (16 + 2j): (feature * along) * (1 - other top)
+            for quantity, column in ((WALLP, 4 + 2 * j), (WALLM, 5 + 2 * j), (HALOP, 12 + 2 * j),
+                                     (HALOM, 13 + 2 * j), (MIRP, 16 + 2 * j), (MIRM, 17 + 2 * j)):
+                feature = qv[j, quantity] * along
+                cv[column] = feature * hide
+                if derivatives:
+                    for k in range(n_par):
+                        d_feature = qg[j, quantity, k] * along + qv[j, quantity] * qg[j, ALONG, k]
+                        cg[column, k] = d_feature * hide - feature * qg[1 - j, TOPALONG, k]
+            cv[8 + 2 * j] = qv[j, CAPP]
+            cv[9 + 2 * j] = qv[j, CAPM]
+            if derivatives:
+                for k in range(n_par):
+                    cg[8 + 2 * j, k] = qg[j, CAPP, k]
+                    cg[9 + 2 * j, k] = qg[j, CAPM, k]
+        for c in range(20):
+            m_out[i, c] = cv[c]
+        if derivatives:
+            r = residual[i]
+            for k in range(n_par):
+                dm_coef[i, k] = 0.0
+            for c in range(20):
+                a = coef[c]
+                two_m = 2.0 * cv[c]
+                for k in range(n_par):
+                    gck = cg[c, k]
+                    dm_coef[i, k] += a * gck
+                    acc_r[c, k] += gck * r
+                    acc_diag[c, k] += two_m * gck
+    if derivatives:
+        for c in range(20):
+            for k in range(n_par):
+                dm_r[k, c] = acc_r[c, k]
+                d_diag[k, c] = acc_diag[c, k]
