@@ -65,10 +65,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rendered", action="store_true",
                         help="time the rendered crosses of tests/data/rendered_crosses.npz instead")
+    parser.add_argument("--relief", action="store_true",
+                        help="time the relief fit on analytic relief crosses (with a view and image-only)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.rendered:
         rendered(args)
+        return
+    if args.relief:
+        relief(args)
         return
 
     from detector.crlb import cross_crlb
@@ -180,6 +185,67 @@ def rendered(args) -> None:
         per = " ".join(f"{label} {sum(accepted[name][i] for i, c in enumerate(cases) if c[0] == label)}"
                        for label in labels)
         print(f"{name:12} {best:8.2f} {mean:8.2f}  {per}")
+
+
+def relief(args) -> None:
+    """Milliseconds per marker of the relief fit, three implementations (see module docstring)."""
+    from functools import partial
+    from unittest import mock
+
+    from detector.refine import ModelParams, model, refine_cross
+    from detector.refine.relief import fit_relief, relief_kernel
+    from detector.refine.view import LocalView, MarkerDims
+    from detector.synthetic import draw_relief_cross
+
+    print(warm_up_kernels())
+    rng = np.random.default_rng(args.seed)
+    scale, dims = 3.29, MarkerDims()  # px per mm: the default scene at half resolution
+    cases = []
+    for _ in range(args.count):
+        c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta = rng.uniform(0, 90)
+        p = rng.uniform(-1.5, 1.5, 2)
+        walls = rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1])
+        image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
+                                  dims.draft_extension_mm * scale, p, 0.15, 1.0, walls) + rng.normal(0, 0.03, (81, 81))
+        cases.append((image, (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)))
+    implementations = {"analytic+numba": dict(backend="auto"), "analytic/numpy": dict(backend="numpy"),
+                       "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
+    if relief_kernel("auto") is None:
+        del implementations["analytic+numba"]
+    modes = {"view": lambda c: dict(view=c[2]), "image": lambda c: dict(params=ModelParams(relief="image"))}
+    for how in modes.values():  # warm-up: the relief kernel compiled or loaded from numba's cache
+        for kwargs in implementations.values():
+            with mock.patch.object(model, "fit_relief", partial(fit_relief, **kwargs)):
+                refine_cross(cases[0][0], cases[0][1], **how(cases[0]))
+    times = {(m, i): np.zeros((len(cases), args.repeats)) for m in modes for i in implementations}
+    centres = {(m, i): np.full((len(cases), 2), np.nan) for m in modes for i in implementations}
+    load_before = os.getloadavg()
+    for k, case in enumerate(cases):
+        for r in range(args.repeats):
+            for mode, how in modes.items():
+                for name, kwargs in implementations.items():
+                    with mock.patch.object(model, "fit_relief", partial(fit_relief, **kwargs)):
+                        t0 = time.perf_counter()
+                        fit = refine_cross(case[0], case[1], **how(case))
+                        times[mode, name][k, r] = time.perf_counter() - t0
+                    centres[mode, name][k] = (fit.x, fit.y) if fit.accepted else (np.nan, np.nan)
+    load_after = os.getloadavg()
+    print(f"{len(cases)} relief crosses 81x81 px, one thread, {args.repeats} runs per crop and implementation "
+          f"(interleaved); load average before {load_before[0]:.2f}, after {load_after[0]:.2f} "
+          f"({os.cpu_count()} cores); times: refine_cross per marker (2-D fit + relief fit)")
+    print(f"{'mode':6} {'implementation':16} {'best ms':>8} {'mean ms':>8} {'accepted':>9} {'max |centre diff| px':>21}")
+    reference = "2-point/numpy"
+    for mode in modes:
+        for name in implementations:
+            best, mean = 1e3 * times[mode, name].min(axis=1).mean(), 1e3 * times[mode, name].mean()
+            ok = np.isfinite(centres[mode, name][:, 0])
+            gap = np.nanmax(np.abs(centres[mode, name] - centres[mode, reference]))
+            print(f"{mode:6} {name:16} {best:8.1f} {mean:8.1f} {ok.sum():5d}/{len(cases):<3d} {gap:21.1e}")
+        base = times[mode, reference].min(axis=1).mean()
+        ratios = ", ".join(f"{name} {base / times[mode, name].min(axis=1).mean():.1f}x"
+                           for name in implementations if name != reference)
+        print(f"{mode}: speed-up over {reference} (best): {ratios}")
 
 
 if __name__ == "__main__":

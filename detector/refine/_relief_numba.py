@@ -110,6 +110,10 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
                 elif e == 6:
                     xv[1] = z
                 if derivatives:
+                    if g == 0.0:  # beyond the tail (see _gauss_cdf): no derivative
+                        for k in range(n_par):
+                            eg[j, e, k] = 0.0
+                        continue
                     pdf = g * _INV_SQRT_2PI * inv_s
                     row = _ON_T[e]
                     for k in range(n_par):
@@ -197,6 +201,14 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
             for k in range(n_par):
                 dm_coef[i, k] = 0.0
             for c in range(20):
+                if cv[c] == 0.0:  # a column of zeros here whose derivatives vanish adds nothing
+                    live = False
+                    for k in range(n_par):
+                        if cg[c, k] != 0.0:
+                            live = True
+                            break
+                    if not live:
+                        continue
                 a = coef[c]
                 two_m = 2.0 * cv[c]
                 for k in range(n_par):

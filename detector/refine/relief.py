@@ -166,6 +166,7 @@ class _Relief:
         self.free_top = free_top
         self.kernel = kernel  # detector.refine._relief_numba, or None: the numpy (dual) path
         self._last = None  # (q, m, lhs, largest, coef, residual) of the last residual evaluation
+        self._edges = None  # (q, the kernel's edge offsets at q) of the last kernel call
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
@@ -287,7 +288,9 @@ class _Relief:
             sums = np.empty((n, n_par)), np.empty((n_par, 20)), np.empty((n_par, 20))
         else:
             coef, residual, sums = np.zeros(20), np.zeros(1), (np.empty((0, 0)),) * 3
-        self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edge_offsets(q),
+        if self._edges is None or not np.array_equal(self._edges[0], q):
+            self._edges = (q.copy(), self._edge_offsets(q))
+        self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edges[1],
                                    derivatives, coef, residual, m, *sums)
         return m, sums
 
@@ -453,13 +456,15 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         half = 0.5 * w
         height = dims.height_mm * w / dims.bar_width_mm
         found = []
+        deltas = np.arange(-4.0, 4.01, 0.25)
         for b in b_grid:
             reaches = _wall_reaches(draft, b)
-            for delta in np.arange(-4.0, 4.01, 0.25):
-                z = dd - delta
-                walls, halos = _wall_and_halo_strips(z, half, reaches, height, s)
-                shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
-                m = np.stack([np.ones_like(z), z, tt, *shown, *halos], axis=1)
+            # every offset's strips at once (elementwise: the values of one offset at a time)
+            z = dd[None, :] - deltas[:, None]
+            walls, halos = _wall_and_halo_strips(z, half, reaches, height, s)
+            shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
+            columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *shown, *halos], axis=2)
+            for delta, m in zip(deltas, columns):
                 coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
                 found.append((float(np.sum((vals - m @ coef) ** 2)), float(delta), float(b)))
         found.sort()
