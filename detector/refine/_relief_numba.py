@@ -100,6 +100,13 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
             for e in range(N_EDGES):
                 if (e == 7 or e == 8) and not mirrors[j, 0] or (e == 9 or e == 10) and not mirrors[j, 1]:
                     continue  # a hidden mirror strip's edges
+                if e == 6:  # Phi(-(d + half + e-)) as 1 - Phi(d + half + e-), edge 5 (as the numpy path)
+                    xv[1] = -(d + offsets[j, 5])
+                    ev[j, 6] = 1.0 - ev[j, 5]
+                    if derivatives:
+                        for k in range(n_par):
+                            eg[j, 6, k] = -eg[j, 5, k]
+                    continue
                 u = t if _ON_T[e] == 1 else d
                 z = _SIGN[e] * u + offsets[j, e]
                 w = z * inv_s
@@ -107,8 +114,6 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
                 ev[j, e] = cdf
                 if e == 4:
                     xv[0] = z
-                elif e == 6:
-                    xv[1] = z
                 if derivatives:
                     if g == 0.0:  # beyond the tail (see _gauss_cdf): no derivative
                         for k in range(n_par):

@@ -137,14 +137,21 @@ def _wall_reaches(draft, offset):
     return dual.positive_part(draft + offset), dual.positive_part(draft - offset)
 
 
-def _wall_and_halo_strips(d, half, reaches, height, s):
+def _wall_and_halo_strips(d, half, reaches, height, s, inner=None):
     """Across a bar (``d`` from the top-face axis, top face ``half`` wide each side, walls
     reaching ``reaches`` beyond it): the two walls and the two halos beyond their outer
-    edges, each ``(+n side, -n side)``."""
+    edges, each ``(+n side, -n side)``. ``inner``: the normal CDF at the top face's edges,
+    ``(Phi((d - half) / s), Phi((d + half) / s))``, where the caller has them (they do not
+    depend on the reaches)."""
     e_plus, e_minus = reaches
-    walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
-    outside = (d - half - e_plus, -(d + half + e_minus))
-    halos = tuple(dual.ndtr(x / s) * _halo(dual.positive_part_array(x), height) for x in outside)
+    lo, hi = d - half, d + half
+    cdf_lo, cdf_hi = inner if inner is not None else (dual.ndtr(lo / s), dual.ndtr(hi / s))
+    outside = (lo - e_plus, -(hi + e_minus))
+    cdf_plus, cdf_minus = dual.ndtr(outside[0] / s), dual.ndtr((hi + e_minus) / s)
+    walls = (cdf_lo - cdf_plus, cdf_minus - cdf_hi)
+    # Phi(-x) as 1 - Phi(x): one CDF fewer, the same to 1e-16 (absolute)
+    halos = (cdf_plus * _halo(dual.positive_part_array(outside[0]), height),
+             (1.0 - cdf_minus) * _halo(dual.positive_part_array(outside[1]), height))
     return walls, halos
 
 
@@ -213,10 +220,11 @@ class _Relief:
             lp, lm = arms[2 * j], arms[2 * j + 1]
             along = _box(t + lm, t - lp, s)
             half = 0.5 * width
-            top = _box(d + half, d - half, s)
+            inner = (dual.ndtr((d - half) / s), dual.ndtr((d + half) / s))
+            top = inner[1] - inner[0]
             # halo: the panel beyond the wall's outer edge sees less of the diffuse light
             height = self.dims.height_mm * width / self.dims.bar_width_mm
-            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(draft, offset), height, s)
+            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(draft, offset), height, s, inner)
             # mirror: the visible wall's image in the glossy panel, from the base's edge to the
             # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
             b = offset
@@ -428,6 +436,26 @@ def _arm_figures(model: _Relief, q, m, geometry, coef, residual):
     return tuple(amplitudes), tuple(signals)
 
 
+def _least_squares_costs(columns, values):
+    """Per stacked design matrix ``columns[i]`` (k, n, m), the least-squares cost
+    ``min_c |values - columns[i] c|^2``: by the normal equations, all at once, with the
+    residual formed explicitly (the cost is insensitive, to second order, to the error of
+    the coefficients); by ``numpy.linalg.lstsq`` (SVD) where a gram matrix is too badly
+    conditioned for that (cond > 1e10)."""
+    gram = np.matmul(columns.transpose(0, 2, 1), columns)
+    rhs = np.matmul(values, columns)  # (k, m)
+    costs = np.empty(len(columns))
+    good = np.linalg.cond(gram) <= 1e10
+    if good.any():
+        coef = np.linalg.solve(gram[good], rhs[good][..., None])
+        residual = values - np.matmul(columns[good], coef)[..., 0]
+        costs[good] = np.einsum("ij,ij->i", residual, residual)
+    for i in np.flatnonzero(~good):
+        coef, *_ = np.linalg.lstsq(columns[i], values, rcond=1e-10)
+        costs[i] = float(np.sum((values - columns[i] @ coef) ** 2))
+    return costs.tolist()
+
+
 def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1):
     """Per bar, the top axis's offset from the start's axis (and, without a view, the
     base offset ``b_j``) that best explain the bar's arms, by a grid search of 1-D models
@@ -457,16 +485,14 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         height = dims.height_mm * w / dims.bar_width_mm
         found = []
         deltas = np.arange(-4.0, 4.01, 0.25)
+        z = dd[None, :] - deltas[:, None]  # every offset at once (elementwise: one offset's values)
+        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s))  # the same for every b
         for b in b_grid:
             reaches = _wall_reaches(draft, b)
-            # every offset's strips at once (elementwise: the values of one offset at a time)
-            z = dd[None, :] - deltas[:, None]
-            walls, halos = _wall_and_halo_strips(z, half, reaches, height, s)
+            walls, halos = _wall_and_halo_strips(z, half, reaches, height, s, inner)
             shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
             columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *shown, *halos], axis=2)
-            for delta, m in zip(deltas, columns):
-                coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
-                found.append((float(np.sum((vals - m @ coef) ** 2)), float(delta), float(b)))
+            found += [(cost, float(delta), float(b)) for cost, delta in zip(_least_squares_costs(columns, vals), deltas)]
         found.sort()
         distinct = []  # the best candidates, at least 0.75 px apart
         for cost, delta, b in found:
