@@ -234,7 +234,8 @@ def relief(args) -> None:
     print(f"{len(cases)} relief crosses 81x81 px, one thread, {args.repeats} runs per crop and implementation "
           f"(interleaved); load average before {load_before[0]:.2f}, after {load_after[0]:.2f} "
           f"({os.cpu_count()} cores); times: refine_cross per marker (2-D fit + relief fit)")
-    print(f"{'mode':6} {'implementation':16} {'best ms':>8} {'mean ms':>8} {'accepted':>9} {'max |centre diff| px':>21}")
+    print(f"{'mode':6} {'implementation':16} {'best ms':>8} {'mean ms':>8} {'accepted':>9} "
+          f"{'max |centre diff| px':>21}")
     reference = "2-point/numpy"
     for mode in modes:
         for name in implementations:

@@ -5,7 +5,7 @@ The numpy path (forward-mode duals on arrays, :mod:`detector.refine._dual`) spen
 time in ~150 array operations per evaluation and in the normal CDF of every pixel for
 every edge; here each pixel's 20 design-matrix columns and their derivatives by the
 ``P`` nonlinear parameters are formed in registers-sized work arrays, edges more than 9
-blur widths away skip the transcendental functions (:func:`detector.refine._numba._gauss_cdf`),
+blur widths away skip the transcendental functions (:func:`detector.refine._numba.fit._gauss_cdf`),
 and the Jacobian's two sums over pixels (``dM_k c`` and ``dM_k^T r``) are accumulated on
 the way, so the (P, 20, n) derivative array is never stored. The arithmetic is the numpy
 path's (same edges, same products, in the same order up to the grouping of the edges'
@@ -30,7 +30,7 @@ import math
 import numba
 import numpy as np
 
-from detector.refine._numba import _gauss_cdf
+from detector.refine._numba.fit import _gauss_cdf
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")

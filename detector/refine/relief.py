@@ -391,7 +391,7 @@ _KERNEL = []  # [module or None, the import's exception or None], once per proce
 
 def relief_kernel(backend: str = "auto"):
     """The compiled relief kernel (:mod:`detector.refine._relief_numba`) for ``backend``, or
-    None for the numpy path (as :func:`detector.refine.model.kernels`).
+    None for the numpy path (as :func:`detector.refine.backend.kernels`).
 
     Raises ImportError when ``backend == "numba"`` and numba cannot be imported.
     """
@@ -492,7 +492,8 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
             walls, halos = _wall_and_halo_strips(z, half, reaches, height, s, inner)
             shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
             columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *shown, *halos], axis=2)
-            found += [(cost, float(delta), float(b)) for cost, delta in zip(_least_squares_costs(columns, vals), deltas)]
+            costs = _least_squares_costs(columns, vals)
+            found += [(cost, float(delta), float(b)) for cost, delta in zip(costs, deltas)]
         found.sort()
         distinct = []  # the best candidates, at least 0.75 px apart
         for cost, delta, b in found:
