@@ -17,7 +17,8 @@ the caller passes the offsets and their derivatives by the parameters (computed 
 numpy path's own geometry code on scalar duals), so this kernel knows only the fixed
 order of the edges (:data:`EDGES`) and that ``cx, cy, phi1, phi2, s`` are parameters 0-4.
 
-``cache=True`` as :mod:`detector.refine._numba` (compiled once per machine, ~5 s).
+``cache=True`` as :mod:`detector.refine._numba`: compiled once per machine and version of
+this file (measured 15 s on one core of a loaded machine), then loaded from the cache.
 
 Convention: pixels
     As :mod:`detector.refine.relief`: crop-local pixel-centre coordinates ``(X, Y)``.

@@ -39,8 +39,11 @@ Two ways to know the geometry:
 
 As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
 Gaussian. Least squares by ``scipy.optimize.least_squares`` on the band of pixels around
-the bars; the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` of the
-variable-projection residual (the linear ones profiled out).
+the bars, given the exact Jacobian ``J`` of the variable-projection residual
+(:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
+:mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._relief_numba`);
+the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` (the linear ones
+profiled out).
 
 Convention: pixels
     From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre; ``X, Y`` are
