@@ -1,6 +1,6 @@
 """Forward-mode derivatives for the relief model: a value with its partial derivatives.
 
-The relief model's design matrix (:mod:`detector.refine.relief`) is a composition of
+The relief model's design matrix (:mod:`detector.refine.relief_model`) is a composition of
 blurred boxes, products and a few piecewise terms of ~9 nonlinear parameters, each
 entering only some columns. Its Jacobian is written here once, as the chain rule applied
 by the arithmetic itself (forward-mode automatic differentiation): the model's code runs

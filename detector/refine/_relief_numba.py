@@ -1,4 +1,4 @@
-"""Compiled kernel of the relief model (numba): :meth:`detector.refine.relief._Relief._columns`
+"""Compiled kernel of the relief model (numba): :meth:`detector.refine.relief_model._Relief._columns`
 written as one loop over the band's pixels.
 
 The numpy path (forward-mode duals on arrays, :mod:`detector.refine._dual`) spends its
@@ -21,7 +21,7 @@ order of the edges (:data:`EDGES`) and that ``cx, cy, phi1, phi2, s`` are parame
 this file (measured 15 s on one core of a loaded machine), then loaded from the cache.
 
 Convention: pixels
-    As :mod:`detector.refine.relief`: crop-local pixel-centre coordinates ``(X, Y)``.
+    As :mod:`detector.refine.relief_model`: crop-local pixel-centre coordinates ``(X, Y)``.
 """
 
 from __future__ import annotations
@@ -172,7 +172,7 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
             if derivatives:
                 for k in range(n_par):
                     qg[j, TOPALONG, k] = qg[j, TOP, k] * along + top * qg[j, ALONG, k]
-        # the columns, in the order of relief.LINEAR_NAMES
+        # the columns, in the order of relief_model.LINEAR_NAMES
         t0, t1 = qv[0, TOPALONG], qv[1, TOPALONG]
         cv[0], cv[1], cv[2] = 1.0, dx, dy
         cv[3] = t0 + t1 - t0 * t1

@@ -255,9 +255,9 @@ def test_false_acceptance_with_a_view_on_500_non_marker_crops(real_capture_crops
 
 
 def _relief_model(rng, geometry_from_view: bool, free_top: bool = False):
-    """A noisy relief crop, its fitting model (:class:`detector.refine.relief._Relief`) on
+    """A noisy relief crop, its fitting model (:class:`detector.refine.relief_model._Relief`) on
     the pixels within 38 px of the centre, and parameters near (not at) the truth."""
-    from detector.refine.relief import _Relief
+    from detector.refine.relief_model import _Relief
     from detector.refine.view import BarGeometry
 
     kwargs, _, p = _relief_case(rng)

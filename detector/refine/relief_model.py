@@ -1,0 +1,325 @@
+"""The relief model's design matrix, residual and exact variable-projection Jacobian.
+
+The model is described in :mod:`detector.refine.relief` (strips of the top face, walls,
+caps, halos and mirrors across each bar; amplitudes solved for at every evaluation). Here:
+its columns (:data:`LINEAR_NAMES`), written once for floats and for
+:class:`~detector.refine._dual.Dual` numbers (forward-mode derivatives by the nonlinear
+parameters), and :class:`_Relief`, the model of one crop: design matrix, amplitudes and
+residual, and the residual's Jacobian (Golub-Pereyra), by numpy or by the compiled kernel
+(:mod:`detector.refine._relief_numba`, :func:`relief_kernel`).
+
+Convention: pixels
+    From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre; ``X, Y`` are
+    crop-local pixel-centre coordinates (the caller's reference point subtracted).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from detector.refine import _dual as dual
+from detector.refine._dual import Dual
+from detector.refine.view import BarGeometry, MarkerDims
+from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+
+#: the amplitudes solved for at each evaluation, in the order of the design matrix
+LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-",
+                "halo1+", "halo1-", "halo2+", "halo2-", "mirror1+", "mirror1-", "mirror2+", "mirror2-")
+_RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
+
+
+def _box(z_lo, z_hi, s):
+    """Blurred indicator of ``[z_lo, z_hi]`` (arrays of the coordinate minus the edges;
+    arrays or :class:`~detector.refine._dual.Dual`)."""
+    return dual.ndtr(z_lo / s) - dual.ndtr(z_hi / s)
+
+
+def _halo(x, height):
+    """The sky a wall of ``height`` hides from a panel point ``x >= 0`` beyond its foot
+    (the cosine-weighted fraction for a long wall): the panel darkens, or its
+    polarization changes, near the base of a relief under diffuse light."""
+    return 1.0 - x / dual.sqrt(x * x + height * height)
+
+
+def _wall_reaches(draft, offset):
+    """How far each wall reaches beyond the top face's edge, ``(+n side, -n side)``: the
+    draft plus or minus the base axis's offset, 0 where the wall is hidden."""
+    return dual.positive_part(draft + offset), dual.positive_part(draft - offset)
+
+
+def _wall_and_halo_strips(d, half, reaches, height, s, inner=None):
+    """Across a bar (``d`` from the top-face axis, top face ``half`` wide each side, walls
+    reaching ``reaches`` beyond it): the two walls and the two halos beyond their outer
+    edges, each ``(+n side, -n side)``. ``inner``: the normal CDF at the top face's edges,
+    ``(Phi((d - half) / s), Phi((d + half) / s))``, where the caller has them (they do not
+    depend on the reaches)."""
+    e_plus, e_minus = reaches
+    lo, hi = d - half, d + half
+    cdf_lo, cdf_hi = inner if inner is not None else (dual.ndtr(lo / s), dual.ndtr(hi / s))
+    outside = (lo - e_plus, -(hi + e_minus))
+    cdf_plus, cdf_minus = dual.ndtr(outside[0] / s), dual.ndtr((hi + e_minus) / s)
+    walls = (cdf_lo - cdf_plus, cdf_minus - cdf_hi)
+    # Phi(-x) as 1 - Phi(x): one CDF fewer, the same to 1e-16 (absolute)
+    halos = (cdf_plus * _halo(dual.positive_part_array(outside[0]), height),
+             (1.0 - cdf_minus) * _halo(dual.positive_part_array(outside[1]), height))
+    return walls, halos
+
+
+def _bar_coordinates(dx, dy, phi):
+    """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
+    ux, uy = dual.cos(phi), dual.sin(phi)
+    return dx * ux + dy * uy, -dx * uy + dy * ux
+
+
+class _Relief:
+    """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
+
+    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool,
+                 kernel=None):
+        self.xx, self.yy, self.data = (np.ascontiguousarray(a, dtype=np.float64) for a in (xx, yy, data))
+        self.dims = dims
+        self.geometry = geometry
+        self.view_p = view_p  # the view's p (2,), or None
+        self.free_top = free_top
+        self.kernel = kernel  # detector.refine._relief_numba, or None: the numpy (dual) path
+        self._last = None  # (q, m, lhs, largest, coef, residual) of the last residual evaluation
+        self._edges = None  # (q, the kernel's edge offsets at q) of the last kernel call
+
+    # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
+    def unpack(self, q):
+        """``(cx, cy, phi1, phi2, s, arms, p)``; p is the view's with a view. Works on
+        floats and on :class:`Dual` parameters alike."""
+        cx, cy, phi1, phi2, s = q[:5]
+        if self.geometry is not None:
+            arms = tuple(q[5:9])
+            p = self.view_p
+        else:
+            arms = (q[5], q[5], q[6], q[6])
+            p = (q[7], q[8]) if isinstance(q[7], Dual) else np.array(q[7:9])
+        return cx, cy, phi1, phi2, s, arms, p
+
+    def _bar_terms(self, phis, arms, p):
+        """Per bar ``(width, draft, offset)``: the view's, or from the arm lengths and ``p``
+        (floats or :class:`Dual`)."""
+        if self.geometry is not None:
+            return [(g.width, g.draft, g.offset) for g in self.geometry]
+        ratio = self.dims.bar_width_mm / self.dims.size_mm
+        draft = self.dims.draft_extension_mm / self.dims.bar_width_mm
+        lengths = (arms[0] + arms[1], arms[2] + arms[3])
+        out = []
+        for j, phi in enumerate(phis):
+            w = lengths[1 - j] * ratio
+            out.append((w, w * draft, -(p[0] * -dual.sin(phi) + p[1] * dual.cos(phi))))
+        return out
+
+    def bar_geometry(self, phis, arms, p) -> list[BarGeometry]:
+        if self.geometry is not None:
+            return self.geometry
+        return [BarGeometry(width=float(dual.value(w)), draft=float(dual.value(t)), offset=float(dual.value(b)))
+                for w, t, b in self._bar_terms(phis, arms, p)]
+
+    def _columns(self, q, derivatives: bool):
+        """The design matrix's columns (:data:`LINEAR_NAMES`) as :class:`Dual` (with their
+        derivatives by parameter index when ``derivatives``), and the bars' geometry."""
+        q = [Dual.variable(float(x), i if derivatives else None) for i, x in enumerate(q)]
+        cx, cy, phi1, phi2, s, arms, p = self.unpack(q)
+        dx, dy = self.xx - cx, self.yy - cy
+        tops, features, caps = [], [], []
+        for j, (phi, (width, draft, offset)) in enumerate(zip((phi1, phi2), self._bar_terms((phi1, phi2), arms, p))):
+            t, d = _bar_coordinates(dx, dy, phi)
+            lp, lm = arms[2 * j], arms[2 * j + 1]
+            along = _box(t + lm, t - lp, s)
+            half = 0.5 * width
+            inner = (dual.ndtr((d - half) / s), dual.ndtr((d + half) / s))
+            top = inner[1] - inner[0]
+            # halo: the panel beyond the wall's outer edge sees less of the diffuse light
+            height = self.dims.height_mm * width / self.dims.bar_width_mm
+            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(draft, offset), height, s, inner)
+            # mirror: the visible wall's image in the glossy panel, from the base's edge to the
+            # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
+            b = offset
+            zero = Dual(np.zeros_like(d.v))
+            mirrors = (_box(d - half - draft - b, d - half - 2 * b, s) if dual.value(b) > dual.value(draft) else zero,
+                       _box(d + half - 2 * b, d + half + draft - b, s) if -dual.value(b) > dual.value(draft) else zero)
+            features.append([[f * along for f in pair] for pair in (walls, halos, mirrors)])
+            b_along = -(p[0] * dual.cos(phi) + p[1] * dual.sin(phi))  # the base's offset along the bar
+            f_plus = dual.positive_part(draft + b_along)
+            f_minus = dual.positive_part(draft - b_along)
+            caps.append((_box(t - lp, t - lp - f_plus, s) * top, _box(t + lm + f_minus, t + lm, s) * top))
+            tops.append(top * along)
+        top_union = tops[0] + tops[1] - tops[0] * tops[1]
+        # each bar's walls, halos and mirrors are hidden under the other bar's top face
+        shown = [[[f * (1.0 - tops[1 - j]) for f in pair] for pair in features[j]] for j in range(2)]
+        cols = [Dual(np.ones_like(dx.v)), dx, dy, top_union, *shown[0][0], *shown[1][0],
+                *[c for pair in caps for c in pair]]
+        for kind in (1, 2):  # halos, mirrors
+            cols += [*shown[0][kind], *shown[1][kind]]
+        return cols, self.bar_geometry((phi1, phi2), [dual.value(a) for a in arms],
+                                       [dual.value(c) for c in p])
+
+    def design(self, q):
+        """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
+        if self.kernel is not None:
+            return self._kernel_columns(q, False)[0], self._geometry_at(q)
+        cols, geometry = self._columns(q, False)
+        return np.stack([c.v for c in cols], axis=1), geometry
+
+    def _geometry_at(self, q):
+        _, _, phi1, phi2, _, arms, p = self.unpack(np.asarray(q, dtype=np.float64))
+        return self.bar_geometry((phi1, phi2), arms, p)
+
+    def _edge_offsets(self, q):
+        """Per bar the offsets of the edges of :data:`detector.refine._relief_numba.EDGES`
+        (2, 13), their derivatives (2, 13, P), the halo heights (2,) and derivatives (2, P),
+        and which mirror strips are shown (2, 2): the geometry of :meth:`_columns`, on
+        scalar duals."""
+        n_par = len(q)
+        qd = [Dual.variable(float(x), i) for i, x in enumerate(q)]
+        _, _, phi1, phi2, _, arms, p = self.unpack(qd)
+        n_edges = 13
+        offsets, d_offsets = np.zeros((2, n_edges)), np.zeros((2, n_edges, n_par))
+        heights, d_heights, mirrors = np.zeros(2), np.zeros((2, n_par)), np.zeros((2, 2), dtype=np.bool_)
+        for j, (phi, (width, draft, b)) in enumerate(zip((phi1, phi2), self._bar_terms((phi1, phi2), arms, p))):
+            lp, lm = arms[2 * j], arms[2 * j + 1]
+            half = 0.5 * width
+            e_plus, e_minus = _wall_reaches(draft, b)
+            b_along = -(p[0] * dual.cos(phi) + p[1] * dual.sin(phi))
+            f_plus, f_minus = dual.positive_part(draft + b_along), dual.positive_part(draft - b_along)
+            edges = (lm, -lp, half, -half, -half - e_plus, half + e_minus, -half - e_minus, -half - draft - b,
+                     -half - 2 * b, half - 2 * b, half + draft - b, -lp - f_plus, lm + f_minus)
+            for e, edge in enumerate(edges + (self.dims.height_mm * width / self.dims.bar_width_mm,)):
+                edge = edge if isinstance(edge, Dual) else Dual(edge)
+                values, grads, at = (offsets[j], d_offsets[j], e) if e < n_edges else (heights, d_heights, j)
+                values[at] = edge.v
+                for k, g in edge.d.items():
+                    grads[at, k] = g
+            mirrors[j] = dual.value(b) > dual.value(draft), -dual.value(b) > dual.value(draft)
+        return offsets, d_offsets, heights, d_heights, mirrors
+
+    def _kernel_columns(self, q, derivatives, coef=None, residual=None):
+        """The compiled kernel's design matrix, and with ``derivatives`` its ``(dM_k c,
+        dM_k^T r, d diag(M^T M))`` at the amplitudes ``coef`` and residual ``residual``."""
+        q = np.asarray(q, dtype=np.float64)
+        n, n_par = self.xx.size, len(q)
+        m = np.empty((n, 20))
+        if derivatives:
+            sums = np.empty((n, n_par)), np.empty((n_par, 20)), np.empty((n_par, 20))
+        else:
+            coef, residual, sums = np.zeros(20), np.zeros(1), (np.empty((0, 0)),) * 3
+        if self._edges is None or not np.array_equal(self._edges[0], q):
+            self._edges = (q.copy(), self._edge_offsets(q))
+        self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edges[1],
+                                   derivatives, coef, residual, m, *sums)
+        return m, sums
+
+    def solve_linear(self, q):
+        """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
+        m, geometry = self.design(q)
+        coef, residual = self.solve(m)
+        return coef, residual, geometry
+
+    def _normal_equations(self, m):
+        """``(gram + ridge, the column whose diagonal sets the ridge or None)`` of ``m`` (its
+        top-face column zeroed in place when the top face is tied)."""
+        if not self.free_top:
+            m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
+        gram = m.T @ m
+        diagonal = np.diag(gram)
+        largest = int(np.argmax(diagonal))
+        scale = float(diagonal[largest])
+        ridge = np.zeros(m.shape[1])
+        ridge[3:] = _RIDGE * max(scale, 1e-12)
+        return gram + np.diag(ridge), (largest if scale > 1e-12 else None)
+
+    def solve(self, m):
+        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
+        place when the top face is tied)."""
+        lhs, _ = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
+        return coef, self.data - m @ coef
+
+    def residual(self, q):
+        if self.kernel is None:
+            return self.solve_linear(q)[1]
+        m = self._kernel_columns(q, False)[0]
+        lhs, largest = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
+        residual = self.data - m @ coef
+        self._last = (np.array(q, dtype=np.float64), m, lhs, largest, coef, residual)
+        return residual
+
+    def jacobian(self, q):
+        """(n, len(q)) exact Jacobian of :meth:`residual` (variable projection, Golub and
+        Pereyra: the amplitudes' own change with ``q`` included, the ridge's too).
+
+        With ``G c = M^T y`` (``G = M^T M + R``) and ``r = y - M c``, per parameter ``k``:
+        ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``.
+        """
+        if self.kernel is not None:
+            return self._kernel_jacobian(q)
+        cols, _ = self._columns(q, True)
+        m = np.stack([c.v for c in cols], axis=1)
+        lhs, largest = self._normal_equations(m)
+        coef = np.linalg.solve(lhs, m.T @ self.data)
+        residual = self.data - m @ coef
+        derivatives = [{} if (c == 3 and not self.free_top) else col.d for c, col in enumerate(cols)]
+        dm_coef = np.zeros((len(q), m.shape[0]))  # dM_k c
+        dm_r = np.zeros((len(q), m.shape[1]))  # dM_k^T r
+        for c, d in enumerate(derivatives):
+            for k, g in d.items():
+                dm_coef[k] += coef[c] * g
+                dm_r[k, c] = g @ residual if np.ndim(g) else g * residual.sum()
+        rhs = dm_r - dm_coef @ m  # (P, 20): dM_k^T r - M^T dM_k c
+        if largest is not None:  # the ridge follows the largest diagonal of the gram matrix
+            d_ridge = np.zeros(len(q))
+            for k, g in derivatives[largest].items():
+                d_ridge[k] = 2.0 * _RIDGE * (g @ m[:, largest] if np.ndim(g) else g * m[:, largest].sum())
+            rhs[:, 3:] -= d_ridge[:, None] * coef[3:]
+        d_coef = np.linalg.solve(lhs, rhs.T)  # (20, P)
+        return -(dm_coef.T + m @ d_coef)
+
+    def _kernel_jacobian(self, q):
+        """:meth:`jacobian` by the compiled kernel (the amplitudes of the last
+        :meth:`residual` evaluation reused when it was at ``q``, as the optimiser asks)."""
+        q = np.asarray(q, dtype=np.float64)
+        if self._last is None or not np.array_equal(self._last[0], q):
+            self.residual(q)
+        _, m, lhs, largest, coef, residual = self._last
+        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, residual)
+        if not self.free_top:
+            dm_r[:, 3] = 0.0
+            d_diag[:, 3] = 0.0
+        rhs = dm_r - dm_coef.T @ m
+        if largest is not None:
+            rhs[:, 3:] -= _RIDGE * d_diag[:, largest][:, None] * coef[3:]
+        d_coef = np.linalg.solve(lhs, rhs.T)
+        return -(dm_coef + m @ d_coef)
+
+
+_KERNEL = []  # [module or None, the import's exception or None], once per process
+
+
+def relief_kernel(backend: str = "auto"):
+    """The compiled relief kernel (:mod:`detector.refine._relief_numba`) for ``backend``, or
+    None for the numpy path (as :func:`detector.refine.backend.kernels`).
+
+    Raises ImportError when ``backend == "numba"`` and numba cannot be imported.
+    """
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"backend must be one of auto, numba, numpy, not {backend!r}")
+    if backend == "numpy":
+        return None
+    if not _KERNEL:
+        try:
+            from detector.refine import _relief_numba
+            _KERNEL[:] = [_relief_numba, None]
+        except Exception as exc:  # numba missing, broken or without a cache directory: numpy
+            if not isinstance(exc, ImportError):
+                warnings.warn(f"detector.refine.relief: numba kernel unavailable ({exc!r}); using numpy",
+                              RuntimeWarning, stacklevel=2)
+            _KERNEL[:] = [None, exc]
+    if _KERNEL[0] is None and backend == "numba":
+        raise ImportError(f"the relief kernel needs numba: {_KERNEL[1]}")
+    return _KERNEL[0]
