@@ -275,17 +275,27 @@ def _relief_model(rng, geometry_from_view: bool, free_top: bool = False):
     return _Relief(bx, by, data, DIMS, None, None, free_top), np.array([*start, 33.0, 32.0, p[0] + 0.2, p[1] - 0.1])
 
 
+def _central_differences(f, q, rel_step=1e-6):
+    """(n, len(q)) central differences of ``f`` at ``q``, steps ``rel_step * max(|q_k|, 1)``."""
+    columns = []
+    for k in range(q.size):
+        h = rel_step * max(abs(q[k]), 1.0)
+        up, down = q.copy(), q.copy()
+        up[k] += h
+        down[k] -= h
+        columns.append((f(up) - f(down)) / (up[k] - down[k]))
+    return np.stack(columns, axis=1)
+
+
 @pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (False, True)])
 def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_view, free_top):
     """The analytic variable-projection Jacobian (amplitudes re-solved, ridge included)
     against central differences of the residual: per parameter, the largest difference is
     below 1e-6 of the column's largest entry (the differences' own error, at steps of 1e-6
     of the parameter, is ~1e-9 relative)."""
-    from scipy.optimize._numdiff import approx_derivative
-
     model, q = _relief_model(rng, geometry_from_view, free_top)
     analytic = model.jacobian(q)
-    numeric = approx_derivative(model.residual, q, method="3-point", rel_step=1e-6)
+    numeric = _central_differences(model.residual, q)
     scale = np.abs(numeric).max(axis=0)
     assert np.all(scale > 0)
     np.testing.assert_array_less(np.abs(analytic - numeric).max(axis=0), 1e-6 * scale)
@@ -298,8 +308,6 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
     deviation); the covariance is that of the same model: at the fit's parameters, the
     covariance from central differences of the residual to 1e-6, and the one the
     finite-difference fit reports to the error of its one-sided differences (~1e-4)."""
-    from scipy.optimize._numdiff import approx_derivative
-
     from detector.refine.relief import ReliefStart, fit_relief
 
     model, q = _relief_model(rng, geometry_from_view=False)
@@ -315,7 +323,7 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
     np.testing.assert_allclose(np.sqrt(np.diag(fits[0].cov)), np.sqrt(np.diag(fits[1].cov)), rtol=1e-3)
     fit = fits[0]
     q_fit = np.array([*fit.centre, *fit.phis, fit.s, fit.arms[0], fit.arms[2], *fit.p])
-    numeric = approx_derivative(model.residual, q_fit, method="3-point", rel_step=1e-6)
+    numeric = _central_differences(model.residual, q_fit)
     cov = fit.residual_variance * np.linalg.pinv(numeric.T @ numeric, rcond=1e-12, hermitian=True)
     np.testing.assert_allclose(fit.cov[:2, :2], cov[:2, :2], rtol=1e-6)
     np.testing.assert_allclose(fit.cov[2:, 2:], cov[7:, 7:], rtol=1e-6)
