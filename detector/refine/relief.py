@@ -39,8 +39,12 @@ Two ways to know the geometry:
 
 As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
 Gaussian. Least squares by ``scipy.optimize.least_squares`` on the band of pixels around
-the bars; the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` of the
-variable-projection residual (the linear ones profiled out).
+the bars, given the exact Jacobian ``J`` of the variable-projection residual
+(:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
+:mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._relief_numba`);
+the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` (the linear ones
+profiled out). The model itself (design matrix, residual, Jacobian) is
+:mod:`detector.refine.relief_model`; this module starts, runs and reports the fit.
 
 Convention: pixels
     From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre; ``X, Y`` are
@@ -54,17 +58,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.special import ndtr
 
+from detector.refine import _dual as dual
+from detector.refine.relief_model import (LINEAR_NAMES, _bar_coordinates, _Relief, _wall_and_halo_strips,
+                                          _wall_reaches, relief_kernel)
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-#: the amplitudes solved for at each evaluation, in the order of the design matrix
-LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-",
-                "halo1+", "halo1-", "halo2+", "halo2-", "mirror1+", "mirror1-", "mirror2+", "mirror2-")
+__all__ = ["LINEAR_NAMES", "ReliefFit", "ReliefStart", "fit_relief", "relief_kernel"]
+
 START_CANDIDATES = 2  # per bar, the grid's best top-axis offsets at least 0.75 px apart (with a view)
 _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
-_RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
 
 
 @dataclass
@@ -116,132 +120,6 @@ class ReliefFit:
         return self.centre - self.p
 
 
-def _box(z_lo, z_hi, s):
-    """Blurred indicator of ``[z_lo, z_hi]`` (arrays of the coordinate minus the edges)."""
-    return ndtr(z_lo / s) - ndtr(z_hi / s)
-
-
-def _halo(x, height):
-    """The sky a wall of ``height`` hides from a panel point ``x >= 0`` beyond its foot
-    (the cosine-weighted fraction for a long wall): the panel darkens, or its
-    polarization changes, near the base of a relief under diffuse light."""
-    return 1.0 - x / np.sqrt(x * x + height * height)
-
-
-def _wall_reaches(draft, offset):
-    """How far each wall reaches beyond the top face's edge, ``(+n side, -n side)``: the
-    draft plus or minus the base axis's offset, 0 where the wall is hidden."""
-    return max(draft + offset, 0.0), max(draft - offset, 0.0)
-
-
-def _wall_and_halo_strips(d, half, reaches, height, s):
-    """Across a bar (``d`` from the top-face axis, top face ``half`` wide each side, walls
-    reaching ``reaches`` beyond it): the two walls and the two halos beyond their outer
-    edges, each ``(+n side, -n side)``."""
-    e_plus, e_minus = reaches
-    walls = (_box(d - half, d - half - e_plus, s), _box(d + half + e_minus, d + half, s))
-    outside = (d - half - e_plus, -(d + half + e_minus))
-    halos = tuple(ndtr(x / s) * _halo(np.maximum(x, 0.0), height) for x in outside)
-    return walls, halos
-
-
-def _bar_coordinates(dx, dy, phi):
-    """``(t, d)``: along the bar at ``phi`` and across it (along ``n = (-sin phi, cos phi)``)."""
-    ux, uy = math.cos(phi), math.sin(phi)
-    return dx * ux + dy * uy, -dx * uy + dy * ux
-
-
-class _Relief:
-    """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
-
-    def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool):
-        self.xx, self.yy, self.data = xx, yy, data
-        self.dims = dims
-        self.geometry = geometry
-        self.view_p = view_p  # the view's p (2,), or None
-        self.free_top = free_top
-
-    # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
-    def unpack(self, q):
-        """``(cx, cy, phi1, phi2, s, arms, p)``; p is the view's with a view."""
-        cx, cy, phi1, phi2, s = q[:5]
-        if self.geometry is not None:
-            arms = tuple(q[5:9])
-            p = self.view_p
-        else:
-            arms = (q[5], q[5], q[6], q[6])
-            p = np.array(q[7:9])
-        return cx, cy, phi1, phi2, s, arms, p
-
-    def bar_geometry(self, phis, arms, p) -> list[BarGeometry]:
-        if self.geometry is not None:
-            return self.geometry
-        ratio = self.dims.bar_width_mm / self.dims.size_mm
-        draft = self.dims.draft_extension_mm / self.dims.bar_width_mm
-        lengths = (arms[0] + arms[1], arms[2] + arms[3])
-        out = []
-        for j, phi in enumerate(phis):
-            w = lengths[1 - j] * ratio
-            nrm = np.array([-math.sin(phi), math.cos(phi)])
-            out.append(BarGeometry(width=w, draft=w * draft, offset=float(-p @ nrm)))
-        return out
-
-    def design(self, q):
-        """Design matrix (n, 20) of :data:`LINEAR_NAMES` at parameters ``q``."""
-        cx, cy, phi1, phi2, s, arms, p = self.unpack(q)
-        geometry = self.bar_geometry((phi1, phi2), arms, p)
-        dx, dy = self.xx - cx, self.yy - cy
-        tops, features, caps = [], [], []
-        for j, (phi, g) in enumerate(zip((phi1, phi2), geometry)):
-            t, d = _bar_coordinates(dx, dy, phi)
-            lp, lm = arms[2 * j], arms[2 * j + 1]
-            along = _box(t + lm, t - lp, s)
-            half = 0.5 * g.width
-            top = _box(d + half, d - half, s)
-            # halo: the panel beyond the wall's outer edge sees less of the diffuse light
-            height = self.dims.height_mm * g.width / self.dims.bar_width_mm
-            walls, halos = _wall_and_halo_strips(d, half, _wall_reaches(g.draft, g.offset), height, s)
-            # mirror: the visible wall's image in the glossy panel, from the base's edge to the
-            # mirrored top edge (at top + 2 b), where the base is displaced by more than the draft
-            b = g.offset
-            zero = np.zeros_like(d)
-            mirrors = (_box(d - half - g.draft - b, d - half - 2 * b, s) if b > g.draft else zero,
-                       _box(d + half - 2 * b, d + half + g.draft - b, s) if -b > g.draft else zero)
-            features.append([[f * along for f in pair] for pair in (walls, halos, mirrors)])
-            b_along = -(p[0] * math.cos(phi) + p[1] * math.sin(phi))  # the base's offset along the bar
-            f_plus = max(g.draft + b_along, 0.0)
-            f_minus = max(g.draft - b_along, 0.0)
-            caps.append((_box(t - lp, t - lp - f_plus, s) * top, _box(t + lm + f_minus, t + lm, s) * top))
-            tops.append(top * along)
-        top_union = tops[0] + tops[1] - tops[0] * tops[1]
-        # each bar's walls, halos and mirrors are hidden under the other bar's top face
-        shown = [[[f * (1.0 - tops[1 - j]) for f in pair] for pair in features[j]] for j in range(2)]
-        cols = [np.ones_like(dx), dx, dy, top_union, *shown[0][0], *shown[1][0], *[c for pair in caps for c in pair]]
-        for kind in (1, 2):  # halos, mirrors
-            cols += [*shown[0][kind], *shown[1][kind]]
-        return np.stack(cols, axis=1), geometry
-
-    def solve_linear(self, q):
-        """Amplitudes, residual and geometry at ``q`` (least squares with a tiny ridge)."""
-        m, geometry = self.design(q)
-        coef, residual = self.solve(m)
-        return coef, residual, geometry
-
-    def solve(self, m):
-        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
-        place when the top face is tied)."""
-        if not self.free_top:
-            m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
-        gram = m.T @ m
-        ridge = np.zeros(m.shape[1])
-        ridge[3:] = _RIDGE * max(float(np.diag(gram).max()), 1e-12)
-        coef = np.linalg.solve(gram + np.diag(ridge), m.T @ self.data)
-        return coef, self.data - m @ coef
-
-    def residual(self, q):
-        return self.solve_linear(q)[1]
-
-
 #: the design-matrix columns of each bar's own strips: walls, caps, halos, mirrors
 _BAR_COLUMNS = ([4, 5, 8, 9, 12, 13, 16, 17], [6, 7, 10, 11, 14, 15, 18, 19])
 
@@ -263,6 +141,26 @@ def _arm_figures(model: _Relief, q, m, geometry, coef, residual):
             amplitudes.append(1.0 + float(part @ residual) / energy if energy > 0 else 0.0)
             signals.append(math.sqrt(energy))
     return tuple(amplitudes), tuple(signals)
+
+
+def _least_squares_costs(columns, values):
+    """Per stacked design matrix ``columns[i]`` (k, n, m), the least-squares cost
+    ``min_c |values - columns[i] c|^2``: by the normal equations, all at once, with the
+    residual formed explicitly (the cost is insensitive, to second order, to the error of
+    the coefficients); by ``numpy.linalg.lstsq`` (SVD) where a gram matrix is too badly
+    conditioned for that (cond > 1e10)."""
+    gram = np.matmul(columns.transpose(0, 2, 1), columns)
+    rhs = np.matmul(values, columns)  # (k, m)
+    costs = np.empty(len(columns))
+    good = np.linalg.cond(gram) <= 1e10
+    if good.any():
+        coef = np.linalg.solve(gram[good], rhs[good][..., None])
+        residual = values - np.matmul(columns[good], coef)[..., 0]
+        costs[good] = np.einsum("ij,ij->i", residual, residual)
+    for i in np.flatnonzero(~good):
+        coef, *_ = np.linalg.lstsq(columns[i], values, rcond=1e-10)
+        costs[i] = float(np.sum((values - columns[i] @ coef) ** 2))
+    return costs.tolist()
 
 
 def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1):
@@ -293,15 +191,16 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         half = 0.5 * w
         height = dims.height_mm * w / dims.bar_width_mm
         found = []
+        deltas = np.arange(-4.0, 4.01, 0.25)
+        z = dd[None, :] - deltas[:, None]  # every offset at once (elementwise: one offset's values)
+        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s))  # the same for every b
         for b in b_grid:
             reaches = _wall_reaches(draft, b)
-            for delta in np.arange(-4.0, 4.01, 0.25):
-                z = dd - delta
-                walls, halos = _wall_and_halo_strips(z, half, reaches, height, s)
-                shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
-                m = np.stack([np.ones_like(z), z, tt, *shown, *halos], axis=1)
-                coef, *_ = np.linalg.lstsq(m, vals, rcond=1e-10)
-                found.append((float(np.sum((vals - m @ coef) ** 2)), float(delta), float(b)))
+            walls, halos = _wall_and_halo_strips(z, half, reaches, height, s, inner)
+            shown = [wall for wall, reach in zip(walls, reaches) if reach > 0]
+            columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *shown, *halos], axis=2)
+            costs = _least_squares_costs(columns, vals)
+            found += [(cost, float(delta), float(b)) for cost, delta in zip(costs, deltas)]
         found.sort()
         distinct = []  # the best candidates, at least 0.75 px apart
         for cost, delta, b in found:
@@ -316,7 +215,7 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
 
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
-               max_nfev: int = 60) -> ReliefFit | str:
+               max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -335,6 +234,12 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         strip can stand in for a wall line, the 2-D model's bias). The grid search that
         starts the fit always ties it, for the same reason.
     max_nfev : the optimiser's budget of residual evaluations, per round.
+    jacobian : ``"analytic"`` (:meth:`_Relief.jacobian`, the default) or ``"2-point"``
+        (scipy's finite differences: the reference the analytic one is checked and timed
+        against, ``benchmarks/bench_refine.py --relief``).
+    backend : ``"auto"`` (the compiled kernel, :mod:`detector.refine._relief_numba`, where
+        numba imports; else numpy), ``"numba"`` (ImportError without it) or ``"numpy"``
+        (the reference path, :mod:`detector.refine._dual`); they agree to rounding.
 
     Returns
     -------
@@ -357,7 +262,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
     else:  # the view's p, from its offsets b_j = -p . n_j of both bars
         p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
-    model = _Relief(bx, by, data, dims, geometry, view_p, free_top)
+    model = _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend))
     q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
     if geometry is not None:
@@ -384,7 +289,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         starts.append(q_flat)
     best = None
     for q in starts:
-        res = least_squares(model.residual, q, bounds=(lower, upper), method="trf", x_scale="jac",
+        res = least_squares(model.residual, q, jac=model.jacobian if jacobian == "analytic" else jacobian,
+                            bounds=(lower, upper), method="trf", x_scale="jac",
                             max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
         if best is None or res.cost < best.cost:
             best = res
