@@ -340,7 +340,7 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
         if geometry is None:
             return "the view's ray misses the panel"
     use = band_mask(vec, xx, yy, margin_sigmas=2.5, margin_px=6.0) & finite.ravel()
-    fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top)
+    fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top, backend=params.backend)
     if isinstance(fit, str):
         return fit
     reason = judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued)

@@ -41,7 +41,7 @@ As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's ar
 Gaussian. Least squares by ``scipy.optimize.least_squares`` on the band of pixels around
 the bars, given the exact Jacobian ``J`` of the variable-projection residual
 (:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
-:mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._relief_numba`);
+:mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._numba.relief`);
 the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` (the linear ones
 profiled out). The model itself (design matrix, residual, Jacobian) is
 :mod:`detector.refine.relief_model`; this module starts, runs and reports the fit.
@@ -237,7 +237,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     jacobian : ``"analytic"`` (:meth:`_Relief.jacobian`, the default) or ``"2-point"``
         (scipy's finite differences: the reference the analytic one is checked and timed
         against, ``benchmarks/bench_refine.py --relief``).
-    backend : ``"auto"`` (the compiled kernel, :mod:`detector.refine._relief_numba`, where
+    backend : ``"auto"`` (the compiled kernel, :mod:`detector.refine._numba.relief`, where
         numba imports; else numpy), ``"numba"`` (ImportError without it) or ``"numpy"``
         (the reference path, :mod:`detector.refine._dual`); they agree to rounding.
 

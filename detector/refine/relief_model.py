@@ -6,7 +6,7 @@ its columns (:data:`LINEAR_NAMES`), written once for floats and for
 :class:`~detector.refine._dual.Dual` numbers (forward-mode derivatives by the nonlinear
 parameters), and :class:`_Relief`, the model of one crop: design matrix, amplitudes and
 residual, and the residual's Jacobian (Golub-Pereyra), by numpy or by the compiled kernel
-(:mod:`detector.refine._relief_numba`, :func:`relief_kernel`).
+(:mod:`detector.refine._numba.relief`, :func:`relief_kernel`).
 
 Convention: pixels
     From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre; ``X, Y`` are
@@ -15,12 +15,11 @@ Convention: pixels
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from detector.refine import _dual as dual
 from detector.refine._dual import Dual
+from detector.refine.backend import BACKENDS, kernels
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -83,7 +82,7 @@ class _Relief:
         self.geometry = geometry
         self.view_p = view_p  # the view's p (2,), or None
         self.free_top = free_top
-        self.kernel = kernel  # detector.refine._relief_numba, or None: the numpy (dual) path
+        self.kernel = kernel  # detector.refine._numba.relief, or None: the numpy (dual) path
         self._last = None  # (q, m, lhs, largest, coef, residual) of the last residual evaluation
         self._edges = None  # (q, the kernel's edge offsets at q) of the last kernel call
 
@@ -171,7 +170,7 @@ class _Relief:
         return self.bar_geometry((phi1, phi2), arms, p)
 
     def _edge_offsets(self, q):
-        """Per bar the offsets of the edges of :data:`detector.refine._relief_numba.EDGES`
+        """Per bar the offsets of the edges of :data:`detector.refine._numba.relief.EDGES`
         (2, 13), their derivatives (2, 13, P), the halo heights (2,) and derivatives (2, P),
         and which mirror strips are shown (2, 2): the geometry of :meth:`_columns`, on
         scalar duals."""
@@ -298,28 +297,13 @@ class _Relief:
         return -(dm_coef + m @ d_coef)
 
 
-_KERNEL = []  # [module or None, the import's exception or None], once per process
-
-
 def relief_kernel(backend: str = "auto"):
-    """The compiled relief kernel (:mod:`detector.refine._relief_numba`) for ``backend``, or
-    None for the numpy path (as :func:`detector.refine.backend.kernels`).
+    """The compiled relief kernel (:mod:`detector.refine._numba.relief`) for ``backend``, or
+    None for the numpy path (:func:`detector.refine.backend.kernels` imports it).
 
     Raises ImportError when ``backend == "numba"`` and numba cannot be imported.
     """
-    if backend not in ("auto", "numba", "numpy"):
-        raise ValueError(f"backend must be one of auto, numba, numpy, not {backend!r}")
-    if backend == "numpy":
-        return None
-    if not _KERNEL:
-        try:
-            from detector.refine import _relief_numba
-            _KERNEL[:] = [_relief_numba, None]
-        except Exception as exc:  # numba missing, broken or without a cache directory: numpy
-            if not isinstance(exc, ImportError):
-                warnings.warn(f"detector.refine.relief: numba kernel unavailable ({exc!r}); using numpy",
-                              RuntimeWarning, stacklevel=2)
-            _KERNEL[:] = [None, exc]
-    if _KERNEL[0] is None and backend == "numba":
-        raise ImportError(f"the relief kernel needs numba: {_KERNEL[1]}")
-    return _KERNEL[0]
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    kern = kernels(backend)
+    return None if kern is None else kern.relief

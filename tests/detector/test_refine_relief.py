@@ -331,11 +331,11 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
 
 @pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (True, True)])
 def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free_top):
-    """The compiled kernel (``detector.refine._relief_numba``) against its numpy reference
+    """The compiled kernel (``detector.refine._numba.relief``) against its numpy reference
     (duals on arrays): the same design matrix, residual and variable-projection Jacobian
     to 1e-9, at a point near the truth and at one 0.2 further (other walls shown)."""
     pytest.importorskip("numba")
-    from detector.refine import _relief_numba
+    from detector.refine._numba import relief as _relief_numba
 
     reference, q = _relief_model(rng, geometry_from_view, free_top)
     compiled = type(reference)(reference.xx, reference.yy, reference.data, DIMS, reference.geometry,

@@ -1,6 +1,7 @@
 """The numba kernels of the "model" refiner (:class:`detector.refine.backend.NumbaBackend`
 calls them): :mod:`.fit` (the cross model, its normal equations, the Levenberg-Marquardt
-loop, the band and the arm figures) and :mod:`.start` (the coarse start).
+loop, the band and the arm figures), :mod:`.start` (the coarse start) and :mod:`.relief`
+(the relief model's design matrix and Jacobian sums).
 
 Importing this package imports numba; :mod:`detector.refine.backend` imports it lazily and
 falls back to numpy when that fails.
@@ -15,10 +16,12 @@ import numpy as np
 from detector.refine._numba.fit import (W, S, C, L1P, BAR, DOUBLE_EDGE, arm_figures, band_mask,
                                         centre_covariance_block, evaluate, levenberg_marquardt, normal_equations,
                                         select_band)
+from detector.refine._numba import relief
 from detector.refine._numba.start import axis_directions, binned_mean, coarse_start
 
 __all__ = ["arm_figures", "axis_directions", "band_mask", "binned_mean", "centre_covariance_block", "coarse_start",
-           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "select_band"]
+           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "relief",
+           "select_band"]
 
 
 def compile_all() -> None:
@@ -48,9 +51,25 @@ def compile_all() -> None:
     binned_mean(xx * 0.7, data)
     phis = axis_directions(xx, yy, xx, kernel, 30.0)
     coarse_start(data, phis, xx, yy, data, xx, yy, kernel, kernel, 0.25)
+    _compile_relief()
+
+
+def _compile_relief() -> None:
+    """The relief kernel, through the relief fit of a small analytic cross (with a view,
+    and from the image alone: the kernel's two signatures)."""
+    from detector.refine.relief import ReliefStart, fit_relief
+    from detector.refine.view import BarGeometry, MarkerDims
+
+    yy, xx = (a.ravel().astype(np.float64) for a in np.mgrid[-20:21, -20:21])
+    pixels = np.exp(-0.5 * np.minimum(np.abs(xx), np.abs(yy)) ** 2)
+    start = ReliefStart(0.0, 0.0, 0.0, 0.5 * math.pi, 0.8, (15.0, 15.0, 15.0, 15.0))
+    use = np.ones(xx.size, bool)
+    geometry = [BarGeometry(width=1.6, draft=0.4, offset=0.3), BarGeometry(width=1.6, draft=0.4, offset=-0.2)]
+    for g in (geometry, None):
+        fit_relief(pixels, use, xx, yy, start, MarkerDims(), g, backend="numba", max_nfev=2)
 
 
 def dispatchers():
     """The compiled functions (numba dispatchers), for compile statistics."""
     return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures,
-            centre_covariance_block, binned_mean, axis_directions, coarse_start)
+            centre_covariance_block, binned_mean, axis_directions, coarse_start, relief.relief_columns)
