@@ -9,7 +9,8 @@ DEMO   ?= data/demo
 
 help:
 	@echo "make demo   - set up, generate the default scenario, preview it, refine + score it, print where results are"
-	@echo "make test   - set up and run the tests (fast set; 'make test-all' includes the slow ones)"
+	@echo "make test   - set up and run the tests (fast set; 'make test-all' includes the slow ones);"
+	@echo "              render tests fail without the LLVM renderer unless MOLDSIM_SKIP_RENDER=1"
 	@echo "make bench  - run the benchmarks in benchmarks/"
 
 setup: $(STAMP)

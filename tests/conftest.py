@@ -1,4 +1,10 @@
-"""Shared test fixtures: a seeded generator, an isolated mesh cache, the renderer."""
+"""Shared test fixtures: a seeded generator, an isolated mesh cache, the renderer.
+
+The renderer is never skipped silently: where Mitsuba's LLVM variant cannot run, every
+test that needs it **fails** (``make test`` set the renderer up, so a missing one is a
+broken set-up), unless the developer asks for the skip with ``MOLDSIM_SKIP_RENDER=1``.
+The summary line at the end says how many render tests ran, passed, failed and skipped.
+"""
 
 from __future__ import annotations
 
@@ -23,9 +29,24 @@ def _mesh_cache(tmp_path_factory):
     yield
 
 
+SKIP_RENDER_ENV = "MOLDSIM_SKIP_RENDER"
+_render_counts = {"passed": 0, "failed": 0, "skipped": 0}
+
+
+def render_skip_requested() -> bool:
+    """True when the developer asked to skip the render tests (``MOLDSIM_SKIP_RENDER=1``)."""
+    return os.environ.get(SKIP_RENDER_ENV, "").strip().lower() in ("1", "true", "yes")
+
+
 @pytest.fixture(scope="session")
 def renderer() -> str:
-    """The Mitsuba variant (JIT); skips the test where the LLVM renderer is unavailable."""
+    """The Mitsuba variant (JIT).
+
+    Fails the test where the LLVM renderer is unavailable (a set-up that ``make test`` was
+    meant to provide), skips it only when ``MOLDSIM_SKIP_RENDER=1`` asks for that.
+    """
+    if render_skip_requested():
+        pytest.skip(f"render tests skipped on request ({SKIP_RENDER_ENV}=1)")
     from moldsim.errors import RendererUnavailable
 
     try:
@@ -33,7 +54,31 @@ def renderer() -> str:
 
         return select_variant(JIT_VARIANT)
     except RendererUnavailable as exc:
-        pytest.skip(f"renderer unavailable: {exc}")
+        pytest.fail(f"renderer unavailable: {exc} (a machine without LLVM can skip the render tests "
+                    f"explicitly with {SKIP_RENDER_ENV}=1)", pytrace=False)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test that uses the renderer carries the ``render`` marker (``-m 'not render'``)."""
+    for item in items:
+        if "renderer" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.render)
+
+
+def pytest_runtest_logreport(report):
+    """Counts the render tests' outcomes (also under xdist: reports carry the markers)."""
+    if "render" not in report.keywords:
+        return
+    if report.when == "call" or (report.when == "setup" and report.outcome != "passed"):
+        _render_counts[report.outcome] += 1
+
+
+def pytest_terminal_summary(terminalreporter):
+    c = _render_counts
+    ran = c["passed"] + c["failed"]
+    why = f" ({SKIP_RENDER_ENV}=1)" if render_skip_requested() else ""
+    terminalreporter.write_line(f"render tests: {ran} ran ({c['passed']} passed, {c['failed']} failed), "
+                                f"{c['skipped']} skipped{why}")
 
 
 @pytest.fixture(scope="session")
