@@ -26,6 +26,8 @@ Run with ``-s`` to print the measured values (docs/detector.md quotes them).
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import os
 from pathlib import Path
 
@@ -79,12 +81,8 @@ def offset_fit(aolps, sign):
     return c % 180, resid
 
 
-def pond_fit(capture, block=64):
-    """Fit AoLP = perpendicular to (nadir vanishing point - pixel) + roll over the pond.
-
-    Returns (rms residual deg, (vx, vy) per-angle px, roll deg, DoLP of the top and bottom
-    block rows).
-    """
+def pond_blocks(capture, block=64):
+    """The pond's reflecting blocks: centres (N, 2) per-angle px, AoLP (rad), DoLP, row."""
     s0, s1, s2 = capture.stokes()
     h, w = s0.shape
     dolp = np.hypot(s1, s2) / np.maximum(s0, 1e-9)
@@ -100,7 +98,19 @@ def pond_fit(capture, block=64):
             ang.append(0.5 * np.arctan2(S2, S1))
             wts.append(np.hypot(S1, S2) / S0)
             rows.append(by)
-    pts, ang, wts, rows = map(np.asarray, (pts, ang, wts, rows))
+    return tuple(map(np.asarray, (pts, ang, wts, rows))) + ((h, w),)
+
+
+def pond_fit(blocks, take=None):
+    """Fit AoLP = perpendicular to (nadir vanishing point - pixel) + roll over the pond.
+
+    ``take``: indices of the blocks to use (a bootstrap resample), default all.
+    Returns (rms residual deg, (vx, vy) per-angle px, roll deg, DoLP of the top and bottom
+    block rows).
+    """
+    pts, ang, wts, rows, (h, w) = blocks
+    if take is not None:
+        pts, ang, wts, rows = pts[take], ang[take], wts[take], rows[take]
 
     def residual(p):
         vx, vy, roll = p
@@ -128,48 +138,82 @@ def test_real_captures_read_through_the_same_reader(name):
     np.testing.assert_array_equal(cap.saturated, raw == 255)  # 8-bit: 255 DN is saturated
 
 
+def _all_layouts():
+    """The 24 ways to put the four polarizer angles on the 2x2 superpixel."""
+    return [((a, b), (c, d)) for a, b, c, d in itertools.permutations((0, 45, 90, 135))]
+
+
+def _same_up_to_offset_and_mirror(layout, reference) -> bool:
+    """True when ``layout`` is ``reference`` with every angle mapped by t -> +-t + k*45:
+    such layouts give the same AoLPs up to one shared offset and a sign, so the filter
+    check cannot tell them apart (the pond check fixes the sign)."""
+    a, r = np.ravel(layout), np.ravel(reference)
+    return any(np.all((sign * r + k * 45 - a) % 180 == 0) for sign in (1, -1) for k in range(4))
+
+
 def test_polarizer_filters_read_their_labels_45_degrees_apart():
     cap = read_capture(_path("polarizer"), _camera())
     aolps, dolps, xs = filter_aolps(*cap.stokes())
     c_rev, resid_rev = offset_fit(aolps, -1)
-    c_fwd, resid_fwd = offset_fit(aolps, +1)
     print(f"\nfilters at x = {np.round(xs).astype(int).tolist()} per-angle px, labels {LABELS.tolist()}")
     print(f"AoLP (documented layout) = {np.round(aolps, 2).tolist()} deg, DoLP = {np.round(dolps, 3).tolist()}")
-    print(f"AoLP = {c_rev:.2f} - label, residuals {np.round(resid_rev, 2).tolist()} deg; "
-          f"same-order fit residuals {np.round(resid_fwd, 1).tolist()}")
+    print(f"AoLP = {c_rev:.2f} - label, residuals {np.round(resid_rev, 2).tolist()} deg")
     assert np.all(np.diff(xs) > 150) and np.all(dolps > 0.3)
     # the issue's check: facing the source, the four read their labels + one shared offset
     c_face, resid_face = offset_fit(aolp_facing_source_deg(aolps), +1)
     print(f"AoLP facing the source = {np.round(aolp_facing_source_deg(aolps), 2).tolist()} deg = label + "
           f"{c_face:.2f}, residuals {np.round(resid_face, 2).tolist()} deg")
-    assert np.max(np.abs(resid_face)) < 5.0
-    np.testing.assert_allclose(np.abs(resid_face), np.abs(resid_rev), atol=1e-6)
-    assert abs((c_face + c_rev + 90) % 180 - 90) < 1e-6  # the same fit: c_face = -c_rev
-    assert np.max(np.abs(resid_fwd)) > 30.0  # in the image convention they run against the labels
-    # with the mirrored layout the same filters follow the labels' order, same residuals
-    aolps_m, _, _ = filter_aolps(*read_capture(_path("polarizer"), _camera(MIRRORED)).stokes())
-    c_m, resid_m = offset_fit(aolps_m, +1)
-    np.testing.assert_allclose(np.abs(resid_m), np.abs(resid_rev), atol=1e-6)
+    # A wrong layout misreads filters by multiples of ~22.5-45 deg; the right one must read
+    # them within half the smallest such step (11.25 deg), and so must only the 8 layouts
+    # that no AoLP measurement can tell from it (shared offset, mirror).
+    worst = {}
+    for layout in _all_layouts():
+        a = filter_aolps(*dataclasses.replace(cap, camera=_camera(layout)).stokes())[0]
+        worst[layout] = min(np.max(np.abs(offset_fit(a, sign)[1])) for sign in (+1, -1))
+    fits = {lay for lay, v in worst.items() if v < 11.25}
+    print("worst filter residual, layouts that fit: "
+          + ", ".join(f"{lay}: {worst[lay]:.1f}" for lay in sorted(fits))
+          + f"; the best of the others {min(v for lay, v in worst.items() if lay not in fits):.1f} deg")
+    assert fits == {lay for lay in _all_layouts() if _same_up_to_offset_and_mirror(lay, _camera().mosaic_layout)}
+    assert np.max(np.abs(resid_face)) < 11.25
+    assert np.max(np.abs(offset_fit(aolps, +1)[1])) > 22.5  # in the image convention they run against the labels
     # the documented bilinear demosaic agrees with the superpixel split
     aolps_bl = filter_aolps(*cap.stokes("bilinear"))[0]
     print(f"AoLP (bilinear demosaic) = {np.round(aolps_bl, 2).tolist()} deg")
     assert np.max(np.abs((aolps - aolps_bl + 90) % 180 - 90)) < 1.0
 
 
-def test_pond_reflection_fixes_the_handedness():
-    documented = pond_fit(read_capture(_path("carps"), _camera()))
-    mirrored = pond_fit(read_capture(_path("carps"), _camera(MIRRORED)))
+def test_pond_reflection_fixes_the_handedness(rng):
+    """The documented layout fits the pond better than its mirror, by more than the fit's
+    sampling uncertainty: a bootstrap over the pond's blocks (the same resample for both)."""
+    cap = read_capture(_path("carps"), _camera())
+    doc_blocks = pond_blocks(cap)
+    mir_blocks = pond_blocks(dataclasses.replace(cap, camera=_camera(MIRRORED)))
+    documented, mirrored = pond_fit(doc_blocks), pond_fit(mir_blocks)
     print(f"\npond, documented layout: rms {documented[0]:.2f} deg, nadir vanishing point "
           f"{np.round(documented[1]).tolist()} per-angle px, roll {documented[2]:.2f} deg, "
           f"DoLP top/bottom rows {documented[3][0]:.2f}/{documented[3][1]:.2f}")
     print(f"pond, mirrored layout:   rms {mirrored[0]:.2f} deg, vanishing point {np.round(mirrored[1]).tolist()}, "
           f"roll {mirrored[2]:.2f} deg")
-    h = 1024
-    assert documented[1][1] > h  # nadir below the image: the camera looks down
+    n = len(doc_blocks[0])
+    assert len(mir_blocks[0]) == n  # the mirror changes AoLP only, not DoLP: the same blocks
+    boot = []
+    for _ in range(40):
+        take = rng.integers(0, n, n)
+        d, m = pond_fit(doc_blocks, take), pond_fit(mir_blocks, take)
+        boot.append((m[0] - d[0], d[1][1], m[1][1], d[2]))
+    gap, vy_doc, vy_mir, roll = np.array(boot).T
+    gap_se = gap.std(ddof=1)
+    print(f"bootstrap (40 resamples of {n} blocks): rms gap {mirrored[0] - documented[0]:.2f} +- {gap_se:.2f} deg, "
+          f"documented vanishing point y {np.percentile(vy_doc, 5):.0f}..{np.percentile(vy_doc, 95):.0f}, "
+          f"roll {roll.mean():.1f} +- {roll.std(ddof=1):.1f} deg")
+    h = doc_blocks[-1][0]
+    assert mirrored[0] - documented[0] > 3 * gap_se  # the mirror fits worse, beyond the sampling noise
+    assert np.all(vy_doc > h)  # nadir below the image in every resample: the camera looks down
+    assert np.all(vy_mir < 0)  # the mirrored fit needs a vanishing point above the image
     assert documented[3][0] > documented[3][1]  # DoLP falls towards the nadir
-    assert abs(documented[2]) < 15  # s-polarized: AoLP ~ horizontal where the plane of incidence is vertical
-    assert documented[0] < 8.0 and mirrored[0] > documented[0] + 2.0
-    assert mirrored[1][1] < 0  # the mirrored fit needs a vanishing point above the image
+    # s-polarized (perpendicular to the plane of incidence), not p: the roll is nearer 0 than 90
+    assert np.all(np.abs(roll) < 45)
 
 
 def _trained_detector() -> Path:
