@@ -232,12 +232,18 @@ class Sensor(_Model):
     """EMVA 1288 sensor model (defaults: Sony IMX253MZR in a FLIR BFS-PGE-123S6P-C)."""
 
     exposure_ms: float = Field(60.0, gt=0, le=10000)
-    quantum_efficiency: float = Field(0.6, gt=0, le=1, description="peak QE incl. the polarizer's transmission")
+    quantum_efficiency: float = Field(0.6, gt=0, le=1, description=(
+        "peak QE for light polarized along a pixel's polarizer (its transmission axis), so it includes the "
+        "polarizer's Tmax; an EMVA 1288 measurement with unpolarized light reads half of it "
+        "(0.6 -> 0.30 here: each pixel passes (1 + 1/ER)/2 of unpolarized light)"))
     full_well_e: float = Field(10500.0, gt=10, le=1e7)
     read_noise_e: float = Field(2.3, ge=0, le=1000)
     dark_current_e_per_s: float = Field(3.0, ge=0, le=1e6)
     gain_dn_per_e: float | None = Field(None, description="system gain K; null = full well maps to full scale")
-    black_level_dn: float = Field(0.0, ge=0, le=65535)
+    black_level_dn: float = Field(16.0, ge=0, le=65535, description=(
+        "offset added before the ADC, DN (like a camera's black level); it keeps the dark noise above 0 DN "
+        "(EMVA 1288: at most 0.5 % of dark pixels at 0 DN; 0 clips the noise floor) and every reader "
+        "subtracts it (meta.json records it)"))
     prnu_pct: float = Field(0.5, ge=0, le=20, description="photo-response non-uniformity (std, %)")
     dsnu_e: float = Field(1.0, ge=0, le=1000, description="dark-signal non-uniformity (std, electrons)")
     extinction_ratio: float = Field(300.0, ge=1, le=1e6, description="polarizer Tmax/Tmin")

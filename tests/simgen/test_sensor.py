@@ -49,7 +49,9 @@ def test_saturation_and_quantisation(rng):
 
 
 def test_default_gain_maps_full_well_to_full_scale():
-    assert sm.system_gain(Sensor(full_well_e=4095.0), 12) == pytest.approx(1.0)
+    """Full well lands on the ADC's top: black level + K * full well = 2**bits - 1."""
+    assert sm.system_gain(Sensor(full_well_e=4095.0, black_level_dn=0.0), 12) == pytest.approx(1.0)
+    assert sm.system_gain(Sensor(full_well_e=4079.0, black_level_dn=16.0), 12) == pytest.approx(1.0)
 
 
 def test_fixed_pattern_is_fixed_and_burst_frames_are_independent(rng):
