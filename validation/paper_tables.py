@@ -111,19 +111,42 @@ def _rate(markers, key="accurate") -> tuple[int, int]:
     return sum(bool(m[key]) for m in markers), len(markers)
 
 
+def mcnemar_greater(a: list[bool], b: list[bool]) -> tuple[int, int, float]:
+    """Exact one-sided McNemar test of "a succeeds more often than b" on paired outcomes.
+
+    Parameters
+    ----------
+    a, b : the two outcomes of the same items, in the same order.
+
+    Returns
+    -------
+    (only_a, only_b, p): the discordant pairs (a right and b wrong, the reverse) and the
+    p-value. Only discordant pairs carry information; under the null each is equally
+    likely either way, so ``only_a ~ Binomial(only_a + only_b, 1/2)`` (scipy's exact
+    binomial test; the chi-square form needs many discordant pairs). NaN when none.
+    """
+    from scipy.stats import binomtest
+
+    if len(a) != len(b):
+        raise ValueError(f"paired outcomes need equal lengths, got {len(a)} and {len(b)}")
+    only_a = sum(bool(x) and not bool(y) for x, y in zip(a, b))
+    only_b = sum(bool(y) and not bool(x) for x, y in zip(a, b))
+    n = only_a + only_b
+    return only_a, only_b, (float(binomtest(only_a, n, 0.5, alternative="greater").pvalue) if n else math.nan)
+
+
 def ordering_checks(markers: list[dict], methods, avg_frames: int) -> list[dict]:
     """The physics' predictions, tested on the marker rows of :func:`table3`:
 
     1. DoLP beats S0 for poorly lit markers (radial position under the ring light at or
        beyond the dataset's median), in the averaged image; "holds" is the ordering of
-       the rates, ``p_value`` a one-sided Fisher exact test of it (reproduced = p < 0.05);
+       the rates, ``p_value`` a one-sided exact McNemar test of it on the markers seen in
+       both images (the same markers: paired outcomes; reproduced = p < 0.05);
     2. averaging helps: for each image, the averaged rate >= the single-frame rate.
 
     Each check reports the numbers and ``holds`` (True/False; None when there is no
     marker to compare).
     """
-    from scipy.stats import fisher_exact
-
     from validation import stats
 
     radial = np.array([m["radial_position_mm"] for m in markers], dtype=float)
@@ -136,13 +159,15 @@ def ordering_checks(markers: list[dict], methods, avg_frames: int) -> list[dict]
                    for img in ("dolp", "s0")}
             (kd, nd), (ks, ns) = _rate(sel["dolp"], key), _rate(sel["s0"], key)
             holds = None if not nd or not ns else (kd / nd > ks / ns)
-            # one-sided Fisher exact test of "DoLP's rate > S0's" (the same markers, two images)
-            p_value = float(fisher_exact([[kd, nd - kd], [ks, ns - ks]], alternative="greater")[1]) if nd and ns \
-                else math.nan
+            # paired: each marker's DoLP outcome against its own S0 outcome
+            s0_of = {(m["image_id"], m["annotation_id"]): bool(m[key]) for m in sel["s0"]}
+            pairs = [(bool(m[key]), s0_of[k]) for m in sel["dolp"]
+                     if (k := (m["image_id"], m["annotation_id"])) in s0_of]
+            only_d, only_s, p_value = mcnemar_greater([d for d, _ in pairs], [s for _, s in pairs])
             checks.append({"check": f"DoLP beats S0 for poorly lit markers ({what}, {method}, {avg_frames} frames, "
                                     f"radial position >= {cut:.0f} mm)",
                            "dolp": stats.wilson_interval(kd, nd), "s0": stats.wilson_interval(ks, ns), "holds": holds,
-                           "p_value": p_value})
+                           "discordant": [only_d, only_s], "p_value": p_value})
         better = []
         for img in TABLE3_IMAGES:
             a = _rate([m for m in markers if m["image_type"] == img and m["method"] == method
@@ -272,7 +297,8 @@ def checks_text(checks: list[dict]) -> list[str]:
             if c["holds"] and not c["p_value"] < 0.05:
                 verdict = "ordering seen but NOT significant"
             lines.append(f"{verdict}: {c['check']}: DoLP {_num(d[0])} [{_num(d[1])}, {_num(d[2])}] vs "
-                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], one-sided Fisher p = {c['p_value']:.2g}")
+                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], markers right only in DoLP / only in S0 "
+                         f"{c['discordant'][0]} / {c['discordant'][1]}, one-sided McNemar p = {c['p_value']:.2g}")
     return lines
 
 
