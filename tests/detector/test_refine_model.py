@@ -117,16 +117,27 @@ def test_mean_error_over_200_sub_pixel_offsets_is_below_0_01_px(unit_crosses, rn
     assert np.all(rms <= 1.5 * bound)  # no sub-pixel (pixel-locking) error either
 
 
-def test_reported_covariance_matches_the_bound(unit_crosses, rng):
-    cases = unit_crosses[100:140]
-    covariances, bounds = [], []
-    for unit, box, sign, geometry in cases:
-        fit = refine_cross(add_noise(BACKGROUND + 20.0 * sign * unit, rng, 1.0), box)
-        assert fit.accepted, fit.reason
-        covariances.append(np.diag(fit.cov))
-        bounds.append(np.diag(crlb_of(geometry, 20.0 * sign, 1.0)))
-    ratio = np.sqrt(np.mean(covariances, axis=0) / np.mean(bounds, axis=0))
-    assert np.all((0.8 < ratio) & (ratio < 1.25))
+def test_reported_covariance_matches_the_scatter_of_repeated_fits(unit_crosses, rng):
+    """The covariance a fit reports against the scatter of the same cross fitted under
+    independent noise (not against the CRLB, which comes from the same Jacobian). Over
+    4 crosses x 60 noise draws at CNR 20, the errors normalised by each fit's own covariance
+    must have unit variance per axis (sampling s.e. sqrt(2/240) = 0.09) and a squared
+    Mahalanobis distance of mean 2 (chi-square, 2 dof: s.e. sqrt(4/240) = 0.13): a
+    covariance off by a factor 1.5 would move either by > 3 s.e."""
+    z, maha = [], []
+    for unit, box, sign, geometry in unit_crosses[100:104]:
+        for _ in range(60):
+            fit = refine_cross(add_noise(BACKGROUND + 20.0 * sign * unit, rng, 1.0), box)
+            assert fit.accepted, fit.reason
+            e = np.array([fit.x - geometry["centre"][0], fit.y - geometry["centre"][1]])
+            cov = np.asarray(fit.cov, dtype=float)
+            z.append(e / np.sqrt(np.diag(cov)))
+            maha.append(float(e @ np.linalg.solve(cov, e)))
+    z, maha = np.array(z), np.array(maha)
+    n = len(maha)
+    print(f"covariance vs scatter: var(z) {z.var(axis=0)}, mean Mahalanobis^2 {maha.mean():.3f} over {n} fits")
+    assert np.all(np.abs(z.var(axis=0) - 1.0) < 3 * math.sqrt(2 / n))
+    assert abs(maha.mean() - 2.0) < 3 * math.sqrt(4 / n)
 
 
 def test_fit_reports_the_axes_width_and_polarity(unit_crosses, rng):
