@@ -66,14 +66,15 @@ def average_frames(coco: dict, wanted: int = 10) -> int | None:
 
 
 def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float = 0.5, box_margin_px: float = 0.0,
-           with_crlb: bool = True, progress: bool = True, average: int = 10):
+           with_crlb: bool = True, progress: bool = True, average: int = 10, use_view: bool = True):
     """Run Table 3 on a dataset; returns ``(table, result, detections)``.
 
     ``table`` is a dict with ``rows`` (one per image and method: our detection rate and
     accepted rate with Wilson intervals for the average and the single frame, the
     paper's two numbers), ``checks`` (:func:`ordering_checks`, :func:`crlb_checks`) and the settings;
     ``result`` is the :class:`validation.score.ScoreResult` of all runs (rejected fits'
-    candidates scored too, as the diagnostic ``within_tolerance_rate``).
+    candidates scored too, as the diagnostic ``within_tolerance_rate``). ``use_view``: see
+    :func:`validation.refine_dataset.refine_dataset`.
     """
     from validation.groundtruth import load_annotations
     from validation.refine_dataset import refine_dataset
@@ -85,7 +86,7 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     single_frame_only = min(int(im.get("burst", 1)) for im in coco["images"]) < 2 if coco["images"] else True
     settings = (1,) if single_frame_only else (n_avg, 1)  # a 1-frame burst has no average column
     dets = refine_dataset(dataset, TABLE3_IMAGES, methods, settings, box_margin_px=box_margin_px,
-                          with_crlb=with_crlb, progress=progress)
+                          with_crlb=with_crlb, progress=progress, use_view=use_view)
     seconds = time.perf_counter() - t0
     result = score(coco, dets, ScoreConfig(tolerance_px=tolerance_px, score_rejected=True))
     by_run = {r["bin"]: r for r in result.breakdowns["run"]}

@@ -57,7 +57,7 @@ def test_ordering_checks_see_the_paper_pattern():
 
     def row(image, frames, accurate, radial):
         return {"image_type": image, "method": "model", "frames": frames, "accurate": accurate, "accepted": accurate,
-                "radial_position_mm": radial}
+                "radial_position_mm": radial, "image_id": 1, "annotation_id": int(radial)}
 
     markers = []
     for image in pt.TABLE3_IMAGES:
@@ -98,3 +98,50 @@ def test_frames_and_crlb_of_a_rendered_sample(tiny_dataset):
     # the bound's noise is the burst's temporal noise over sqrt(frames averaged)
     ratio = by_frames[3]["crlb_inputs"]["noise_sigma"] / by_frames[1]["crlb_inputs"]["noise_sigma"]
     assert ratio == pytest.approx(1 / np.sqrt(3), rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def analytic_table3(tmp_path_factory):
+    """Table 3 (model and hough refiners, no view: the crosses are flat) on the analytic dataset."""
+    import numpy as np
+
+    from analytic_dataset import write_analytic_dataset
+
+    root = write_analytic_dataset(tmp_path_factory.mktemp("analytic") / "ds", np.random.default_rng(20261214))
+    return root, *pt.table3(root, with_crlb=False, progress=False, use_view=False)
+
+
+def test_table3_rates_on_a_dataset_whose_answer_is_known(analytic_table3):
+    """Every flat, clean cross is accepted; exactly the ones whose keypoint was moved 1 px are
+    not accurate at 0.5 px (analytic_dataset's docstring): the rates and intervals are known."""
+    import analytic_dataset as ad
+
+    from validation import stats
+
+    root, table, result, dets = analytic_table3
+    assert table["average_frames"] == ad.BURST and table["n_markers"] == ad.N_MARKERS
+    k, n = ad.N_ACCURATE, ad.N_MARKERS
+    rate, low, high = stats.wilson_interval(k, n)
+    showing = [img for img in pt.TABLE3_IMAGES if img != "aolp"]  # AoLP of an unpolarized background is noise
+    rows = {(r["image_type"], r["method"]): r for r in table["rows"]}
+    for img in showing:
+        r = rows[(img, "model")]
+        for col in ("average", "single"):
+            assert r[f"accepted_rate_{col}"] == 1.0, (img, col)
+            assert r[f"detection_rate_{col}"] == rate == ad.ACCURATE, (img, col)
+            assert r[f"detection_rate_ci_{col}"] == pytest.approx([low, high]), (img, col)
+    # a clean burst cannot make averaging change an accurate-centre rate
+    averaging = next(c for c in table["checks"] if c["check"].startswith("averaging") and "(model)" in c["check"])
+    assert averaging["counts"] == [0, len(pt.TABLE3_IMAGES), 0] and averaging["holds"] is False
+    # DoLP and S0 agree marker by marker: no discordant pair, nothing to test
+    dolp_vs_s0 = next(c for c in table["checks"] if c["check"].startswith("DoLP beats S0 for poorly lit markers "
+                                                                         "(accurate-centre rate, model"))
+    assert dolp_vs_s0["discordant"] == [0, 0] and dolp_vs_s0["holds"] is False
+    # the displaced keypoints lie 1 px off: a 1.5 px tolerance counts every model centre accurate
+    from validation.groundtruth import load_annotations
+    from validation.score import ScoreConfig, score
+
+    loose = score(load_annotations(root), dets, ScoreConfig(tolerance_px=1.5))
+    for m in loose.markers:
+        if m["method"] == "model" and m["image_type"] in showing:
+            assert m["accurate"], m
