@@ -59,10 +59,14 @@ def renderer() -> str:
 
 
 def pytest_collection_modifyitems(config, items):
-    """Every test that uses the renderer carries the ``render`` marker (``-m 'not render'``)."""
+    """Every test that uses the renderer carries the ``render`` marker, every test of a module
+    that imports torch the ``torch`` marker (``-m 'not render and not torch'``)."""
     for item in items:
         if "renderer" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.render)
+        module = getattr(item, "module", None)
+        if module is not None and "torch" in vars(module):
+            item.add_marker(pytest.mark.torch)
 
 
 def pytest_runtest_logreport(report):

@@ -18,6 +18,7 @@ A sweep file (YAML, e.g. ``scenes/sweeps/distance.yaml``)::
       box_margin_px: 0
       detector: gt                   # gt = ground-truth boxes, or a model.pt path (relative to this file)
       score_rejected: false
+      view: true                     # give the model refiner each sample's view (false: the image alone)
 
 A parameter key ``analysis.<name>`` varies an analysis setting instead of the scene
 (e.g. ``analysis.image: [s0, dolp]``); points that differ only there share a dataset.
@@ -47,7 +48,7 @@ from moldsim.errors import ConfigError
 from moldsim.yamlio import read_yaml
 
 ANALYSIS_DEFAULTS = {"image": "dolp", "method": "model", "frames": "all", "tolerance_px": 0.5, "box_margin_px": 0.0,
-                     "detector": "gt", "score_rejected": False, "score_threshold": 0.5}
+                     "detector": "gt", "score_rejected": False, "score_threshold": 0.5, "view": True}
 TOP_KEYS = {"name", "description", "base", "set", "parameters", "combine", "samples", "seed", "analysis"}
 PLOTTED = (("detection_rate", "accurate-centre detection rate"), ("accepted_rate", "accepted rate"),
            ("within_tolerance_rate", "any estimate within τ"), ("rms", "RMS |error| (px)"),
@@ -150,6 +151,8 @@ def _check_analysis(sweep: Sweep, a: dict, path: Path) -> None:
         raise ConfigError(f"{path}: analysis.method: must be 'model' or 'hough', got {a['method']!r}")
     if not (a["frames"] == "all" or (isinstance(a["frames"], int) and a["frames"] >= 1)):
         raise ConfigError(f"{path}: analysis.frames: must be a frame count >= 1 or 'all', got {a['frames']!r}")
+    if not isinstance(a["view"], bool):
+        raise ConfigError(f"{path}: analysis.view: must be true or false, got {a['view']!r}")
     if a["detector"] != "gt" and not (path.parent / str(a["detector"])).is_file():
         raise ConfigError(f"{path}: analysis.detector: {a['detector']!r} is neither 'gt' nor a model file")
 
@@ -198,7 +201,8 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
         boxes = _model_detections(dataset, Path(sweep.source).parent / analysis["detector"], analysis["score_threshold"])
     frames = None if analysis["frames"] == "all" else int(analysis["frames"])
     dets = refine_dataset(dataset, (analysis["image"],), (analysis["method"],), (frames,), detections=boxes,
-                          box_margin_px=float(analysis["box_margin_px"]), progress=False)
+                          box_margin_px=float(analysis["box_margin_px"]), progress=False,
+                          use_view=bool(analysis["view"]))
     coco = json.loads((dataset / "annotations.json").read_text())
     result = score(coco, dets, ScoreConfig(tolerance_px=float(analysis["tolerance_px"]),
                                            score_threshold=float(analysis["score_threshold"]),

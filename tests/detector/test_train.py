@@ -83,12 +83,21 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
     assert res.exit_code == 0, res.output
     assert "mAP50 = " in res.output
     ev = json.loads((run / "evaluate-test.json").read_text())
-    assert ev["n_images"] == args["split_sizes"]["test"] == 2 and -1.0 <= ev["map50"] <= 1.0
+    # the test split's own ground truth, counted here from the files (a wrong split moves it)
+    coco = json.loads((tiny_dataset / "annotations.json").read_text())
+    test_ids = set(MoldsimDetectionDataset(tiny_dataset, "test", representation="stokes", image_size=128).splits["test"])
+    n_gt_test = sum(int(a["image_id"]) in test_ids for a in coco["annotations"])
+    assert ev["n_images"] == args["split_sizes"]["test"] == len(test_ids) == 2
+    assert ev["n_gt"] == n_gt_test > 0
+    # with ground truth present and detections at score >= 0, mAP50 is a real precision (-1 = undefined)
+    assert ev["n_detections"] > 0 and 0.0 <= ev["map50"] <= 1.0
+    assert ev["map50"] == pytest.approx(np.mean([v for v in ev["ap50_per_class"].values() if v >= 0]))
     res = CliRunner().invoke(evaluate, [str(run / "model.pt"), str(tiny_dataset), "--split", "test", "--tta",
                                         "--out", str(tmp_path / "ev_tta.json")])
     assert res.exit_code == 0 and "(mirror TTA)" in res.output, res.output
     ev_tta = json.loads((tmp_path / "ev_tta.json").read_text())
-    assert ev_tta["tta"] is True and ev_tta["n_gt"] == ev["n_gt"] and -1.0 <= ev_tta["map50"] <= 1.0
+    assert ev_tta["tta"] is True and ev_tta["n_gt"] == n_gt_test and ev_tta["n_detections"] > 0
+    assert 0.0 <= ev_tta["map50"] <= 1.0
 
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
@@ -97,6 +106,7 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
     assert res.exit_code == 0, res.output
     dets = json.loads(out.read_text())
     assert (tmp_path / "dets.args.json").is_file()
+    assert dets  # score threshold 0: the detector's top boxes are all reported
     for d in dets:
         assert set(d) == {"image_id", "category_id", "bbox", "score", "keypoints"}
         assert d["image_id"] == 4 and d["category_id"] in (1, 2)
@@ -106,14 +116,18 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
                                       "--score-threshold", "0", "--no-refine", "--tta"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "tta.args.json").read_text())["tta"] is True
-    for d in json.loads((tmp_path / "tta.json").read_text()):  # fused boxes stay in the frame's pixels
+    tta_dets = json.loads((tmp_path / "tta.json").read_text())
+    assert tta_dets
+    for d in tta_dets:  # fused boxes stay in the frame's pixels
         x, y, w, h = d["bbox"]
         assert -1 <= x and -1 <= y and x + w <= 129 and y + h <= 97 and 0 <= d["score"] <= 1
     # With the refiner (the default), a rejected box keeps its centre with v = 0.
     res = CliRunner().invoke(detect, [str(run / "model.pt"), str(sample), "--out", str(out),
                                       "--score-threshold", "0", "--image", "s0"])
     assert res.exit_code == 0, res.output
-    for d in json.loads(out.read_text()):
+    refined = json.loads(out.read_text())
+    assert len(refined) == len(dets)  # the refiner keeps every box (a rejected one with v = 0)
+    for d in refined:
         x, y, w, h = d["bbox"]
         assert d["keypoints"][2] in (0, 2)
         if d["keypoints"][2] == 0:

@@ -47,7 +47,7 @@ def _meta() -> dict:
             "sensor": {"black_level_dn": BLACK_LEVEL, "burst": BURST, "exposure_ms": 60.0, "gain_dn_per_e": 0.39,
                        "read_noise_e": 2.3},
             # a flat cross: 1 micrometre high, so its view predicts no relief
-            "scene": {"panel": {"curvature_radius_mm": None},
+            "scene": {"panel": {"curvature_radius_mm": None}, "pose": {"distance_mm": DISTANCE_MM},
                       "markers": {"geometry": {"size_mm": 10.0, "bar_width_mm": 1.0, "height_mm": 0.001,
                                                "draft_deg": 10.0}}},
             "markers": []}
@@ -86,7 +86,8 @@ def write_analytic_dataset(root: Path, rng: np.random.Generator) -> Path:
             annotations.append({"id": len(annotations) + 1, "image_id": i + 1, "category_id": 1,
                                 "bbox": [x - half, y - half, 2 * half, 2 * half], "area": 4 * half * half,
                                 "iscrowd": 0, "num_keypoints": 1, "keypoints": [kx, ky, 2], "centre_base": [kx, ky],
-                                "marker_id": k, "visible_fraction": 1.0, "radial_position_mm": 10.0 * k})
+                                "marker_id": k, "visible_fraction": 1.0, "radial_position_mm": 10.0 * k,
+                                "distance_mm": DISTANCE_MM})
         samples.append({"index": i, "status": "done", "dir": f"samples/{i:06d}", "sha256": {}})
     coco = {"images": images, "annotations": annotations,
             "categories": [{"id": 1, "name": "cross", "keypoints": ["centre"], "skeleton": []},

@@ -74,3 +74,50 @@ def test_bad_sweep_file_is_one_line_naming_the_field(tmp_path):
     spec.write_text(TINY.replace("combine: grid", "combine: zipp"))
     res = CliRunner().invoke(main, ["sweep", str(spec), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "combine" in res.output and res.output.count("\n") == 1
+
+
+KNOWN = f"""
+name: known
+base: {REPO / 'scenes' / 'default.yaml'}
+parameters:
+  - key: analysis.tolerance_px
+    values: [0.5, 1.5]
+  - key: analysis.image
+    values: [s0, dolp]
+combine: zip
+samples: 5
+seed: 7
+analysis: {{method: model, frames: all, view: false}}
+"""
+
+
+def test_sweep_rates_on_a_dataset_whose_answer_is_known(tmp_path, monkeypatch):
+    """The sweep's refine + score on the analytic dataset (tests/validation/analytic_dataset.py)
+    in place of a rendered one: its rates follow from the construction (half the keypoints
+    moved 1 px: rate 0.5 at a 0.5 px tolerance, 1 at 1.5 px; every cross accepted)."""
+    import numpy as np
+
+    import analytic_dataset as ad
+    import simgen.writer
+    from validation import stats
+
+    made = []
+
+    def analytic(scenario, count, seed, out, **_):
+        if not Path(out).is_dir():
+            ad.write_analytic_dataset(Path(out), np.random.default_rng(seed))
+        made.append(Path(out))
+
+    monkeypatch.setattr(simgen.writer, "generate_dataset", analytic)
+    spec = tmp_path / "known.yaml"
+    spec.write_text(KNOWN)
+    res = CliRunner().invoke(main, ["sweep", str(spec), "--out", str(tmp_path / "sweep"), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads((tmp_path / "sweep" / "sweep.json").read_text())["points"]
+    assert len(set(made)) == 1  # the analysis parameters share one dataset
+    for r in rows:
+        k = ad.N_ACCURATE if r["analysis.tolerance_px"] == 0.5 else ad.N_MARKERS
+        rate, low, high = stats.wilson_interval(k, ad.N_MARKERS)
+        assert r["n_markers"] == ad.N_MARKERS and r["accepted_rate"] == 1.0, r
+        assert r["detection_rate"] == rate and r["detection_rate_ci"] == pytest.approx([low, high]), r
+        assert r["image"] == r["analysis.image"] and r["method"] == "model"
