@@ -110,8 +110,11 @@ def scene_to_mitsuba(inst: SceneInstance, use_python_plugins: bool = True) -> di
     mat = scene.panel.material
     uv = mi.ScalarTransform3f().rotate(-mat.weave.angle_deg).scale([weave_uv_scale(mat.weave)] * 2)
     cfrp = cfrp_bsdf(mat, mi.Bitmap, uv)
+    panel_bsdf = cfrp
+    if scene.panel.reference_albedo is not None:  # a Lambertian calibration target
+        panel_bsdf = {"type": "diffuse", "reflectance": {"type": "spectrum", "value": scene.panel.reference_albedo}}
     out: dict = {"type": "scene", "integrator": integrator, "sensor": sensor,
-                 "panel": {"type": "ply", "filename": str(geometry.panel_mesh_path(scene.panel)), "bsdf": cfrp}}
+                 "panel": {"type": "ply", "filename": str(geometry.panel_mesh_path(scene.panel)), "bsdf": panel_bsdf}}
 
     g = scene.markers.geometry
     embed = geometry.marker_embed_mm(scene.panel, g)

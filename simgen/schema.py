@@ -54,6 +54,9 @@ class Panel(_Model):
     thickness_mm: float = Field(3.0, gt=0, le=100)
     curvature_radius_mm: float | None = Field(None, description="cylindrical bend about the panel y axis; null = flat")
     material: CfrpMaterial = CfrpMaterial()
+    reference_albedo: float | None = Field(None, ge=0, le=1, description=(
+        "null = the CFRP material; a number = an ideal diffuse (Lambertian, spectrally flat, depolarizing) "
+        "reference panel of that albedo instead, like a white calibration target (radiometric checks)"))
 
     @model_validator(mode="after")
     def _check(self):
