@@ -7,9 +7,14 @@ measured side by side mean anything):
     sensor, ground truth, writing) divided by the bare ``mitsuba.load_dict`` +
     ``mitsuba.render`` time of the same scene dict (goal <= 1.10);
 (b) the render's Monte Carlo noise relative to the sensor's shot noise at nominal
-    exposure, per pixel (goal <= 0.3): two renders of one scene with different seeds
-    give the MC variance ``var(a - b) / 2``; the shot-noise variance is the expected
-    electron count behind each pixel's polarizer.
+    exposure, per pixel (goal <= 0.3): ``--noise-renders N`` (default 8) independent
+    renders of one scene (different seeds) give each pixel's unbiased sample variance
+    (ddof 1) of one render, the MC variance; the shot-noise variance is the expected
+    electron count behind each pixel's polarizer (the renders' mean). A single pair's
+    ``(a - b)^2 / 2`` has one degree of freedom: its median reads ~0.45x the variance
+    (0.67x in the noise ratio) and its p90 ~2.7x (1.6x); with N renders the per-pixel
+    estimate has N - 1 degrees of freedom (N = 8: median 0.91x, p90 1.7x in variance);
+    the summed ratios (sqrt of summed variances) are unbiased for any N.
 
 Usage: ``python benchmarks/bench_pipeline.py [SCENARIO] [--samples N] [--set KEY=VALUE ...]``
 """
@@ -31,6 +36,7 @@ def main():
     ap.add_argument("--samples", type=int, default=4, help="timed samples (after one warm-up)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--noise-only", action="store_true", help="skip (a), measure (b) only")
+    ap.add_argument("--noise-renders", type=int, default=8, help="independent renders for (b) (>= 2)")
     args = ap.parse_args()
 
     import mitsuba as mi
@@ -84,35 +90,44 @@ def main():
     inst = build_instance(scene, sample_rng(seed, 1, "layout"))
     ms = load_scene(scene_to_mitsuba(inst, variant == JIT_VARIANT))
     cam = inst.camera
-    means = []
-    for s in (11, 12):
+    means, seconds = [], []
+    for s in range(11, 11 + max(args.noise_renders, 2)):
+        t0 = time.perf_counter()
         st = render_stokes(ms, scene.render.spp, s, variant).stokes
+        seconds.append(time.perf_counter() - t0)
         e = sm.irradiance_stokes_electrons(st, cam, scene.sensor, scene.camera.lens.diffraction)
-        means.append(sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio))
-    a, b = means
+        means.append(sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio).astype(np.float32))
+    stack = np.stack(means)
     # Marker regions: the mosaic pixels inside the markers' boxes (per-angle boxes x 2).
     from simgen.groundtruth import RayCaster, marker_truths
 
-    on_marker = np.zeros(a.shape, dtype=bool)
+    on_marker = np.zeros(stack.shape[1:], dtype=bool)
     for t in marker_truths(inst, RayCaster(ms)):
         if t.bbox is not None:
             x, y, w, h = t.bbox
             on_marker[max(int(2 * y), 0):int(2 * (y + h)) + 2, max(int(2 * x), 0):int(2 * (x + w)) + 2] = True
-    mc_var = (a - b) ** 2 / 2
-    shot_var = np.maximum((a + b) / 2, 1e-9)
-    ok = ((a + b) / 2 > 10) & ((a + b) / 2 < scene.sensor.full_well_e)  # exposed, not saturated
+    mean = stack.mean(axis=0, dtype=np.float64)
+    mc_var = stack.var(axis=0, ddof=1, dtype=np.float64)  # unbiased: the MC variance of one render
+    pair_var = (stack[0].astype(np.float64) - stack[1]) ** 2 / 2  # the old one-pair estimate, for comparison
+    del stack
+    shot_var = np.maximum(mean, 1e-9)
+    ok = (mean > 10) & (mean < scene.sensor.full_well_e)  # exposed, not saturated
     ratio_px = np.sqrt(mc_var[ok] / shot_var[ok])
     power = float(np.sqrt(mc_var[ok].sum() / shot_var[ok].sum()))
+    n = len(means)
     print(f"(b) MC noise / shot noise at {scene.sensor.exposure_ms:g} ms, {scene.render.spp} spp, "
-          f"{scene.render.sampler} sampler, {ok.sum()} exposed pixels (goal <= 0.3):\n"
+          f"{scene.render.sampler} sampler, {n} renders ({np.median(seconds):.1f} s each), {ok.sum()} exposed "
+          f"pixels (goal <= 0.3):\n"
           f"    per pixel: median {np.median(ratio_px):.3f}, p90 {np.percentile(ratio_px, 90):.3f}, "
           f"share of pixels above 0.3: {np.mean(ratio_px > 0.3):.1%}\n"
           f"    whole image (sqrt of summed variances): {power:.3f}")
     m = ok & on_marker
     if m.any():
         rm = np.sqrt(mc_var[m] / shot_var[m])
+        rp = np.sqrt(pair_var[m] / shot_var[m])
         print(f"    in the markers' boxes ({m.sum()} px): median {np.median(rm):.3f}, p90 {np.percentile(rm, 90):.3f}, "
-              f"above 0.3: {np.mean(rm > 0.3):.1%}, summed {np.sqrt(mc_var[m].sum() / shot_var[m].sum()):.3f}")
+              f"above 0.3: {np.mean(rm > 0.3):.1%}, summed {np.sqrt(mc_var[m].sum() / shot_var[m].sum()):.3f}\n"
+              f"    (one pair, (a - b)^2 / 2, same boxes: median {np.median(rp):.3f}, p90 {np.percentile(rp, 90):.3f})")
     shutil.rmtree(tmp, ignore_errors=True)
 
 
