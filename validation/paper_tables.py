@@ -271,6 +271,11 @@ def _num(v) -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
 
 
+def _p(v) -> str:
+    """A p-value; undefined (no discordant pair, no pair: NaN, or None after JSON) as "–"."""
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2g}"
+
+
 def _rate_cell(row: dict, key: str, col: str) -> str:
     v, ci = row.get(f"{key}_{col}"), row.get(f"{key}_ci_{col}")
     if v is None or not math.isfinite(v):
@@ -289,17 +294,20 @@ def checks_text(checks: list[dict]) -> list[str]:
             k, n = c["counts"]
             expected = f" (expected {c['expected_ratio']:.2f})" if "expected_ratio" in c else ""
             lines.append(f"{verdict}: {c['check']}: {k} of {n} markers, median ratio {_num(c['median_ratio'])}"
-                         f"{expected}, one-sided sign test p = {c['p_value']:.2g}")
+                         f"{expected}, one-sided sign test p = {_p(c['p_value'])}")
         elif "counts" in c:
             up, eq, down = c["counts"]
             lines.append(f"{verdict}: {c['check']}: {up} / {eq} / {down}")
         else:
             d, s = c["dolp"], c["s0"]
-            if c["holds"] and not c["p_value"] < 0.05:
+            if c["holds"] and not (c["p_value"] is not None and c["p_value"] < 0.05):
                 verdict = "ordering seen but NOT significant"
             lines.append(f"{verdict}: {c['check']}: DoLP {_num(d[0])} [{_num(d[1])}, {_num(d[2])}] vs "
-                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], markers right only in DoLP / only in S0 "
-                         f"{c['discordant'][0]} / {c['discordant'][1]}, one-sided McNemar p = {c['p_value']:.2g}")
+                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], "
+                         + (f"markers right only in DoLP / only in S0 {c['discordant'][0]} / {c['discordant'][1]}, "
+                            f"one-sided McNemar p = {_p(c['p_value'])}" if "discordant" in c
+                            else f"one-sided Fisher p = {_p(c['p_value'])} (unpaired: a table3.json from before "
+                                 "the paired test)"))
     return lines
 
 

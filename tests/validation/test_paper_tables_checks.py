@@ -44,3 +44,18 @@ def test_dolp_vs_s0_is_paired_per_marker():
     check = ordering_checks(_rows(dolp, s0_other), ["model"], 10)[0]
     assert check["discordant"] == [12, 8]
     assert check["p_value"] == pytest.approx(sum(math.comb(20, k) for k in range(12, 21)) / 2 ** 20)
+
+
+def test_checks_text_with_no_discordant_pair_and_after_json():
+    """No discordant pair: p is NaN (None once written to JSON); the text says "–"."""
+    import json
+
+    from validation.paper_tables import checks_text
+    from validation.report import jsonable
+
+    rows = _rows([True] * 3 + [False] * 2, [True] * 3 + [False] * 2)
+    checks = ordering_checks(rows, ["model"], 10)
+    assert math.isnan(checks[0]["p_value"])
+    for c in (checks, json.loads(json.dumps(jsonable(checks)))):
+        line = checks_text(c)[0]
+        assert "only in DoLP / only in S0 0 / 0" in line and "McNemar p = –" in line
