@@ -67,14 +67,15 @@ def average_frames(coco: dict, wanted: int = 10) -> int | None:
 
 
 def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float = 0.5, box_margin_px: float = 0.0,
-           with_crlb: bool = True, progress: bool = True, average: int = 10):
+           with_crlb: bool = True, progress: bool = True, average: int = 10, use_view: bool = True):
     """Run Table 3 on a dataset; returns ``(table, result, detections)``.
 
     ``table`` is a dict with ``rows`` (one per image and method: our detection rate and
     accepted rate with Wilson intervals for the average and the single frame, the
     paper's two numbers), ``checks`` (:func:`ordering_checks`, :func:`crlb_checks`) and the settings;
     ``result`` is the :class:`validation.score.ScoreResult` of all runs (rejected fits'
-    candidates scored too, as the diagnostic ``within_tolerance_rate``).
+    candidates scored too, as the diagnostic ``within_tolerance_rate``). ``use_view``: see
+    :func:`validation.refine_dataset.refine_dataset`.
     """
     from validation.groundtruth import load_annotations
     from validation.refine_dataset import refine_dataset
@@ -86,7 +87,7 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     single_frame_only = min(int(im.get("burst", 1)) for im in coco["images"]) < 2 if coco["images"] else True
     settings = (1,) if single_frame_only else (n_avg, 1)  # a 1-frame burst has no average column
     dets = refine_dataset(dataset, TABLE3_IMAGES, methods, settings, box_margin_px=box_margin_px,
-                          with_crlb=with_crlb, progress=progress)
+                          with_crlb=with_crlb, progress=progress, use_view=use_view)
     seconds = time.perf_counter() - t0
     result = score(coco, dets, ScoreConfig(tolerance_px=tolerance_px, score_rejected=True))
     by_run = {r["bin"]: r for r in result.breakdowns["run"]}
@@ -112,19 +113,42 @@ def _rate(markers, key="accurate") -> tuple[int, int]:
     return sum(bool(m[key]) for m in markers), len(markers)
 
 
+def mcnemar_greater(a: list[bool], b: list[bool]) -> tuple[int, int, float]:
+    """Exact one-sided McNemar test of "a succeeds more often than b" on paired outcomes.
+
+    Parameters
+    ----------
+    a, b : the two outcomes of the same items, in the same order.
+
+    Returns
+    -------
+    (only_a, only_b, p): the discordant pairs (a right and b wrong, the reverse) and the
+    p-value. Only discordant pairs carry information; under the null each is equally
+    likely either way, so ``only_a ~ Binomial(only_a + only_b, 1/2)`` (scipy's exact
+    binomial test; the chi-square form needs many discordant pairs). NaN when none.
+    """
+    from scipy.stats import binomtest
+
+    if len(a) != len(b):
+        raise ValueError(f"paired outcomes need equal lengths, got {len(a)} and {len(b)}")
+    only_a = sum(bool(x) and not bool(y) for x, y in zip(a, b))
+    only_b = sum(bool(y) and not bool(x) for x, y in zip(a, b))
+    n = only_a + only_b
+    return only_a, only_b, (float(binomtest(only_a, n, 0.5, alternative="greater").pvalue) if n else math.nan)
+
+
 def ordering_checks(markers: list[dict], methods, avg_frames: int) -> list[dict]:
     """The physics' predictions, tested on the marker rows of :func:`table3`:
 
     1. DoLP beats S0 for poorly lit markers (radial position under the ring light at or
        beyond the dataset's median), in the averaged image; "holds" is the ordering of
-       the rates, ``p_value`` a one-sided Fisher exact test of it (reproduced = p < 0.05);
+       the rates, ``p_value`` a one-sided exact McNemar test of it on the markers seen in
+       both images (the same markers: paired outcomes; reproduced = p < 0.05);
     2. averaging helps: for each image, the averaged rate >= the single-frame rate.
 
     Each check reports the numbers and ``holds`` (True/False; None when there is no
     marker to compare).
     """
-    from scipy.stats import fisher_exact
-
     from validation import stats
 
     radial = np.array([m["radial_position_mm"] for m in markers], dtype=float)
@@ -137,13 +161,15 @@ def ordering_checks(markers: list[dict], methods, avg_frames: int) -> list[dict]
                    for img in ("dolp", "s0")}
             (kd, nd), (ks, ns) = _rate(sel["dolp"], key), _rate(sel["s0"], key)
             holds = None if not nd or not ns else (kd / nd > ks / ns)
-            # one-sided Fisher exact test of "DoLP's rate > S0's" (the same markers, two images)
-            p_value = float(fisher_exact([[kd, nd - kd], [ks, ns - ks]], alternative="greater")[1]) if nd and ns \
-                else math.nan
+            # paired: each marker's DoLP outcome against its own S0 outcome
+            s0_of = {(m["image_id"], m["annotation_id"]): bool(m[key]) for m in sel["s0"]}
+            pairs = [(bool(m[key]), s0_of[k]) for m in sel["dolp"]
+                     if (k := (m["image_id"], m["annotation_id"])) in s0_of]
+            only_d, only_s, p_value = mcnemar_greater([d for d, _ in pairs], [s for _, s in pairs])
             checks.append({"check": f"DoLP beats S0 for poorly lit markers ({what}, {method}, {avg_frames} frames, "
                                     f"radial position >= {cut:.0f} mm)",
                            "dolp": stats.wilson_interval(kd, nd), "s0": stats.wilson_interval(ks, ns), "holds": holds,
-                           "p_value": p_value})
+                           "discordant": [only_d, only_s], "p_value": p_value})
         better = []
         for img in TABLE3_IMAGES:
             a = _rate([m for m in markers if m["image_type"] == img and m["method"] == method
@@ -246,6 +272,11 @@ def _num(v) -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
 
 
+def _p(v) -> str:
+    """A p-value; undefined (no discordant pair, no pair: NaN, or None after JSON) as "–"."""
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2g}"
+
+
 def _rate_cell(row: dict, key: str, col: str) -> str:
     v, ci = row.get(f"{key}_{col}"), row.get(f"{key}_ci_{col}")
     if v is None or not math.isfinite(v):
@@ -264,16 +295,20 @@ def checks_text(checks: list[dict]) -> list[str]:
             k, n = c["counts"]
             expected = f" (expected {c['expected_ratio']:.2f})" if "expected_ratio" in c else ""
             lines.append(f"{verdict}: {c['check']}: {k} of {n} markers, median ratio {_num(c['median_ratio'])}"
-                         f"{expected}, one-sided sign test p = {c['p_value']:.2g}")
+                         f"{expected}, one-sided sign test p = {_p(c['p_value'])}")
         elif "counts" in c:
             up, eq, down = c["counts"]
             lines.append(f"{verdict}: {c['check']}: {up} / {eq} / {down}")
         else:
             d, s = c["dolp"], c["s0"]
-            if c["holds"] and not c["p_value"] < 0.05:
+            if c["holds"] and not (c["p_value"] is not None and c["p_value"] < 0.05):
                 verdict = "ordering seen but NOT significant"
             lines.append(f"{verdict}: {c['check']}: DoLP {_num(d[0])} [{_num(d[1])}, {_num(d[2])}] vs "
-                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], one-sided Fisher p = {c['p_value']:.2g}")
+                         f"S0 {_num(s[0])} [{_num(s[1])}, {_num(s[2])}], "
+                         + (f"markers right only in DoLP / only in S0 {c['discordant'][0]} / {c['discordant'][1]}, "
+                            f"one-sided McNemar p = {_p(c['p_value'])}" if "discordant" in c
+                            else f"one-sided Fisher p = {_p(c['p_value'])} (unpaired: a table3.json from before "
+                                 "the paired test)"))
     return lines
 
 
