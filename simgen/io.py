@@ -20,11 +20,12 @@ def write_png16(path: str | Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: could not write PNG")
 
 
-def write_exr(path: str | Path, channels: dict[str, np.ndarray]) -> None:
-    """Write float32 channels of equal shape (H, W) to one OpenEXR file (ZIP compressed)."""
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], dtype=np.float32) -> None:
+    """Write channels of equal shape (H, W) to one OpenEXR file (ZIP compressed), as
+    ``dtype``: float32 (FLOAT) or float16 (HALF)."""
     import OpenEXR
 
-    chans = {name: np.ascontiguousarray(a, dtype=np.float32) for name, a in channels.items()}
+    chans = {name: np.ascontiguousarray(a, dtype=dtype) for name, a in channels.items()}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with OpenEXR.File(header, chans) as f:
         f.write(str(path))

@@ -24,6 +24,8 @@ from simgen.scenario import Scenario, sample_rng
 from simgen.schema import Scene
 
 SAMPLE_FORMAT = "moldsim-sample/1"
+#: Storage layouts of a sample folder (see :mod:`simgen.storage`).
+LAYOUTS = ("full", "compact")
 
 
 @dataclass
@@ -35,11 +37,30 @@ class SampleResult:
     scene: Scene
     instance: SceneInstance
     frames: np.ndarray  #: (burst, H, W) uint16 raw mosaics
+    mean_e: np.ndarray  #: (H, W) float32 expected electrons behind each polarizer (the noise's input)
     stokes_dn: np.ndarray  #: (3, H/2, W/2) float32 noise-free S0, S1, S2 (DN, per-angle)
     labels: np.ndarray  #: (H/2, W/2) uint16 instance labels
     truths: list
     variant: str
     timings: dict
+
+
+#: Peak memory of one sample: a fixed part (Mitsuba, Dr.Jit's LLVM, the scene, Python) and
+#: bytes per sensor pixel (the film's Stokes channels, the sensor's float arrays) plus 2 per
+#: pixel and burst frame. Fitted to peaks measured here (VmHWM; see docs/scale_out.md):
+#: scenes/paper.yaml (12.3 Mpx, 10 frames) 2.45 GB; scenes/default.yaml (3.1 Mpx, 2 frames).
+MEMORY_FIXED_BYTES = 400 * 1024 ** 2
+MEMORY_BYTES_PER_PIXEL = 170
+
+
+def sample_memory_bytes(scene: Scene) -> int:
+    """Peak memory of rendering and writing one sample of ``scene`` (bytes), with a 25 %
+    margin: what a Ray task declares so that Ray packs workers by memory."""
+    from simgen.camera import scaled_sensor_size
+
+    w, h, _ = scaled_sensor_size(scene)
+    per_px = MEMORY_BYTES_PER_PIXEL + 2 * scene.sensor.burst
+    return int(1.25 * (MEMORY_FIXED_BYTES + per_px * w * h))
 
 
 def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
@@ -56,7 +77,10 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     t3 = time.perf_counter()
     cam = inst.camera
     stokes_e = sensor_model.irradiance_stokes_electrons(r.stokes, cam, scene.sensor, scene.camera.lens.diffraction)
+    # float32: the compact layout stores this array and regenerates the burst from it, so the
+    # noise is drawn from exactly what is stored (float32's 6e-8 is far below any noise).
     mean_e = sensor_model.polarizer_mosaic(stokes_e, cam.mosaic_layout, scene.sensor.extinction_ratio)
+    mean_e = mean_e.astype(np.float32)
     frames = sensor_model.apply_dofp_sensor(mean_e, scene.sensor, cam.bit_depth, sample_rng(seed, index, "noise"),
                                             frames=scene.sensor.burst)
     K = sensor_model.system_gain(scene.sensor, cam.bit_depth)
@@ -67,7 +91,7 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     labels = groundtruth.instance_mask(inst, caster, truths)
     t5 = time.perf_counter()
     timings = {"scene_s": t1 - t0, "load_s": t2 - t1, "render_s": t3 - t2, "sensor_s": t4 - t3, "truth_s": t5 - t4}
-    return SampleResult(index=index, seed=seed, scene=scene, instance=inst, frames=frames, stokes_dn=stokes_dn,
+    return SampleResult(index=index, seed=seed, scene=scene, instance=inst, frames=frames, mean_e=mean_e, stokes_dn=stokes_dn,
                         labels=labels, truths=truths, variant=variant, timings=timings)
 
 
@@ -127,8 +151,14 @@ def sample_meta(res: SampleResult, scenario: Scenario) -> dict:
     }
 
 
-def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path) -> dict:
-    """Write one sample folder atomically; returns its meta (with file hashes)."""
+def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layout: str = "full") -> dict:
+    """Write one sample folder atomically; returns its meta (with file hashes).
+
+    ``layout``: "full" (every burst frame a PNG, float32 Stokes) or "compact" (raw.png,
+    the noise-free ``mean_e.exr`` from which :func:`simgen.storage.read_frames` regenerates
+    the burst byte for byte, float16 Stokes); see :mod:`simgen.storage`."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     final = samples_dir / f"{res.index:06d}"
     tmp = samples_dir / f".{res.index:06d}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -136,16 +166,22 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path) -> di
     tmp.mkdir(parents=True)
     try:
         pngs = [(tmp / "raw.png", res.frames[0]), (tmp / "instances.png", res.labels)]
-        if len(res.frames) > 1:
+        if len(res.frames) > 1 and layout == "full":
             (tmp / "burst").mkdir()
             pngs += [(tmp / "burst" / f"{k:03d}.png", f) for k, f in enumerate(res.frames[1:])]
         # PNG encoding releases the GIL: the files are written in parallel.
         with ThreadPoolExecutor(max_workers=min(len(pngs), os.cpu_count() or 1)) as pool:
             done = [pool.submit(io.write_png16, p, img) for p, img in pngs]
-            io.write_exr(tmp / "stokes.exr", {"S0": res.stokes_dn[0], "S1": res.stokes_dn[1], "S2": res.stokes_dn[2]})
+            dtype = np.float32 if layout == "full" else np.float16
+            io.write_exr(tmp / "stokes.exr", {f"S{k}": res.stokes_dn[k] for k in range(3)}, dtype)
+            if layout == "compact":
+                io.write_exr(tmp / "mean_e.exr", {"E": res.mean_e})
             for d in done:
                 d.result()
         meta = sample_meta(res, scenario)
+        if layout == "compact":
+            meta["layout"] = {"name": "compact", "burst": "frames 1.. regenerated from mean_e.exr and the "
+                              "sample's noise stream by simgen.storage.read_frames", "stokes_exr": "float16"}
         files = sorted(p for p in tmp.rglob("*") if p.is_file())
         meta["files"] = {str(p.relative_to(tmp)): io.sha256_file(p) for p in files}
         write_json_atomic(tmp / "meta.json", meta)

@@ -27,11 +27,10 @@ import os
 import shutil
 import sys
 import warnings
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from multiprocessing import get_context
 from pathlib import Path
 
 from moldsim.errors import MoldsimError
+from moldsim.executor import ExecutorConfig, Resources, TaskFailed, run_tasks, threads_per_task
 from moldsim.fsio import LOCK_NAME, FolderLock, check_out_folder
 from moldsim.provenance import append_run_args, package_versions, read_run_args, write_json_atomic
 from simgen.io import sha256_file
@@ -47,23 +46,22 @@ CATEGORY_ID = {c["name"]: c["id"] for c in CATEGORIES}
 _FREE_VERSIONS = ("platform",)
 
 
-def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str) -> tuple[int, dict | None, str]:
-    """Worker entry point: render and write one sample; returns (index, record, error)."""
+def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str,
+                layout: str = "full") -> tuple[int, dict | None, str]:
+    """Worker entry point (local pool or Ray task): render and write one sample; returns
+    (index, record, error). A sample failing for a reason of its own is returned as an
+    error (recorded as failed, never retried); only a dying process reaches the executor."""
     from simgen.pipeline import render_sample, write_sample
 
     try:
         res = render_sample(scenario, index, seed)
-        meta = write_sample(res, scenario, Path(samples_dir))
+        meta = write_sample(res, scenario, Path(samples_dir), layout)
         meta_sha = sha256_file(Path(samples_dir) / f"{index:06d}" / "meta.json")
         return index, {"files": meta["files"], "meta_sha256": meta_sha, "timings": res.timings}, ""
     except MoldsimError as exc:
         return index, None, str(exc)
     except Exception as exc:  # a failed sample is recorded, the run goes on
         return index, None, f"{type(exc).__name__}: {exc}"
-
-
-def _worker_init(threads: int) -> None:
-    os.environ["MOLDSIM_RENDER_THREADS"] = str(threads)
 
 
 def check_output_dir(out: Path, resume: bool) -> None:
@@ -77,22 +75,30 @@ def check_output_dir(out: Path, resume: bool) -> None:
 
 
 def generate_dataset(scenario: Scenario, count: int, seed: int, out: str | Path, workers: int = 1,
-                     resume: bool = False, progress: bool = True, run_args: dict | None = None) -> dict:
+                     resume: bool = False, progress: bool = True, run_args: dict | None = None,
+                     executor: ExecutorConfig | None = None, layout: str = "full",
+                     task_cpus: int | None = None) -> dict:
     """Generate (or complete) a dataset; returns the manifest.
 
+    ``executor``: where the samples run (:mod:`moldsim.executor`; default: a local pool of
+    ``workers`` processes); the bytes are the same whichever. ``task_cpus``: render threads
+    per sample (default: this machine's cores / workers). ``layout``: "full" or "compact"
+    (:mod:`simgen.storage`; a dataset keeps the layout it was started with).
     ``run_args``: the invocation's arguments, appended to ``run_args.json`` (with each new
     sample's timings) when the run succeeds. Raises :class:`MoldsimError` for an unusable or
     locked folder, a resume that does not match, or failed samples.
     """
     out = Path(out)
+    executor = executor or ExecutorConfig(workers=workers)
     check_output_dir(out, resume)
     with FolderLock(out, "generate"):
         check_output_dir(out, resume)  # again, now that no other writer can be at work
         read_run_args(out)  # a corrupt log is reported before any work
-        return _generate_locked(scenario, count, seed, out, workers, progress, run_args)
+        return _generate_locked(scenario, count, seed, out, executor, progress, run_args, layout, task_cpus)
 
 
-def _generate_locked(scenario, count, seed, out: Path, workers, progress, run_args) -> dict:
+def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig, progress, run_args, layout,
+                     task_cpus) -> dict:
     samples_dir = out / "samples"
     samples_dir.mkdir(exist_ok=True)
     manifest_path = out / "manifest.json"
@@ -101,6 +107,9 @@ def _generate_locked(scenario, count, seed, out: Path, workers, progress, run_ar
     old = read_manifest(manifest_path) if manifest_path.exists() else None
     if old is not None:
         _check_same_dataset(old, manifest_path, config, seed, versions)
+        if old.get("layout", "full") != layout:
+            raise MoldsimError(f"{manifest_path}: made with --layout {old.get('layout', 'full')}, not {layout}; "
+                               "resume it with that layout")
         count = max(count, old["count"])
     for leftover in samples_dir.glob(".*.tmp-*"):  # unfinished samples of a killed run
         shutil.rmtree(leftover, ignore_errors=True)
@@ -110,6 +119,8 @@ def _generate_locked(scenario, count, seed, out: Path, workers, progress, run_ar
     todo = [i for i in range(count) if i not in status]
     manifest = {"format": DATASET_FORMAT, "scenario": {"source": scenario.source, "name": scenario.name, "config": config},
                 "seed": seed, "count": count, "versions": versions, "samples": []}
+    if layout != "full":  # a full dataset's manifest stays as it was before layouts existed
+        manifest["layout"] = layout
 
     def flush():
         manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": f"samples/{i:06d}"})
@@ -130,19 +141,21 @@ def _generate_locked(scenario, count, seed, out: Path, workers, progress, run_ar
         flush()
         bar.update(1)
 
-    if workers <= 1 or len(todo) <= 1:
-        for i in todo:
-            record(*_sample_job(scenario, i, seed, str(samples_dir)))
-    else:
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                 initializer=_worker_init, initargs=(threads,)) as pool:
-            pending = {pool.submit(_sample_job, scenario, i, seed, str(samples_dir)) for i in todo}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    record(*fut.result())
-    bar.close()
+    from simgen.pipeline import sample_memory_bytes
+
+    cpus = task_cpus or threads_per_task(executor.workers)
+    need = Resources(cpus=cpus, memory_bytes=sample_memory_bytes(scenario.fixed()))
+    jobs = [(i, (scenario, i, seed, str(samples_dir), layout)) for i in todo]
+    try:
+        for i, result in run_tasks(_sample_job, jobs, executor, need):
+            if isinstance(result, TaskFailed):  # its process died, after the executor's retries
+                result = (i, None, f"worker died: {result.message}")
+            record(*result)
+            bar.set_postfix_str(f"failed {len(failures)}" if failures else "", refresh=False)
+    finally:
+        bar.close()
+    for leftover in samples_dir.glob(".*.tmp-*"):  # of a worker killed mid-write (its task was redone)
+        shutil.rmtree(leftover, ignore_errors=True)
     write_annotations(out)
     if failures:
         first = failures[0]

@@ -173,9 +173,10 @@ def _model_detections(dataset: Path, model_path: Path, threshold: float) -> list
     return dets
 
 
-def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1) -> dict:
+def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1, executor=None) -> dict:
     """Generate (or complete) the point's dataset, refine, score; returns the point's row.
-    Skips everything already done for the same settings."""
+    Skips everything already done for the same settings. ``executor``: a
+    :class:`moldsim.executor.ExecutorConfig` for the point's samples (default: local)."""
     from simgen.scenario import load_scenario
     from simgen.writer import generate_dataset
     from validation.refine_dataset import refine_dataset
@@ -192,7 +193,7 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
     dataset = out / "datasets" / _digest({k: settings[k] for k in ("base", "overrides", "samples", "seed")})
     scenario = load_scenario(sweep.base, overrides)
     generate_dataset(scenario, count=sweep.samples, seed=sweep.seed, out=dataset, workers=workers, resume=True,
-                     progress=False)
+                     progress=False, executor=executor)
     boxes = None
     if analysis["detector"] != "gt":
         boxes = _model_detections(dataset, Path(sweep.source).parent / analysis["detector"], analysis["score_threshold"])
@@ -226,10 +227,13 @@ def _row(point: dict, summary: dict, analysis: dict) -> dict:
     return row
 
 
-def run_sweep(sweep: Sweep, out: str | Path, workers: int = 1, progress: bool = True) -> list[dict]:
+def run_sweep(sweep: Sweep, out: str | Path, workers: int = 1, progress: bool = True, executor=None) -> list[dict]:
     """Every point of the sweep (resumable), then ``sweep.json``, ``sweep.csv``, plots and
-    ``index.html``; returns the rows."""
+    ``index.html``; returns the rows. ``executor``: where the samples run
+    (:class:`moldsim.executor.ExecutorConfig`; one Ray session for the whole sweep)."""
     from tqdm import tqdm
+
+    from moldsim.executor import ExecutorConfig, session
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -237,9 +241,11 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int = 1, progress: bool = 
     rows = []
     bar = tqdm(points, desc=f"sweep {sweep.name}", unit="point", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
-    for index, point in enumerate(bar):
-        bar.set_postfix_str(", ".join(f"{k}={v}" for k, v in point.items()))
-        rows.append(run_point(sweep, point, out, index, workers))
+    executor = executor or ExecutorConfig(workers=workers)
+    with session(executor):
+        for index, point in enumerate(bar):
+            bar.set_postfix_str(", ".join(f"{k}={v}" for k, v in point.items()))
+            rows.append(run_point(sweep, point, out, index, workers, executor))
     write_outputs(sweep, rows, out)
     return rows
 

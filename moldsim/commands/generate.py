@@ -16,28 +16,46 @@ import click
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Dataset folder.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Parallel worker processes (render threads are split between them).")
-@click.option("--resume", is_flag=True, help="Complete an interrupted run in --out (same scenario and seed).")
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where samples run: a local process pool, or Ray (each sample a task declaring its cores "
+                   "and memory; see docs/scale_out.md). The bytes are the same either way.")
+@click.option("--address", default=None, metavar="ADDR",
+              help="Ray cluster to join (ray://head:10001, or 'auto' on a cluster node); default: start a "
+                   "local Ray instance for this command.")
+@click.option("--task-cpus", type=click.IntRange(min=1), default=None,
+              help="Render threads (cores) per sample; default: this machine's cores / --workers.")
+@click.option("--layout", type=click.Choice(["full", "compact"]), default="full", show_default=True,
+              help="full: every burst frame a PNG, float32 Stokes; compact: raw.png + mean_e.exr (the burst "
+                   "regenerated on read, byte-identical: simgen.storage.read_frames), float16 Stokes.")
+@click.option("--resume", is_flag=True, help="Complete an interrupted run in --out (same scenario and seed; "
+              "any executor).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a scenario field, e.g. --set render.spp=64 --set pose.distance_mm='{range: [500, 900]}'.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def command(scenario, count, seed, out, workers, resume, overrides, no_progress):
+def command(scenario, count, seed, out, workers, executor, address, task_cpus, layout, resume, overrides,
+            no_progress):
     """Generate COUNT samples of SCENARIO (a YAML file in scenes/) into --out.
 
     Units: mm and degrees in the scenario; exposure in ms. Output: raw 12-bit DoFP
     mosaics, noise-free Stokes EXRs, COCO annotations (per-angle pixels, integer =
     pixel centre) and a manifest; see the README's "Dataset format".
     """
+    from moldsim.executor import ExecutorConfig, check_executor
     from simgen.scenario import load_scenario, parse_overrides
     from simgen.writer import generate_dataset
 
+    exe = ExecutorConfig(kind=executor, workers=workers, address=address)
+    check_executor(exe)
     sc = load_scenario(scenario, parse_overrides(overrides))
     seed = sc.seed if seed is None else seed
     from simgen.render import select_variant
 
     select_variant(sc.fixed().render.variant)  # fail fast (one line) before any work
     run_args = {"scenario": str(scenario), "count": count, "seed": seed, "out": str(out), "workers": workers,
+                "executor": executor, "address": address, "task_cpus": task_cpus, "layout": layout,
                 "resume": resume, "set": list(overrides)}
     manifest = generate_dataset(sc, count=count, seed=seed, out=out, workers=workers, resume=resume,
-                                progress=not no_progress, run_args=run_args)
+                                progress=not no_progress, run_args=run_args, executor=exe, layout=layout,
+                                task_cpus=task_cpus)
     done = sum(s["status"] == "done" for s in manifest["samples"])
     click.echo(f"{done}/{manifest['count']} samples in {out}  (annotations: {out / 'annotations.json'})")

@@ -13,21 +13,30 @@ import click
               help="Sweep folder: datasets/, points/NNN/, sweep.json, sweep.csv, plots/, index.html.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Render worker processes per point.")
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Where the points' samples run: a local process pool, or Ray (docs/scale_out.md); the bytes "
+                   "are the same either way.")
+@click.option("--address", default=None, metavar="ADDR",
+              help="Ray cluster to join (ray://head:10001 or 'auto'); default: a local Ray instance.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def command(sweep_file, out, workers, no_progress):
+def command(sweep_file, out, workers, executor, address, no_progress):
     """Run the sweep in SWEEP.yaml (format: docs/validation.md, e.g. scenes/sweeps/distance.yaml).
 
     Each point's dataset and score are kept, so rerunning the command skips finished
     points. Errors are in per-angle px (integer = pixel centre); scene values in mm,
     degrees, ms; intervals 95 % (rates Wilson, bias t, RMS/median bootstrap).
     """
+    from moldsim.executor import ExecutorConfig, check_executor
     from moldsim.provenance import append_run_args
     from validation.sweep import copy_sweep_file, load_sweep, run_sweep
 
+    exe = ExecutorConfig(kind=executor, workers=workers, address=address)
+    check_executor(exe)
     sweep = load_sweep(sweep_file)
     copy_sweep_file(sweep, out)
-    rows = run_sweep(sweep, out, workers=workers, progress=not no_progress)
-    append_run_args(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers})
+    rows = run_sweep(sweep, out, workers=workers, progress=not no_progress, executor=exe)
+    append_run_args(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers,
+                                   "executor": executor, "address": address})
     keys = [k for k, _ in sweep.parameters]
     for r in rows:
         values = ", ".join(f"{k}={r[k]}" for k in keys)

@@ -1,0 +1,236 @@
+"""Where the work runs: a local process pool (the default) or Ray (a local instance or a cluster).
+
+One entry point, :func:`run_tasks`, for every command that fans out independent jobs
+(``generate``'s samples, ``sweep``'s points' samples, ``experiment``'s views)::
+
+    from moldsim.executor import ExecutorConfig, Resources, run_tasks, TaskFailed
+
+    cfg = ExecutorConfig(kind="ray", workers=4, address=None)
+    for key, result in run_tasks(job, [(key, args), ...], cfg, Resources(cpus=2, memory_bytes=4e9)):
+        ...  # results arrive as tasks finish (in any order); a TaskFailed when the task itself died
+
+Contract of ``job``: a module-level (picklable) function that catches its own errors and
+returns them as a value (a sample failing for a reason of its own is data, not a crash),
+so that what reaches :class:`TaskFailed` is only a task whose *process* died (SIGKILL, OOM
+killer, a segfault). Ray retries those (``max_retries``, on any node) and then reports
+them; the local pool reports them at once (a dead process breaks the whole pool: the
+remaining tasks are reported failed too, and ``--resume`` redoes them).
+
+Only the caller (the driver) writes shared records such as a manifest: jobs write their
+own outputs atomically and return what the driver records.
+
+Interruption (Ctrl-C, SIGTERM turned into KeyboardInterrupt): the generator cancels
+what is queued, stops what runs (local: the pool's processes are terminated; Ray: the
+tasks are cancelled with ``force=True``), shuts a Ray instance it started down, and
+re-raises, so that the driver's ``finally`` / the CLI can say "interrupted".
+
+Why hand-written: concurrent.futures and Ray each do the scheduling; this module only
+gives both the same generator interface, the same thread budget per task and the same
+failure semantics, so that the outputs are byte-identical whichever runs them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+
+from moldsim.errors import MoldsimError
+
+EXECUTORS = ("local", "ray")
+#: Ray's object store of a local instance: the tasks return small dicts, the scenario is
+#: shipped once; Ray's minimum is 75 MiB.
+LOCAL_OBJECT_STORE_BYTES = 100 * 1024 ** 2
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What one task needs: CPU cores (its render threads) and peak memory in bytes.
+
+    Ray packs tasks on nodes by both (a node with 64 GB and 32 cores runs at most
+    ``64 GB / memory_bytes`` full-resolution samples at once, whatever its core count)."""
+
+    cpus: int = 1
+    memory_bytes: int | None = None
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """``kind``: "local" or "ray"; ``workers``: tasks running at once (Ray: tasks in
+    flight; on a cluster pass as many as it can run); ``address``: a Ray cluster to join
+    (``ray://head:10001`` or ``auto``), None = start a local instance for this command
+    and stop it after; ``max_retries``: Ray retries of a task whose worker process died;
+    ``max_calls``: tasks per Ray worker process before it is replaced (0 = never;
+    ``benchmarks/bench_jit_loop.py`` measured no need, see docs/scale_out.md);
+    ``ray_init``: extra ``ray.init`` keyword arguments."""
+
+    kind: str = "local"
+    workers: int = 1
+    address: str | None = None
+    max_retries: int = 3
+    max_calls: int = 0
+    ray_init: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TaskFailed:
+    """A task whose process died (after Ray's retries); ``message`` says how."""
+
+    message: str
+
+
+def threads_per_task(workers: int) -> int:
+    """The render threads of one task when ``workers`` tasks share this machine's cores."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def check_executor(cfg: ExecutorConfig) -> None:
+    """One-line errors before any work: an unknown executor, Ray not installed."""
+    if cfg.kind not in EXECUTORS:
+        raise MoldsimError(f"--executor: must be one of {', '.join(EXECUTORS)}, got {cfg.kind!r}")
+    if cfg.kind == "local" and cfg.address:
+        raise MoldsimError("--address: only with --executor ray")
+    if cfg.kind == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise MoldsimError("--executor ray: Ray is not installed; pip install -e '.[ray]'") from None
+
+
+def _set_threads(cpus: int) -> None:
+    os.environ["MOLDSIM_RENDER_THREADS"] = str(cpus)
+    os.environ["MOLDSIM_SENSOR_THREADS"] = str(cpus)
+
+
+def _local_worker_init(cpus: int) -> None:
+    """A pool process: its thread budget; Ctrl-C is the driver's to handle (it terminates
+    the pool), so a worker does not die with a traceback of its own."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _set_threads(cpus)
+
+
+def _call(fn: Callable, cpus: int, args: tuple):
+    """A task's body on a worker (local or Ray): its thread budget, then the job."""
+    _set_threads(cpus)
+    return fn(*args)
+
+
+def run_tasks(fn: Callable, jobs: Iterable[tuple[object, tuple]], cfg: ExecutorConfig,
+              resources: Resources = Resources()) -> Iterator[tuple[object, object]]:
+    """Run ``fn(*args)`` for every ``(key, args)`` of ``jobs``; yield ``(key, result)`` as
+    each finishes (``result`` is ``fn``'s return value or a :class:`TaskFailed`)."""
+    check_executor(cfg)
+    jobs = list(jobs)
+    if not jobs:
+        return
+    if cfg.kind == "ray":
+        yield from _run_ray(fn, jobs, cfg, resources)
+    elif cfg.workers <= 1 or len(jobs) == 1:
+        for key, args in jobs:  # in this process: no start-up cost, and a debugger sees it
+            yield key, fn(*args)
+    else:
+        yield from _run_local(fn, jobs, cfg, resources)
+
+
+def _run_local(fn, jobs, cfg: ExecutorConfig, resources: Resources):
+    from concurrent.futures.process import BrokenProcessPool
+
+    cpus = resources.cpus
+    pool = ProcessPoolExecutor(max_workers=cfg.workers, mp_context=get_context("spawn"),
+                               initializer=_local_worker_init, initargs=(cpus,))
+    futures = {pool.submit(_call, fn, cpus, args): key for key, args in jobs}
+    try:
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    result = fut.result()
+                except BrokenProcessPool as exc:
+                    result = TaskFailed(f"worker process died ({exc})")
+                yield futures[fut], result
+        pool.shutdown(wait=True)
+    except BaseException:  # Ctrl-C, or the consumer stopped: stop the workers, keep nothing running
+        for p in list(getattr(pool, "_processes", {}).values()):
+            p.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+
+
+@contextlib.contextmanager
+def session(cfg: ExecutorConfig, resources: Resources = Resources()):
+    """Keep one Ray connection (or local instance) for several :func:`run_tasks` calls
+    (a sweep's points, an experiment's views); a no-op for the local executor. Without it
+    each ``run_tasks`` call starts and stops its own (~6 s here)."""
+    started = cfg.kind == "ray" and _ray_start(cfg, resources)
+    try:
+        yield
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+
+
+def _ray_start(cfg: ExecutorConfig, resources: Resources) -> bool:
+    """Connect to ``cfg.address`` or start a local instance, unless connected; True if it did."""
+    import logging
+
+    import ray
+
+    if ray.is_initialized():
+        return False
+    kwargs = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING, **cfg.ray_init}
+    if cfg.address:
+        ray.init(address=cfg.address, **kwargs)
+    else:  # a local instance for this command: this machine's cores (tasks need them), a small object store
+        kwargs.setdefault("num_cpus", max(os.cpu_count() or 1, resources.cpus))
+        kwargs.setdefault("object_store_memory", LOCAL_OBJECT_STORE_BYTES)
+        ray.init(**kwargs)
+    return True
+
+
+def _run_ray(fn, jobs, cfg: ExecutorConfig, resources: Resources):
+    import ray
+
+    started = _ray_start(cfg, resources)
+    options = {"num_cpus": resources.cpus, "max_retries": cfg.max_retries, "retry_exceptions": False}
+    if resources.memory_bytes:
+        options["memory"] = int(resources.memory_bytes)
+    if cfg.max_calls:
+        options["max_calls"] = cfg.max_calls
+    remote = ray.remote(_ray_sample).options(**options)
+    fn_ref = ray.put(fn)
+    in_flight: dict = {}
+    queue = list(reversed(jobs))
+    window = max(1, cfg.workers)
+    try:
+        while queue or in_flight:
+            while queue and len(in_flight) < window:  # a bounded window: 20 000 tasks need no 20 000 refs
+                key, args = queue.pop()
+                in_flight[remote.remote(fn_ref, resources.cpus, args)] = key
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            for ref in done:
+                key = in_flight.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # the worker died max_retries + 1 times, or Ray failed
+                    result = TaskFailed(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                yield key, result
+    except BaseException:
+        for ref in in_flight:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_sample(fn_ref, cpus: int, args):
+    """The Ray task (its name shows in the worker's process title: ``ray::_ray_sample``)."""
+    return _call(fn_ref, cpus, args)

@@ -1,0 +1,68 @@
+"""Reading a sample's frames whatever its storage layout.
+
+Layouts (``moldsim generate --layout``):
+
+- ``full`` (default): ``raw.png`` is frame 0, ``burst/000.png`` ... frames 1..N-1;
+  ``stokes.exr`` float32.
+- ``compact``: ``raw.png`` (frame 0, as a camera writes it) and ``mean_e.exr``: the
+  noise-free expected electrons behind each polarizer at mosaic resolution (float32,
+  the exact input of the sensor's noise); the burst frames are regenerated from it, the
+  sample's noise stream ``SeedSequence([seed, index, "noise"])`` and its sensor settings,
+  **byte-identical** to the frames a full write stores (the sensor model draws its noise
+  block by block from seeds taken from that stream in a fixed order, whatever the thread
+  count). ``stokes.exr`` is float16 (relative precision 2^-11 = 4.9e-4, well below the
+  render's Monte Carlo noise; see the README's bytes per sample).
+
+The ``detector`` package reads ``raw.png`` + ``burst/*.png`` without the simulator; a
+compact sample gives it frame 0 only: read the burst with :func:`read_frames`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from moldsim.errors import MoldsimError
+
+
+def sample_layout(sample_dir: str | Path) -> str:
+    """"full" or "compact", from the sample's ``meta.json``."""
+    meta = json.loads((Path(sample_dir) / "meta.json").read_text())
+    return (meta.get("layout") or {}).get("name", "full")
+
+
+def read_frames(sample_dir: str | Path) -> np.ndarray:
+    """Every frame of a sample's burst.
+
+    Returns
+    -------
+    (burst, H, W) uint16 raw mosaics in DN (frame 0 = ``raw.png``).
+    """
+    import cv2
+
+    from simgen import sensor as sensor_model
+    from simgen.scenario import sample_rng
+    from simgen.schema import Sensor
+
+    d = Path(sample_dir)
+    meta = json.loads((d / "meta.json").read_text())
+    raw = cv2.imread(str(d / "raw.png"), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise MoldsimError(f"{d / 'raw.png'}: cannot read")
+    if (meta.get("layout") or {}).get("name", "full") == "full":
+        burst = sorted((d / "burst").glob("*.png")) if (d / "burst").is_dir() else []
+        return np.stack([raw] + [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in burst])
+    from simgen.io import read_exr
+
+    mean_e = read_exr(d / "mean_e.exr")["E"]
+    sensor = Sensor.model_validate(meta["scene"]["sensor"])
+    frames = sensor_model.apply_dofp_sensor(mean_e, sensor, int(meta["camera"]["bit_depth"]),
+                                            sample_rng(int(meta["seed"]), int(meta["index"]), "noise"),
+                                            frames=sensor.burst)
+    if not np.array_equal(frames[0], raw):  # the stored frame vouches for the regenerated ones
+        raise MoldsimError(f"{d}: frames regenerated from mean_e.exr differ from raw.png (another moldsim "
+                           "version's sensor model, or altered files)")
+    return frames
+
