@@ -65,8 +65,9 @@ def main():
         first, last = statistics.median(t[1:w + 1]), statistics.median(t[-w:])
         print(f"median {name} s/sample, samples 1..{w}: {first:.3f}; last {w}: {last:.3f}; "
               f"ratio last/first {last / first:.3f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"RSS after sample {w}: {rss[w]:.0f} MiB; after the last: {rss[-1]:.0f} MiB; growth "
-          f"{(rss[-1] - rss[w]) / (len(rss) - 1 - w):.2f} MiB/sample; peak {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+          f"{(rss[-1] - rss[w]) / (len(rss) - 1 - w):.2f} MiB/sample; peak {peak:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -46,13 +46,25 @@ CATEGORY_ID = {c["name"]: c["id"] for c in CATEGORIES}
 _FREE_VERSIONS = ("platform",)
 
 
-def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str,
-                layout: str = "full") -> tuple[int, dict | None, str]:
+def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str, layout: str = "full",
+                versions: dict | None = None) -> tuple[int, dict | None, str]:
     """Worker entry point (local pool or Ray task): render and write one sample; returns
     (index, record, error). A sample failing for a reason of its own is returned as an
-    error (recorded as failed, never retried); only a dying process reaches the executor."""
+    error (recorded as failed, never retried); only a dying process reaches the executor.
+    ``versions``: the driver's packages; a worker (a cluster node) with others refuses,
+    since its bytes would differ."""
     from simgen.pipeline import render_sample, write_sample
 
+    if versions is not None:
+        mine = package_versions()
+        other = [k for k in sorted(set(mine) | set(versions))
+                 if k not in _FREE_VERSIONS and mine.get(k) != versions.get(k)]
+        if other:
+            import socket
+
+            k = other[0]
+            return index, None, (f"worker {socket.gethostname()} has {k} {mine.get(k)}, the driver {versions.get(k)}: "
+                                 "install the same versions on every node")
     try:
         res = render_sample(scenario, index, seed)
         meta = write_sample(res, scenario, Path(samples_dir), layout)
@@ -145,7 +157,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
 
     cpus = task_cpus or threads_per_task(executor.workers)
     need = Resources(cpus=cpus, memory_bytes=sample_memory_bytes(scenario.fixed()))
-    jobs = [(i, (scenario, i, seed, str(samples_dir), layout)) for i in todo]
+    jobs = [(i, (scenario, i, seed, str(samples_dir), layout, versions)) for i in todo]
     try:
         for i, result in run_tasks(_sample_job, jobs, executor, need):
             if isinstance(result, TaskFailed):  # its process died, after the executor's retries
