@@ -219,8 +219,8 @@ def _run_ray(fn, jobs, cfg: ExecutorConfig, resources: Resources):
                 key = in_flight.pop(ref)
                 try:
                     result = ray.get(ref)
-                except ray.exceptions.RayError as exc:  # the worker died max_retries + 1 times, or Ray failed
-                    result = TaskFailed(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                except ray.exceptions.RayError as exc:  # the worker died max_retries + 1 times, or the job raised
+                    result = TaskFailed(_ray_message(exc))
                 yield key, result
     except BaseException:
         for ref in in_flight:
@@ -229,6 +229,15 @@ def _run_ray(fn, jobs, cfg: ExecutorConfig, resources: Resources):
     finally:
         if started:
             ray.shutdown()
+
+
+def _ray_message(exc) -> str:
+    """One line: the job's own exception (a RayTaskError's cause), else Ray's first line."""
+    cause = getattr(exc, "cause", None)
+    if not isinstance(cause, BaseException):
+        cause = exc
+    lines = str(cause).strip().splitlines()
+    return f"{type(cause).__name__}: {lines[0] if lines else ''}"
 
 
 def _ray_sample(fn_ref, cpus: int, args):

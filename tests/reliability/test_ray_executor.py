@@ -3,7 +3,8 @@ executors, a SIGKILLed Ray worker retried, a sample failing for its own reason r
 (not retried forever), Ctrl-C then ``--resume``.
 
 Ray runs here as a small local instance (the machine's 2 cores, a 100 MiB object store,
-no dashboard); each test pays its start-up (~6 s) and the JIT compile of its workers."""
+no dashboard); each test pays its start-up (~6 s) and the JIT compile of its workers, so
+the failing-sample and the Ray Ctrl-C cases are marked slow (``make test-all``)."""
 
 from __future__ import annotations
 
@@ -94,6 +95,7 @@ def test_sigkilled_ray_worker_is_retried_and_the_dataset_equals_a_serial_run(ref
     assert [s["status"] for s in m["samples"]] == ["done"] * COUNT
 
 
+@pytest.mark.slow  # the executor-level property is in tests/moldsim/test_executor.py (default set)
 def test_a_sample_failing_for_its_own_reason_is_recorded_not_retried(tmp_path):
     """Draws of count and spacing that cannot be placed (the scenario's endpoints are valid):
     with seed 19, sample 1 fails; it is recorded as failed with its message, the others are
@@ -112,7 +114,7 @@ def test_a_sample_failing_for_its_own_reason_is_recorded_not_retried(tmp_path):
     assert sorted(p.name for p in (out / "samples").iterdir()) == ["000000", "000002"]
 
 
-@pytest.mark.parametrize("executor", [(), RAY], ids=["local", "ray"])
+@pytest.mark.parametrize("executor", [(), pytest.param(RAY, marks=pytest.mark.slow)], ids=["local", "ray"])
 def test_ctrl_c_stops_cleanly_and_resume_continues(executor, reference, scene_file, tmp_path):
     out = tmp_path / "interrupted"
     proc = _popen(scene_file, out, *(executor or ("--workers", "2")))
