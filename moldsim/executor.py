@@ -41,6 +41,13 @@ from multiprocessing import get_context
 from moldsim.errors import MoldsimError
 
 EXECUTORS = ("local", "ray")
+#: Samples per worker process before it is replaced. Measured (benchmarks/bench_jit_loop.py,
+#: docs/scale_out.md): a long-lived worker renders no slower (CPU time within the +-20 % noise
+#: of its controls over 60 samples), but its memory grows 1.7-2.3 MiB per sample without levelling
+#: off (Dr.Jit's kernel and allocation caches), which over thousands of samples would outgrow the
+#: memory a task declares. 100 bounds the growth to ~0.2 GiB (inside the 25 % margin of
+#: simgen.pipeline.sample_memory_bytes) for one JIT warm-up (a few seconds) per 100 samples.
+MAX_CALLS = 100
 #: Ray's object store of a local instance: the tasks return small dicts, the scenario is
 #: shipped once; Ray's minimum is 75 MiB.
 LOCAL_OBJECT_STORE_BYTES = 100 * 1024 ** 2
@@ -63,15 +70,15 @@ class ExecutorConfig:
     flight; on a cluster pass as many as it can run); ``address``: a Ray cluster to join
     (``ray://head:10001`` or ``auto``), None = start a local instance for this command
     and stop it after; ``max_retries``: Ray retries of a task whose worker process died;
-    ``max_calls``: tasks per Ray worker process before it is replaced (0 = never;
-    ``benchmarks/bench_jit_loop.py`` measured no need, see docs/scale_out.md);
+    ``max_calls``: tasks per worker process before it is replaced (Ray's ``max_calls``,
+    the local pool's ``max_tasks_per_child``; 0 = never; default :data:`MAX_CALLS`);
     ``ray_init``: extra ``ray.init`` keyword arguments."""
 
     kind: str = "local"
     workers: int = 1
     address: str | None = None
     max_retries: int = 3
-    max_calls: int = 0
+    max_calls: int = MAX_CALLS
     ray_init: dict = field(default_factory=dict)
 
 
@@ -142,7 +149,8 @@ def _run_local(fn, jobs, cfg: ExecutorConfig, resources: Resources):
 
     cpus = resources.cpus
     pool = ProcessPoolExecutor(max_workers=cfg.workers, mp_context=get_context("spawn"),
-                               initializer=_local_worker_init, initargs=(cpus,))
+                               initializer=_local_worker_init, initargs=(cpus,),
+                               max_tasks_per_child=cfg.max_calls or None)
     futures = {pool.submit(_call, fn, cpus, args): key for key, args in jobs}
     try:
         pending = set(futures)
@@ -187,7 +195,11 @@ def _ray_start(cfg: ExecutorConfig, resources: Resources) -> bool:
         return False
     kwargs = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING, **cfg.ray_init}
     if cfg.address:
-        ray.init(address=cfg.address, **kwargs)
+        try:
+            ray.init(address=cfg.address, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            first = (str(exc).strip().splitlines() or [""])[0]
+            raise MoldsimError(f"--address {cfg.address}: cannot join the Ray cluster ({first})") from None
     else:  # a local instance for this command: this machine's cores (tasks need them), a small object store
         kwargs.setdefault("num_cpus", max(os.cpu_count() or 1, resources.cpus))
         kwargs.setdefault("object_store_memory", LOCAL_OBJECT_STORE_BYTES)

@@ -15,7 +15,8 @@ import click
               help="Scenario seed (default: the file's 'seed', else 0). Sample i is drawn from (seed, i) only.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Dataset folder.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Parallel worker processes (render threads are split between them).")
+              help="Samples rendered at once: local worker processes (render threads are split between "
+                   "them), or Ray tasks in flight (on a cluster: as many as it runs at once).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="Where samples run: a local process pool, or Ray (each sample a task declaring its cores "
                    "and memory; see docs/scale_out.md). The bytes are the same either way.")
@@ -40,7 +41,7 @@ def command(scenario, count, seed, out, workers, executor, address, task_cpus, l
     mosaics, noise-free Stokes EXRs, COCO annotations (per-angle pixels, integer =
     pixel centre) and a manifest; see the README's "Dataset format".
     """
-    from moldsim.executor import ExecutorConfig, check_executor
+    from moldsim.executor import ExecutorConfig, check_executor, session
     from simgen.scenario import load_scenario, parse_overrides
     from simgen.writer import generate_dataset
 
@@ -54,8 +55,9 @@ def command(scenario, count, seed, out, workers, executor, address, task_cpus, l
     run_args = {"scenario": str(scenario), "count": count, "seed": seed, "out": str(out), "workers": workers,
                 "executor": executor, "address": address, "task_cpus": task_cpus, "layout": layout,
                 "resume": resume, "set": list(overrides)}
-    manifest = generate_dataset(sc, count=count, seed=seed, out=out, workers=workers, resume=resume,
-                                progress=not no_progress, run_args=run_args, executor=exe, layout=layout,
-                                task_cpus=task_cpus)
+    with session(exe):  # joins the cluster (or starts Ray) before anything is written
+        manifest = generate_dataset(sc, count=count, seed=seed, out=out, workers=workers, resume=resume,
+                                    progress=not no_progress, run_args=run_args, executor=exe, layout=layout,
+                                    task_cpus=task_cpus)
     done = sum(s["status"] == "done" for s in manifest["samples"])
     click.echo(f"{done}/{manifest['count']} samples in {out}  (annotations: {out / 'annotations.json'})")

@@ -26,15 +26,16 @@ def command(sweep_file, out, workers, executor, address, no_progress):
     points. Errors are in per-angle px (integer = pixel centre); scene values in mm,
     degrees, ms; intervals 95 % (rates Wilson, bias t, RMS/median bootstrap).
     """
-    from moldsim.executor import ExecutorConfig, check_executor
+    from moldsim.executor import ExecutorConfig, check_executor, session
     from moldsim.provenance import append_run_args
     from validation.sweep import copy_sweep_file, load_sweep, run_sweep
 
     exe = ExecutorConfig(kind=executor, workers=workers, address=address)
     check_executor(exe)
     sweep = load_sweep(sweep_file)
-    copy_sweep_file(sweep, out)
-    rows = run_sweep(sweep, out, workers=workers, progress=not no_progress, executor=exe)
+    with session(exe):  # joins the cluster (or starts Ray) before anything is written
+        copy_sweep_file(sweep, out)
+        rows = run_sweep(sweep, out, workers=workers, progress=not no_progress, executor=exe)
     append_run_args(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers,
                                    "executor": executor, "address": address})
     keys = [k for k, _ in sweep.parameters]
