@@ -216,7 +216,7 @@ def _run_ray(fn, jobs, cfg: ExecutorConfig, resources: Resources):
         options["memory"] = int(resources.memory_bytes)
     if cfg.max_calls:
         options["max_calls"] = cfg.max_calls
-    remote = ray.remote(_ray_sample).options(**options)
+    remote = ray.remote(**options)(_ray_sample)  # max_calls is an option of ray.remote only
     fn_ref = ray.put(fn)
     in_flight: dict = {}
     queue = list(reversed(jobs))

@@ -16,6 +16,10 @@ def square_and_threads(x: int) -> tuple[int, str]:
     return x * x, os.environ.get("MOLDSIM_RENDER_THREADS", "")
 
 
+def pid(_: int) -> int:
+    return os.getpid()
+
+
 def die_once(marker: str, x: int) -> int:
     """Kills its own process the first time it runs (as SIGKILL would), then works."""
     m = Path(marker)
@@ -41,6 +45,11 @@ def test_local_serial_and_pool_return_every_result_once():
     assert {k: v[0] for k, v in serial.items()} == {k: k * k for k in range(5)}
     pool = dict(run_tasks(square_and_threads, jobs, ExecutorConfig(workers=2), Resources(cpus=3)))
     assert pool == {k: (k * k, "3") for k in range(5)}  # each worker got its thread budget
+
+
+def test_local_workers_are_replaced_after_max_calls():
+    pids = dict(run_tasks(pid, [(k, (k,)) for k in range(4)], ExecutorConfig(workers=2, max_calls=1)))
+    assert len(set(pids.values())) == 4 and os.getpid() not in pids.values()
 
 
 def test_a_dead_local_worker_is_a_task_failed():
