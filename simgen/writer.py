@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -44,6 +45,8 @@ CATEGORIES = [
 CATEGORY_ID = {c["name"]: c["id"] for c in CATEGORIES}
 #: Versions that may differ between the runs of one dataset (all others must match).
 _FREE_VERSIONS = ("platform",)
+#: Seconds between manifest rewrites of a run of more than 100 samples (see ``flush``).
+MANIFEST_EVERY_S = 10.0
 
 
 def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str, layout: str = "full",
@@ -134,10 +137,19 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
     if layout != "full":  # a full dataset's manifest stays as it was before layouts existed
         manifest["layout"] = layout
 
-    def flush():
-        manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": f"samples/{i:06d}"})
-                               for i in range(count)]
-        write_json_atomic(manifest_path, manifest)
+    last_flush = [0.0]
+
+    def flush(force: bool = True):
+        # Rewriting the manifest after every sample is O(count^2) bytes (20 000 samples: a 25 MB
+        # file, 20 000 times): with many samples it is rewritten at most every MANIFEST_EVERY_S
+        # seconds, and always at the end. A sample on disk that the manifest does not list yet is
+        # checked against its own meta.json and kept by --resume.
+        now = time.monotonic()
+        if force or count <= 100 or now - last_flush[0] >= MANIFEST_EVERY_S:
+            manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": f"samples/{i:06d}"})
+                                   for i in range(count)]
+            write_json_atomic(manifest_path, manifest)
+            last_flush[0] = now
 
     flush()
     bar = _progress(len(todo), progress, initial_done=len(status), total=count)
@@ -150,7 +162,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         else:
             status[index] = {"index": index, "status": "failed", "dir": f"samples/{index:06d}", "error": error}
             failures.append((index, error))
-        flush()
+        flush(force=False)
         bar.update(1)
 
     from simgen.pipeline import sample_memory_bytes
@@ -165,6 +177,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
             record(*result)
             bar.set_postfix_str(f"failed {len(failures)}" if failures else "", refresh=False)
     finally:
+        flush()  # also on Ctrl-C: every finished sample is recorded
         bar.close()
     for leftover in samples_dir.glob(".*.tmp-*"):  # of a worker killed mid-write (its task was redone)
         shutil.rmtree(leftover, ignore_errors=True)
