@@ -10,8 +10,8 @@ Layouts (``moldsim generate --layout``):
   sample's noise stream ``SeedSequence([seed, index, "noise"])`` and its sensor settings,
   **byte-identical** to the frames a full write stores (the sensor model draws its noise
   block by block from seeds taken from that stream in a fixed order, whatever the thread
-  count). ``stokes.exr`` is float16 (relative precision 2^-11 = 4.9e-4, well below the
-  render's Monte Carlo noise; see the README's bytes per sample).
+  count). ``stokes.exr`` is float16 (relative precision 2^-11 = 4.9e-4, far below one
+  frame's shot noise, >= 1 % even at full well; bytes per sample: docs/scale_out.md).
 
 The ``detector`` package reads ``raw.png`` + ``burst/*.png`` without the simulator; a
 compact sample gives it frame 0 only: read the burst with :func:`read_frames`.
