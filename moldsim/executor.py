@@ -170,6 +170,24 @@ def _run_local(fn, jobs, cfg: ExecutorConfig, resources: Resources):
         raise
 
 
+def check_resources(cfg: ExecutorConfig, resources: Resources) -> None:
+    """One line if a connected Ray cluster has fewer cores or less memory in all than one task
+    needs (Ray would queue it forever, waiting for a node that can run it)."""
+    if cfg.kind != "ray":
+        return
+    import ray
+
+    if not ray.is_initialized():
+        return
+    have = ray.cluster_resources()
+    if resources.cpus > have.get("CPU", 0):
+        raise MoldsimError(f"--task-cpus {resources.cpus}: a task needs {resources.cpus} cores, the Ray cluster "
+                           f"has {have.get('CPU', 0):g} in all")
+    if (resources.memory_bytes or 0) > have.get("memory", float("inf")):
+        raise MoldsimError(f"a task needs {resources.memory_bytes / 2**30:.1f} GiB of memory (the scenario's "
+                           f"resolution), the Ray cluster has {have['memory'] / 2**30:.1f} GiB in all")
+
+
 @contextlib.contextmanager
 def session(cfg: ExecutorConfig, resources: Resources = Resources()):
     """Keep one Ray connection (or local instance) for several :func:`run_tasks` calls
@@ -211,6 +229,12 @@ def _run_ray(fn, jobs, cfg: ExecutorConfig, resources: Resources):
     import ray
 
     started = _ray_start(cfg, resources)
+    try:
+        check_resources(cfg, resources)
+    except MoldsimError:
+        if started:
+            ray.shutdown()
+        raise
     options = {"num_cpus": resources.cpus, "max_retries": cfg.max_retries, "retry_exceptions": False}
     if resources.memory_bytes:
         options["memory"] = int(resources.memory_bytes)

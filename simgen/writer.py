@@ -31,7 +31,7 @@ import warnings
 from pathlib import Path
 
 from moldsim.errors import MoldsimError
-from moldsim.executor import ExecutorConfig, Resources, TaskFailed, run_tasks, threads_per_task
+from moldsim.executor import ExecutorConfig, Resources, TaskFailed, check_resources, run_tasks, threads_per_task
 from moldsim.fsio import LOCK_NAME, FolderLock, check_out_folder
 from moldsim.provenance import append_run_args, package_versions, read_run_args, write_json_atomic
 from simgen.io import sha256_file
@@ -114,6 +114,11 @@ def generate_dataset(scenario: Scenario, count: int, seed: int, out: str | Path,
 
 def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig, progress, run_args, layout,
                      task_cpus) -> dict:
+    from simgen.pipeline import sample_memory_bytes
+
+    cpus = task_cpus or threads_per_task(executor.workers)
+    need = Resources(cpus=cpus, memory_bytes=sample_memory_bytes(scenario.fixed()))
+    check_resources(executor, need)  # before the first write (a connected Ray cluster)
     samples_dir = out / "samples"
     samples_dir.mkdir(exist_ok=True)
     manifest_path = out / "manifest.json"
@@ -165,10 +170,6 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         flush(force=False)
         bar.update(1)
 
-    from simgen.pipeline import sample_memory_bytes
-
-    cpus = task_cpus or threads_per_task(executor.workers)
-    need = Resources(cpus=cpus, memory_bytes=sample_memory_bytes(scenario.fixed()))
     jobs = [(i, (scenario, i, seed, str(samples_dir), layout, versions)) for i in todo]
     try:
         for i, result in run_tasks(_sample_job, jobs, executor, need):

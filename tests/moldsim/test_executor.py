@@ -84,5 +84,9 @@ def test_ray_retries_a_dead_worker_and_does_not_retry_an_error(tmp_path):
         assert len(list(calls.iterdir())) == 1  # ran once: an error of its own is not retried
         given_up = dict(run_tasks(always_die, [(0, (1,))], ExecutorConfig(kind="ray", max_retries=1)))
         assert isinstance(given_up[0], TaskFailed)  # a task that always kills its worker ends, too
+        with pytest.raises(MoldsimError, match="needs 3 cores, the Ray cluster has 2"):
+            next(run_tasks(pid, [(0, (0,))], ExecutorConfig(kind="ray"), Resources(cpus=3)))  # never queued
+        with pytest.raises(MoldsimError, match="GiB of memory"):
+            next(run_tasks(pid, [(0, (0,))], cfg, Resources(memory_bytes=2 ** 50)))
     finally:
         ray.shutdown()
