@@ -1,4 +1,4 @@
-"""``moldsim detect``: run a trained detector on captures; COCO results JSON."""
+"""``moldsim detect``: run a detector (the shipped fast one by default) on captures; COCO results JSON."""
 
 from __future__ import annotations
 
@@ -26,20 +26,33 @@ def _image_id(path, fallback: int) -> int:
     return fallback
 
 
+def _split_model(model_path, captures):
+    """``(model, captures)``: the old form ``detect MODEL.pt CAPTURE...`` still works."""
+    from pathlib import Path
+
+    if model_path is None and len(captures) > 1 and Path(captures[0]).suffix == ".pt" and Path(captures[0]).is_file():
+        return captures[0], captures[1:]
+    return model_path, captures
+
+
 @click.command("detect")
-@click.argument("model_path", metavar="MODEL", type=click.Path(exists=True, dir_okay=False))
 @click.argument("captures", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--model", "model_path", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Detector weights: a fast detector (`moldsim train-fast`) or a Faster R-CNN model.pt "
+                   "(`moldsim train`). Default: the shipped fast detector, assets/detector/fast_centrenet.pt.")
 @click.option("--camera", "camera_path", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Camera YAML for raw files (default: sample meta.json or the shipped camera of the file size).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
               help="Detections JSON (COCO results: image_id, category_id, bbox [x,y,w,h] per-angle px, score, "
                    "keypoints [x,y,v]); the arguments go to OUT with suffix .args.json.")
-@click.option("--score-threshold", type=click.FloatRange(0, 1), default=0.05, show_default=True)
+@click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
+              help="Minimum score kept. Default: the fast detector's recommended threshold (chosen on its "
+                   "validation split, stored in its weights), 0.05 for a Faster R-CNN model.")
 @click.option("--refine/--no-refine", default=True, show_default=True,
               help="Refine each box's centre with the accurate refiner (else the keypoint is the box centre).")
 @click.option("--image", "refine_image", default="dolp", show_default=True,
               type=click.Choice(["s0", "s1", "s2", "dolp", "aolp", "i0", "i45", "i90", "i135"]),
-              help="Image the refiner works on.")
+              help="Image the refiner works on (the fast detector: dolp or s0).")
 @click.option("--method", "refine_method", type=click.Choice(["model", "hough"]), default="model", show_default=True,
               help="Refiner: model (ours, near the CRLB) or hough (the paper's).")
 @click.option("--view/--no-view", "use_view", default=True, show_default=True,
@@ -49,42 +62,69 @@ def _image_id(path, fallback: int) -> int:
               help="JSON/YAML with a meta.json's camera and scene fields (see `moldsim refine --help`), "
                    "for every capture.")
 @click.option("--tta", is_flag=True,
-              help="Test-time augmentation: also detect on the frame's three mirror images (polarization mirrored "
-                   "with them) and fuse the boxes; about 4x the time, usually a few points more mAP50.")
-def command(model_path, captures, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
+              help="Faster R-CNN only. Test-time augmentation: also detect on the frame's three mirror images "
+                   "(polarization mirrored with them) and fuse the boxes; about 4x the time.")
+def command(captures, model_path, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
             use_view, view_file, tta):
-    """Detect markers in CAPTURE files/folders with MODEL (a model.pt from `moldsim train`).
+    """Detect markers in CAPTURE files/folders (raw mosaics, burst folders, sample folders).
 
-    Coordinates are per-angle pixels, integer = pixel centre. The keypoint is the refined
-    centre (v = 2), or the box centre with v = 0 where the refiner rejected the marker
-    (or with --no-refine, v = 2).
+    Without --model the shipped fast detector runs (docs/fast_detector.md). Coordinates
+    are per-angle pixels, integer = pixel centre. The keypoint is the refined centre
+    (v = 2), or the box centre with v = 0 where the refiner rejected the marker (or with
+    --no-refine, v = 2). The old form `moldsim detect MODEL.pt CAPTURE...` still works.
     """
     import json
     from pathlib import Path
 
+    from moldsim.errors import ConfigError
     from moldsim.fsio import check_out_file, write_text_atomic
 
+    model_path, captures = _split_model(model_path, captures)
     check_out_file(out_path)  # before the model is loaded and run
     from detector.capture import read_capture
-    from detector.infer import box_centre, detect_capture, refined_centre
-    from detector.model import load_checkpoint
+    from detector.fast.net import is_fast_checkpoint
+    from detector.fast.pipeline import SHIPPED_WEIGHTS
     from moldsim import __version__
 
-    model, meta = load_checkpoint(model_path)
-    centre_fn = refined_centre(refine_image, refine_method, meta.get("demosaic", "superpixel"), use_view,
-                               view_file) if refine else box_centre
+    model_file = Path(model_path) if model_path is not None else SHIPPED_WEIGHTS
+    fast = model_path is None or is_fast_checkpoint(model_file)
+    if fast:
+        from detector.fast.pipeline import FastDetector
+
+        if tta:
+            raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
+        if refine and refine_image not in ("dolp", "s0"):
+            raise ConfigError(f"--image: the fast detector refines on dolp or s0, got {refine_image!r}")
+        det = FastDetector(model_file, score_threshold)
+        meta, threshold = det.meta, det.score_threshold
+    else:
+        from detector.infer import box_centre, detect_capture, refined_centre
+        from detector.model import load_checkpoint
+
+        model, meta = load_checkpoint(model_file)
+        threshold = 0.05 if score_threshold is None else score_threshold
+        centre_fn = refined_centre(refine_image, refine_method, meta.get("demosaic", "superpixel"), use_view,
+                                   view_file) if refine else box_centre
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
         image_id = _image_id(cap_path, k + 1)
-        dets = detect_capture(model, meta, read_capture(cap_path, camera_path), image_id, score_threshold, centre_fn,
-                              tta=tta)
+        capture = read_capture(cap_path, camera_path)
+        if fast:
+            view = None
+            if refine and use_view and refine_method == "model":
+                from detector.refine import view_for_capture
+
+                view = view_for_capture(capture.source, view_file, capture.crop_origin)
+            dets = det.detect_capture(capture, image_id, refine, refine_image, refine_method, view)
+        else:
+            dets = detect_capture(model, meta, capture, image_id, threshold, centre_fn, tta=tta)
         results.extend(dets)
         per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets)})
         click.echo(f"{cap_path}: {len(dets)} detection(s)")
     out = Path(out_path)
     write_text_atomic(out, json.dumps(results, indent=1))
-    args = {"command": "detect", "model": str(model_path), "captures": [str(c) for c in captures],
-            "camera": camera_path, "score_threshold": score_threshold, "out": str(out),
+    args = {"command": "detect", "model": str(model_file), "fast": fast, "captures": [str(c) for c in captures],
+            "camera": camera_path, "score_threshold": threshold, "out": str(out),
             "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "view": use_view,
             "view_file": view_file, "tta": tta,
             "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},

@@ -8,8 +8,10 @@ import click
 @click.command("evaluate")
 @click.argument("model_path", metavar="MODEL", type=click.Path(exists=True, dir_okay=False))
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
-@click.option("--split", type=click.Choice(["train", "val", "test", "all"]), default="test", show_default=True,
-              help="Split of the deterministic 65/15/20 partition (seeded by the model's training split seed).")
+@click.option("--split", type=click.Choice(["train", "val", "test", "all"]), default=None,
+              help="Split of the deterministic 65/15/20 partition (seeded by the model's training split seed); "
+                   "default: test. For a fast detector (`moldsim train-fast`) the default is all: its held-out "
+                   "data is a dataset of its own.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Result JSON with the arguments (default: evaluate-<split>.json next to MODEL).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=2, show_default=True)
@@ -17,9 +19,21 @@ import click
               help="Test-time augmentation: fuse the detections of each frame and its three mirror images "
                    "(polarization mirrored with them); about 4x the time.")
 def command(model_path, dataset, split, out_path, batch_size, tta):
-    """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5])."""
+    """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
+    fast detector also recall of complete markers and false positives per image at its
+    recommended score threshold."""
     import json
     from pathlib import Path
+
+    from detector.fast.net import is_fast_checkpoint
+
+    if is_fast_checkpoint(model_path):
+        if tta:
+            from moldsim.errors import ConfigError
+
+            raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
+        return _evaluate_fast(model_path, dataset, split or "all", out_path)
+    split = split or "test"
 
     from detector.dataset import MoldsimDetectionDataset
     from detector.evaluate import evaluate_dataset
@@ -42,3 +56,32 @@ def command(model_path, dataset, split, out_path, batch_size, tta):
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset),
                                "split": split, "batch_size": batch_size, "tta": tta, "moldsim_version": __version__,
                                **result}, indent=2))
+
+
+def _evaluate_fast(model_path, dataset, split, out_path):
+    import json
+    from pathlib import Path
+
+    from detector.dataset import load_dataset_index, split_image_ids
+    from detector.fast.evaluate import evaluate_fast
+    from detector.fast.pipeline import FastDetector
+    from moldsim import __version__
+
+    det = FastDetector(model_path)
+    ids = None
+    if split != "all":
+        targs = det.meta.get("train_args", {})
+        _, coco = load_dataset_index(Path(dataset))
+        ids = split_image_ids([im["id"] for im in coco["images"]], tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
+                              int(targs.get("split_seed", 0)))[split]
+    result = evaluate_fast(det, dataset, ids)
+    dets = result.pop("detections")
+    op = result["at_threshold"]
+    click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), {result['n_gt']} ground-truth "
+               f"box(es); at threshold {op['threshold']:.2f}: recall of complete markers {op['recall_complete']:.4f} "
+               f"({op['n_complete']}), recall {op['recall_all']:.4f}, false positives per image {op['fp_per_image']:.4f}")
+    for name, ap in result["ap50_per_class"].items():
+        click.echo(f"  AP50[{name}] = {ap:.4f}")
+    out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
+    out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
+                               "fast": True, "moldsim_version": __version__, **result}, indent=2))

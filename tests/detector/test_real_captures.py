@@ -16,10 +16,12 @@ the viewer-counter-clockwise AoLP convention of :mod:`moldsim.conventions`:
    the image (the camera looks down at the pond); the mirrored layout fits worse and
    only with a "nadir" above the image.
 
-3. A trained detector (``runs/paper_h360/model.pt``, else ``runs/paper_h/model.pt``, from
+3. The shipped fast detector (``assets/detector/fast_centrenet.pt``, docs/fast_detector.md)
+   reports no marker at its recommended threshold on any of the four captures, which hold
+   none; this runs wherever the captures are (CI included).
+4. A trained Faster R-CNN (``runs/paper_h360/model.pt``, else ``runs/paper_h/model.pt``, from
    ``benchmarks/bench_paper_map.py``, or ``$MOLDSIM_DETECTOR_MODEL``) reports no marker (score >= 0.5) on any of the four
-   captures, which hold none. Skipped where no trained model exists (a checkpoint is
-   ~75 MB and is not shipped).
+   captures. Skipped where no such model exists (a checkpoint is ~75 MB and is not shipped).
 
 Run with ``-s`` to print the measured values (docs/detector.md quotes them).
 """
@@ -181,6 +183,15 @@ def _trained_detector() -> Path:
         pytest.skip(f"no trained detector at {p} (train one with benchmarks/bench_paper_map.py, "
                     "or set MOLDSIM_DETECTOR_MODEL)")
     return p
+
+
+def test_the_shipped_fast_detector_reports_no_markers_on_the_real_captures():
+    from detector.fast.pipeline import SHIPPED_WEIGHTS, FastDetector
+
+    det = FastDetector(SHIPPED_WEIGHTS, threads=1)  # the shipped weights and their recommended threshold
+    found = {name: det.detect_capture(read_capture(_path(name), _camera()), refine=False) for name in NAMES}
+    print("\n" + ", ".join(f"{n}: {len(d)}" for n, d in found.items()) + f" (threshold {det.score_threshold:.2f})")
+    assert all(len(d) == 0 for d in found.values()), {n: [round(x["score"], 3) for x in d] for n, d in found.items()}
 
 
 def test_a_trained_detector_reports_no_markers_on_the_real_captures():

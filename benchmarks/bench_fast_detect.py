@@ -1,0 +1,164 @@
+"""The fast detector against the paper's replica, in one run: a full-resolution 4096 x 3000
+mosaic in memory -> refined centres of its 4 crosses. Prints figures; asserts nothing.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fast_detect.py [--repeats 10] [--threads 2]
+        [--model assets/detector/fast_centrenet.pt] [--replica-repeats 3]
+
+The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
+``moldsim generate scenes/detector/fast_bench.yaml --count 1 --out data/bench_fast``).
+
+* **fast**: :meth:`detector.fast.pipeline.FastDetector.detect_mosaic` on the uint16 mosaic
+  as a camera SDK delivers it; stages ``polarimetry`` (network input), ``network``,
+  ``refine`` (model refiner on the full-resolution DoLP inside each box).
+* **replica** (the paper's stack): :func:`detector.capture.Capture` of the same mosaic
+  (float64), Stokes + DoLP at full per-angle resolution in float64, Faster R-CNN
+  ResNet-50-FPN at 1024 px (untrained weights: the timing is the architecture's), then the
+  Hough refiner on each of the 4 ground-truth boxes (its detections are meaningless).
+* separately: reading the PNG file (``cv2.imread``, and the whole ``read_capture``).
+
+Times are medians of ``--repeats`` after one warm-up (min beside). The ratio is
+replica / fast, both measured here, in this process, on the same cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "data" / "bench_fast" / "samples" / "000000"
+
+
+def _frame():
+    if not (SAMPLE / "raw.png").is_file():
+        print("generating the benchmark frame (one full-resolution render) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "moldsim", "generate", str(ROOT / "scenes/detector/fast_bench.yaml"),
+                        "--count", "1", "--out", str(SAMPLE.parents[1]), "--no-progress"], check=True, cwd=ROOT)
+    import cv2
+
+    mosaic = cv2.imread(str(SAMPLE / "raw.png"), cv2.IMREAD_UNCHANGED)
+    coco = json.loads((SAMPLE.parents[1] / "annotations.json").read_text())
+    anns = [a for a in coco["annotations"] if a["image_id"] == coco["images"][0]["id"]]
+    return mosaic, anns
+
+
+def _stats(times):
+    t = sorted(times)
+    return t[len(t) // 2], t[0]
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--replica-repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--model", default=None, help="fast detector weights (default: the shipped ones)")
+    a = ap.parse_args(argv)
+
+    import cv2
+    import torch
+
+    from detector.camera import load_camera
+    from detector.capture import read_capture
+    from detector.fast.pipeline import FastDetector
+
+    torch.set_num_threads(a.threads)
+    cv2.setNumThreads(a.threads)
+    cam = load_camera(ROOT / "assets/cameras/bfs-pge-123s6p-c.yaml")
+    mosaic, anns = _frame()
+    assert mosaic.shape == (3000, 4096) and mosaic.dtype == np.uint16, (mosaic.shape, mosaic.dtype)
+    load = os.getloadavg()[0]
+    print(f"frame {SAMPLE} ({mosaic.shape[1]}x{mosaic.shape[0]} uint16, {len(anns)} markers); torch "
+          f"{a.threads} thread(s); load average {load:.1f} on {os.cpu_count()} cores at start")
+
+    # --- reading a file (apart from the in-memory pipeline)
+    read_png, read_cap = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        cv2.imread(str(SAMPLE / "raw.png"), cv2.IMREAD_UNCHANGED)
+        read_png.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        read_capture(SAMPLE / "raw.png", cam)
+        read_cap.append(time.perf_counter() - t0)
+
+    # --- fast
+    det = FastDetector(a.model)
+    args = (mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, cam.black_level_dn)
+    det.detect_mosaic(*args)  # warm-up (numba kernels of the refiner, torch's first call)
+    fast, stages = [], {"polarimetry": [], "network": [], "refine": []}
+    for _ in range(a.repeats):
+        tm = {}
+        t0 = time.perf_counter()
+        found = det.detect_mosaic(*args, timings=tm)
+        fast.append(time.perf_counter() - t0)
+        for k in stages:
+            stages[k].append(tm[k])
+
+    # --- the paper's replica
+    from detector.model import build_model
+    from detector.polarimetry import representation, safe_dolp
+    from detector.refine import refine_cross
+
+    torch.manual_seed(0)
+    r50 = build_model("r50", 2, 1, [0.5], [0.25], 1024).eval()
+    gt_boxes = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in (x["bbox"] for x in anns)]
+    rep, rep_stages = [], {"capture+stokes float64": [], "faster r-cnn r50 1024 px": [], "hough x4": []}
+
+    def replica():
+        from detector.capture import Capture
+
+        t0 = time.perf_counter()
+        cap = Capture(mosaic.astype(np.float64) - cam.black_level_dn, cam, 1, mosaic >= cam.max_dn, SAMPLE)
+        s0, s1, s2 = cap.stokes()
+        dolp = safe_dolp(s0, s1, s2)
+        small = cv2.resize(dolp, (1024, int(round(1024 * s0.shape[0] / s0.shape[1]))), interpolation=cv2.INTER_AREA)
+        x = torch.from_numpy(representation("dolp", small, np.zeros_like(small), np.zeros_like(small)))
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            r50([x])
+        t2 = time.perf_counter()
+        for b in gt_boxes:
+            refine_cross(dolp, b, method="hough")
+        t3 = time.perf_counter()
+        return t1 - t0, t2 - t1, t3 - t2
+
+    replica()
+    for _ in range(a.replica_repeats):
+        parts = replica()
+        rep.append(sum(parts))
+        for k, v in zip(rep_stages, parts):
+            rep_stages[k].append(v)
+
+    print(f"\nreading the file (not in the in-memory figures): cv2.imread {_stats(read_png)[0] * 1e3:.0f} ms, "
+          f"read_capture {_stats(read_cap)[0] * 1e3:.0f} ms (median of 3)")
+    med, mn = _stats(fast)
+    print(f"\nfast detector, mosaic in memory -> refined centres: median {med * 1e3:.1f} ms (min {mn * 1e3:.1f}) "
+          f"over {a.repeats} runs")
+    for k, v in stages.items():
+        print(f"  {k:12s} median {_stats(v)[0] * 1e3:6.1f} ms  min {_stats(v)[1] * 1e3:6.1f} ms")
+    rmed, rmn = _stats(rep)
+    print(f"paper's replica: median {rmed * 1e3:.0f} ms (min {rmn * 1e3:.0f}) over {a.replica_repeats} runs")
+    for k, v in rep_stages.items():
+        print(f"  {k:26s} median {_stats(v)[0] * 1e3:7.1f} ms")
+    print(f"ratio replica / fast (medians): {rmed / med:.1f}x; goal <= 100 ms: {'met' if med <= 0.1 else 'NOT met'}")
+
+    # what the fast detector found on this frame
+    kp = np.array([a_["keypoints"][:2] for a_ in anns])
+    print(f"\nfound {len(found)} marker(s) of {len(anns)} (threshold {det.score_threshold:.2f}):")
+    for d in found:
+        c = np.array(d["keypoints"][:2])
+        err = np.linalg.norm(kp - c, axis=1).min() if len(kp) else float("nan")
+        print(f"  score {d['score']:.2f} centre ({c[0]:.2f}, {c[1]:.2f}) v={d['keypoints'][2]}  "
+              f"nearest ground-truth top-face centre {err:.2f} px")
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""Accuracy of the fast detector on a moldsim dataset, through the same path as inference.
+
+Each finished sample is read (:func:`detector.capture.read_capture`) and run through
+:meth:`detector.fast.pipeline.FastDetector.detect_capture` exactly as ``moldsim detect``
+does; boxes are scored with pycocotools (:func:`detector.evaluate.coco_map50`, detections
+down to a score of 0.01) and, at the detector's recommended threshold, with
+:func:`detector.fast.metrics.operating_point` (recall of complete markers, false positives
+per image).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False) -> dict:
+    """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, detections}``.
+
+    Parameters
+    ----------
+    det : :class:`detector.fast.pipeline.FastDetector`.
+    dataset : dataset folder.
+    image_ids : the images scored (default: every finished sample).
+    refine : also refine the centres (slower; the box metrics do not use them).
+    """
+    from detector.capture import read_capture
+    from detector.dataset import load_dataset_index
+    from detector.evaluate import coco_map50
+    from detector.fast.metrics import operating_point
+
+    root = Path(dataset)
+    manifest, coco = load_dataset_index(root)
+    done = {s.get("dir") for s in manifest.get("samples", []) if s.get("status") == "done"}
+    images = [im for im in coco["images"] if str(Path(im["file_name"]).parent) in done
+              and (image_ids is None or int(im["id"]) in set(image_ids))]
+    if progress:
+        from tqdm import tqdm
+
+        images = tqdm(images, desc="evaluate", unit="img")
+    dets = []
+    for im in images:
+        cap = read_capture((root / im["file_name"]).parent)
+        dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine, score_threshold=0.01))
+    ids = [int(im["id"]) for im in images]
+    result = coco_map50(coco, dets, ids)
+    result["at_threshold"] = operating_point(coco, dets, ids, det.score_threshold)
+    result["detections"] = dets
+    return result

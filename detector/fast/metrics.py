@@ -1,0 +1,102 @@
+"""Operating-point metrics of a detector: recall, false positives per image, the threshold.
+
+mAP50 comes from :func:`detector.evaluate.coco_map50` (pycocotools); this module adds what
+COCO's AP hides, at one score threshold: detections are matched greedily by score to
+unmatched ground truth of the same class at IoU >= 0.5 (COCO's rule), per image.
+
+* ``recall_complete``: matched fraction of the *complete* markers (``visible_fraction`` and
+  ``in_frame_fraction`` >= 0.99 where the annotations give them);
+* ``recall_all``: matched fraction of every annotated marker;
+* ``fp_per_image``: unmatched detections per image (a detection of a partly visible
+  annotated marker is a match, not a false positive).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def iou_xywh(a, b) -> np.ndarray:
+    """IoU matrix (N, M) of COCO boxes ``a`` (N, 4) and ``b`` (M, 4), ``[x, y, w, h]``."""
+    a = np.asarray(a, np.float64).reshape(-1, 4)
+    b = np.asarray(b, np.float64).reshape(-1, 4)
+    ax1, ay1, bx1, by1 = a[:, 0] + a[:, 2], a[:, 1] + a[:, 3], b[:, 0] + b[:, 2], b[:, 1] + b[:, 3]
+    iw = np.clip(np.minimum(ax1[:, None], bx1[None]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(ay1[:, None], by1[None]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = iw * ih
+    union = (a[:, 2] * a[:, 3])[:, None] + (b[:, 2] * b[:, 3])[None] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
+
+
+def _complete(a: dict) -> bool:
+    return a.get("visible_fraction", 1.0) >= 0.99 and a.get("in_frame_fraction", 1.0) >= 0.99
+
+
+def operating_point(coco: dict, detections: list[dict], image_ids, threshold: float) -> dict:
+    """Recall and false positives of ``detections`` with score >= ``threshold`` (module
+    docstring) over ``image_ids``. Returns ``{threshold, recall_complete, recall_all,
+    fp_per_image, n_images, n_complete, n_gt, false_positives, missed_complete}``."""
+    ids = sorted(int(i) for i in image_ids)
+    keep = set(ids)
+    gts: dict[int, list] = {i: [] for i in ids}
+    for a in coco["annotations"]:
+        if int(a["image_id"]) in keep:
+            gts[int(a["image_id"])].append(a)
+    dets: dict[int, list] = {i: [] for i in ids}
+    for d in detections:
+        if int(d["image_id"]) in keep and d["score"] >= threshold:
+            dets[int(d["image_id"])].append(d)
+    fp, hit_all, hit_complete, n_complete, n_gt, missed = 0, 0, 0, 0, 0, []
+    for i in ids:
+        g, ds = gts[i], sorted(dets[i], key=lambda d: -d["score"])
+        matched = np.zeros(len(g), bool)
+        iou = iou_xywh([d["bbox"] for d in ds], [a["bbox"] for a in g]) if ds and g else None
+        for k, d in enumerate(ds):
+            best, best_j = 0.5, -1
+            for j, a in enumerate(g):
+                if not matched[j] and int(a["category_id"]) == int(d["category_id"]) and iou[k, j] >= best:
+                    best, best_j = iou[k, j], j
+            if best_j < 0:
+                fp += 1
+            else:
+                matched[best_j] = True
+        for j, a in enumerate(g):
+            n_gt += 1
+            hit_all += bool(matched[j])
+            if _complete(a):
+                n_complete += 1
+                hit_complete += bool(matched[j])
+                if not matched[j]:
+                    missed.append({"image_id": i, "bbox": a["bbox"], "category_id": a["category_id"]})
+    return {"threshold": float(threshold), "recall_complete": hit_complete / n_complete if n_complete else float("nan"),
+            "recall_all": hit_all / n_gt if n_gt else float("nan"), "fp_per_image": fp / len(ids) if ids else 0.0,
+            "n_images": len(ids), "n_complete": n_complete, "n_gt": n_gt, "false_positives": fp,
+            "missed_complete": missed}
+
+
+def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_image: float = 0.05,
+                     grid=None) -> tuple[float, list[dict]]:
+    """The recommended score threshold, from validation data only.
+
+    Among thresholds on ``grid`` (default 0.05, 0.06, ..., 0.95) whose false positives per
+    image are <= ``max_fp_per_image``, those with the highest ``recall_complete``; of these
+    the middle one (the median of that interval: the margin on both sides is what keeps it
+    from being tuned to the last detection). Falls back to 0.5 without validation data.
+
+    Returns
+    -------
+    threshold, sweep (the operating point of every grid threshold, without the missed list).
+    """
+    ids = list(image_ids)
+    if not ids:
+        return 0.5, []
+    grid = np.round(np.arange(0.05, 0.951, 0.01), 2) if grid is None else np.asarray(grid)
+    sweep = []
+    for t in grid:
+        p = operating_point(coco, detections, ids, float(t))
+        p.pop("missed_complete")
+        sweep.append(p)
+    ok = [p for p in sweep if p["fp_per_image"] <= max_fp_per_image] or sweep
+    best = max(p["recall_complete"] for p in ok)
+    top = [p["threshold"] for p in ok if p["recall_complete"] >= best]
+    return float(top[len(top) // 2]), sweep

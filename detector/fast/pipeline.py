@@ -1,0 +1,138 @@
+"""The fast detector end to end: a raw mosaic in memory -> boxes -> refined centres.
+
+Stages (each timed by :meth:`FastDetector.detect_mosaic`): ``polarimetry`` (the network
+input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass and
+decoding), ``refine`` (per cross: the full-resolution DoLP inside its box,
+:func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`). Dots
+keep their box centre.
+
+Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
+bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined (or dot)
+centre and ``v = 0`` (box centre) where the refiner rejected the cross.
+
+Convention: pixels
+    Boxes and keypoints in the per-angle frame of :mod:`moldsim.conventions` (integer =
+    pixel centre); a crop's results are shifted by its origin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from detector.fast.prep import crop_image, grid_factor, grid_to_per_angle, network_input
+
+#: The shipped weights (docs/fast_detector.md; provenance in the JSON beside them).
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "assets" / "detector" / "fast_centrenet.pt"
+#: Per-angle pixels added round a box before refining (the refiner wants some background).
+REFINE_MARGIN_PX = 4.0
+
+
+def _shift_view(view, ox: int, oy: int):
+    """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
+    if view is None or (ox == 0 and oy == 0) or not hasattr(view, "K"):
+        return view
+    K = view.K.copy()
+    K[0, 2] -= ox
+    K[1, 2] -= oy
+    return dataclasses.replace(view, K=K)
+
+
+class FastDetector:
+    """A loaded fast detector (:func:`detector.fast.net.load_fast`).
+
+    Parameters
+    ----------
+    path : weights file; None = :data:`SHIPPED_WEIGHTS`.
+    score_threshold : None = the checkpoint's recommended threshold (chosen on validation).
+    threads : torch intra-op threads (None: leave torch's setting).
+    """
+
+    def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
+                 threads: int | None = None):
+        import torch
+
+        from detector.fast.net import load_fast
+
+        self.path = Path(path) if path is not None else SHIPPED_WEIGHTS
+        self.net, self.meta = load_fast(self.path)
+        self.score_threshold = float(self.meta["score_threshold"] if score_threshold is None else score_threshold)
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.class_names = list(self.meta["class_names"])
+        self.category_ids = [int(c) for c in self.meta["category_ids"]]
+
+    def boxes(self, x: np.ndarray, score_threshold: float | None = None):
+        """Network + decoding on an input ``(2, h, w)`` -> boxes (N, 4) xyxy input px,
+        scores (N,), labels (N,) 1-based."""
+        import torch
+
+        from detector.fast.net import decode, pad_to
+
+        thr = self.score_threshold if score_threshold is None else float(score_threshold)
+        with torch.inference_mode():
+            heat, box = self.net(torch.from_numpy(pad_to(x))[None])
+        return decode(heat[0], box[0], thr)
+
+    def detect_mosaic(self, mosaic: np.ndarray, layout, pixel_pitch_mm: float, black_level: float = 0.0,
+                      refine: bool = True, refine_image: str = "dolp", method: str = "model", view=None,
+                      image_id: int = 1, score_threshold: float | None = None, timings: dict | None = None):
+        """Markers of one raw mosaic.
+
+        Parameters
+        ----------
+        mosaic : (H, W) raw DoFP mosaic (uint8/uint16 as the camera delivers it, or float).
+        layout : the camera's mosaic layout; pixel_pitch_mm : its pixel pitch (sets the
+            grid factor, :func:`detector.fast.prep.grid_factor`); black_level : DN.
+        refine : refine each cross's centre (else the box centre, v = 2).
+        refine_image : "dolp" or "s0"; method : "model" or "hough" (:mod:`detector.refine`).
+        view : optional :class:`detector.refine.view.MarkerView` of the full frame.
+        timings : if a dict, seconds per stage are added to it.
+
+        Returns
+        -------
+        list of COCO result dicts (module docstring).
+        """
+        t0 = time.perf_counter()
+        f = grid_factor(pixel_pitch_mm)
+        x = network_input(mosaic, layout, f, black_level)
+        t1 = time.perf_counter()
+        boxes, scores, labels = self.boxes(x, score_threshold)
+        boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
+        t2 = time.perf_counter()
+        out = []
+        for b, s, lab in zip(boxes, scores, labels):
+            name = self.class_names[int(lab) - 1]
+            c, ok = np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True
+            if refine and name == "cross":
+                c, ok = self._refine(mosaic, layout, b, black_level, refine_image, method, view, c)
+            out.append({"image_id": int(image_id), "category_id": self.category_ids[int(lab) - 1],
+                        "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
+                        "score": float(s), "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
+        t3 = time.perf_counter()
+        if timings is not None:
+            for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("refine", t3 - t2)):
+                timings[k] = timings.get(k, 0.0) + v
+        return out
+
+    @staticmethod
+    def _refine(mosaic, layout, box, black_level, image, method, view, fallback):
+        from detector.refine import refine_cross
+
+        crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX)
+        local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+        fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
+        if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
+            return np.array([fit.x + ox, fit.y + oy]), True
+        return fallback, False
+
+    def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
+                       method: str = "model", view=None, score_threshold: float | None = None) -> list[dict]:
+        """:meth:`detect_mosaic` on a :class:`detector.capture.Capture` (its black level is
+        already subtracted; a crop's detections stay in the crop's frame)."""
+        cam = capture.camera
+        return self.detect_mosaic(capture.mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, 0.0, refine,
+                                  refine_image, method, view, image_id, score_threshold)

@@ -1,0 +1,303 @@
+"""Training the fast detector (:mod:`detector.fast.net`) on a moldsim dataset.
+
+``train_fast(FastTrainConfig(...))`` writes into ``out``: ``args.json`` (first), then
+``model.pt`` (the weights of the best validation mAP50, with the score threshold chosen on
+validation, see :func:`choose_threshold`), ``history.json`` and ``provenance.json``.
+
+Data: every finished sample of the dataset is read once (:func:`load_items`) into its
+network input (:func:`detector.fast.prep.network_input`, the same function inference runs)
+and its boxes on the input grid; the images are split train/val by
+:func:`detector.dataset.split_image_ids` (``split_fractions``, default 85/15/0: the
+held-out test is a separate dataset of another seed). Training items are random
+``crop`` px windows (most on a marker), half of them relit as under dimmer light plus
+ambient light with the matching sensor noise (:mod:`detector.relight`), flipped and
+transposed at random (S0 and DoLP are scalars: a mirror or a transpose of the image is a
+valid image), with channel 0 scaled by a log-uniform gain in [0.7, 1.4].
+
+Loss (CenterNet): the penalty-reduced focal loss on the heat maps (alpha 2, beta 4) with
+Gaussian targets of sigma = max(0.8, box side / (6 STRIDE)) cells; L1 on log-size and
+centre offset at each box's centre cell, weight 1 each.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from moldsim.errors import ConfigError
+
+
+@dataclass
+class FastTrainConfig:
+    """Arguments of a fast-detector training run (px of the network input grid)."""
+
+    dataset: str
+    out: str
+    steps: int = 3000
+    batch_size: int = 16
+    crop: int = 160
+    lr: float = 2e-3
+    width: int = 16
+    seed: int = 0
+    split_seed: int = 0
+    split_fractions: tuple = (0.85, 0.15, 0.0)
+    val_every: int = 250
+    relight: float = 0.5  # probability of relighting a training crop (dimmer + ambient, with its noise)
+    threads: int = 2
+    progress: bool = True
+
+
+def _to_grid(xy: np.ndarray, f: int) -> np.ndarray:
+    return (np.asarray(xy, dtype=np.float64) + 0.5) / f - 0.5
+
+
+class Item(NamedTuple):
+    """One image: its block intensities, their S0 scale, boxes on the grid and its noise."""
+
+    image_id: int
+    intensities: np.ndarray  # (4, h, w) float32 block-mean DN at 0, 45, 90, 135 degrees, black level subtracted
+    scale: float  # the frame's S0 scale (detector.fast.prep.s0_scale)
+    boxes: np.ndarray  # (N, 4) xyxy grid px
+    labels: np.ndarray  # (N,) 1-based
+    factor: int  # superpixels per grid pixel
+    noise: object  # detector.relight.SensorNoise of a block mean, or None
+
+    def input(self) -> np.ndarray:
+        """The network input of the whole frame (as inference computes it)."""
+        from detector.fast.prep import input_from_intensities
+
+        return input_from_intensities(*self.intensities, scale=self.scale)
+
+
+def load_items(root, image_ids=None):
+    """``[Item]`` of a dataset's finished samples (optionally only ``image_ids``), plus
+    ``(coco, class_names, category_ids)``."""
+    from detector.capture import read_capture
+    from detector.dataset import load_dataset_index
+    from detector.fast.prep import block_intensities, grid_factor, s0_scale, stokes_dolp
+    from detector.relight import SensorNoise
+
+    root = Path(root)
+    manifest, coco = load_dataset_index(root)
+    done = {s.get("dir") for s in manifest.get("samples", []) if s.get("status") == "done"}
+    cats = sorted(coco["categories"], key=lambda c: c["id"])
+    label_of = {int(c["id"]): k + 1 for k, c in enumerate(cats)}
+    anns: dict[int, list] = {}
+    for a in coco["annotations"]:
+        anns.setdefault(int(a["image_id"]), []).append(a)
+    items = []
+    for im in sorted(coco["images"], key=lambda i: int(i["id"])):
+        if str(Path(im["file_name"]).parent) not in done:
+            continue
+        if image_ids is not None and int(im["id"]) not in image_ids:
+            continue
+        sample = (root / im["file_name"]).parent
+        cap = read_capture(sample)
+        f = grid_factor(cap.camera.pixel_pitch_mm)
+        i = block_intensities(cap.mosaic, cap.camera.mosaic_layout, f)
+        stack = np.stack([i[0], i[45], i[90], i[135]])
+        try:
+            meta = json.loads((sample / "meta.json").read_text())
+            noise = SensorNoise.from_meta(meta, cap.n_frames, float(f * f))
+        except (OSError, ValueError, KeyError, TypeError):
+            noise = None
+        boxes, labels = [], []
+        for a in anns.get(int(im["id"]), []):
+            bx, by, bw, bh = a["bbox"]
+            boxes.append([*_to_grid([bx, by], f), *_to_grid([bx + bw, by + bh], f)])
+            labels.append(label_of[int(a["category_id"])])
+        items.append(Item(int(im["id"]), stack, s0_scale(stokes_dolp(*stack)[0]),
+                          np.array(boxes, np.float64).reshape(-1, 4), np.array(labels, np.int64), f, noise))
+    return items, (coco, [c["name"] for c in cats], [int(c["id"]) for c in cats])
+
+
+def targets(boxes, labels, shape, num_classes: int):
+    """CenterNet targets on the stride-4 grid of an input of ``shape`` (h, w).
+
+    Returns
+    -------
+    heat (K, h/4, w/4) float32 Gaussian peaks; reg (4, ...) log w, log h, dx, dy;
+    mask (h/4, w/4) float32 = 1 at each box's centre cell.
+    """
+    from detector.fast.net import STRIDE
+
+    h, w = shape[0] // STRIDE, shape[1] // STRIDE
+    heat = np.zeros((num_classes, h, w), np.float32)
+    reg = np.zeros((4, h, w), np.float32)
+    mask = np.zeros((h, w), np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    for b, lab in zip(boxes, labels):
+        bw, bh = b[2] - b[0], b[3] - b[1]
+        cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
+        u, v = (cx + 0.5) / STRIDE - 0.5, (cy + 0.5) / STRIDE - 0.5  # in output cells
+        iu, iv = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
+        if not (0 <= iu < w and 0 <= iv < h) or bw < 1 or bh < 1:
+            continue
+        sigma = max(0.8, min(bw, bh) / (6 * STRIDE))
+        g = np.exp(-((xx - iu) ** 2 + (yy - iv) ** 2) / (2 * sigma * sigma)).astype(np.float32)
+        np.maximum(heat[lab - 1], g, out=heat[lab - 1])
+        reg[:, iv, iu] = (np.log(bw), np.log(bh), u - iu, v - iv)
+        mask[iv, iu] = 1.0
+    return heat, reg, mask
+
+
+def _crop(item: Item, rng, size: int, relight_p: float = 0.5):
+    """A random ``size`` square window (2 in 3 centred near a marker) of an item as network
+    input, relit (:func:`detector.relight.relight`: light x0.2-1, ambient up to 0.2 x the
+    mean, with its noise) with probability ``relight_p``, mirrored/transposed at random."""
+    from detector.fast.prep import input_from_intensities
+    from detector.relight import relight
+
+    x, boxes, labels = item.intensities, item.boxes, item.labels
+    c, h, w = x.shape
+    if len(boxes) and rng.random() < 2 / 3:
+        b = boxes[rng.integers(len(boxes))]
+        cx, cy = (b[0] + b[2]) / 2 + rng.uniform(-0.4, 0.4) * size, (b[1] + b[3]) / 2 + rng.uniform(-0.4, 0.4) * size
+        x0, y0 = int(round(cx - size / 2)), int(round(cy - size / 2))
+    else:
+        x0 = int(rng.integers(-size // 4, max(1 - size // 4, w - 3 * size // 4)))
+        y0 = int(rng.integers(-size // 4, max(1 - size // 4, h - 3 * size // 4)))
+    win = np.zeros((c, size, size), np.float32)
+    sx0, sy0, sx1, sy1 = max(0, x0), max(0, y0), min(w, x0 + size), min(h, y0 + size)
+    if sx1 > sx0 and sy1 > sy0:
+        win[:, sy0 - y0: sy1 - y0, sx0 - x0: sx1 - x0] = x[:, sy0:sy1, sx0:sx1]
+    scale = item.scale
+    if item.noise is not None and rng.random() < relight_p:
+        factor = float(np.exp(rng.uniform(np.log(0.2), 0.0)))
+        ambient = float(rng.uniform(0.0, 0.2)) * float(x.mean())
+        win = relight(win, factor, ambient, item.noise, rng)
+        scale = factor * scale + 2 * ambient
+    out = input_from_intensities(*win, scale=scale)
+    bx = boxes - np.array([x0, y0, x0, y0], np.float64)
+    cxs, cys = (bx[:, 0] + bx[:, 2]) / 2, (bx[:, 1] + bx[:, 3]) / 2
+    keep = (cxs >= 0) & (cxs < size) & (cys >= 0) & (cys < size)
+    bx, lab = bx[keep], labels[keep]
+    if rng.random() < 0.5:  # mirror left-right: x -> size - 1 - x
+        out = out[:, :, ::-1]
+        bx = np.stack([size - 1 - bx[:, 2], bx[:, 1], size - 1 - bx[:, 0], bx[:, 3]], axis=1)
+    if rng.random() < 0.5:  # mirror up-down
+        out = out[:, ::-1, :]
+        bx = np.stack([bx[:, 0], size - 1 - bx[:, 3], bx[:, 2], size - 1 - bx[:, 1]], axis=1)
+    if rng.random() < 0.5:  # transpose
+        out = out.transpose(0, 2, 1)
+        bx = bx[:, [1, 0, 3, 2]]
+    out = np.ascontiguousarray(out)
+    out[0] *= np.float32(np.exp(rng.uniform(np.log(0.7), np.log(1.4))))
+    return out, bx.reshape(-1, 4), lab
+
+
+def focal_loss(logits, heat):
+    """CenterNet's penalty-reduced pixel-wise focal loss, normalised by the number of peaks."""
+    import torch
+
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = heat.eq(1).float()
+    neg = 1 - pos
+    pos_loss = torch.log(p) * (1 - p) ** 2 * pos
+    neg_loss = torch.log(1 - p) * p ** 2 * (1 - heat) ** 4 * neg
+    n = pos.sum().clamp(min=1)
+    return -(pos_loss.sum() + neg_loss.sum()) / n
+
+
+def predict_items(net, items, category_ids, score_floor: float = 0.01) -> list[dict]:
+    """COCO results (per-angle boxes) of the network on whole items, no refinement."""
+    import torch
+
+    from detector.fast.net import decode, pad_to
+    from detector.fast.prep import grid_to_per_angle
+
+    net.eval()
+    dets = []
+    with torch.inference_mode():
+        for it in items:
+            image_id, f = it.image_id, it.factor
+            heat, box = net(torch.from_numpy(pad_to(it.input()))[None])
+            boxes, scores, labels = decode(heat[0], box[0], score_floor)
+            boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], 1)
+            for b, s, lab in zip(boxes, scores, labels):
+                dets.append({"image_id": image_id, "category_id": int(category_ids[lab - 1]),
+                             "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
+                             "score": float(s)})
+    return dets
+
+
+def train_fast(cfg: FastTrainConfig) -> dict:
+    """Train per ``cfg``; returns ``{"model", "best_val_map50", "score_threshold", "seconds"}``."""
+    import torch
+
+    from detector.dataset import split_image_ids
+    from detector.evaluate import coco_map50
+    from detector.fast.metrics import choose_threshold, operating_point
+    from detector.fast.net import build_net, save_fast
+    from moldsim.provenance import package_versions
+
+    if cfg.steps < 1 or cfg.batch_size < 1 or cfg.crop < 32 or cfg.crop % 16 or not cfg.lr > 0:
+        raise ConfigError("train-fast: steps and batch size must be >= 1, crop a multiple of 16 >= 32 px, lr > 0")
+    torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    items, (coco, class_names, category_ids) = load_items(cfg.dataset)
+    if not items:
+        raise ConfigError(f"{cfg.dataset}: no finished samples")
+    split = split_image_ids([it.image_id for it in items], cfg.split_fractions, cfg.split_seed)
+    train_items = [it for it in items if it.image_id in set(split["train"])]
+    val_items = [it for it in items if it.image_id in set(split["val"])]
+    args = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    (out / "args.json").write_text(json.dumps({**args, "split_sizes": {k: len(v) for k, v in split.items()},
+                                               "versions": package_versions()}, indent=2, default=str))
+    net = build_net(len(class_names), 2, cfg.width)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
+    history, best, best_state = [], -1.0, None
+    losses = []
+    for step in range(cfg.steps):
+        net.train()
+        xs, hs, rs, ms = [], [], [], []
+        for _ in range(cfg.batch_size):
+            x, b, lab = _crop(train_items[rng.integers(len(train_items))], rng, cfg.crop, cfg.relight)
+            h, r, m = targets(b, lab, x.shape[1:], len(class_names))
+            xs.append(x), hs.append(h), rs.append(r), ms.append(m)
+        x, heat, reg, mask = (torch.from_numpy(np.stack(a)) for a in (xs, hs, rs, ms))
+        logits, pred = net(x)
+        n = mask.sum().clamp(min=1)
+        reg_loss = (torch.abs(pred - reg) * mask[:, None]).sum() / n
+        loss = focal_loss(logits, heat) + reg_loss
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        last = step + 1 == cfg.steps
+        if (step + 1) % cfg.val_every == 0 or last:
+            val = coco_map50(coco, predict_items(net, val_items, category_ids), [it.image_id for it in val_items]) \
+                if val_items else {"map50": -1.0}
+            rec = {"step": step + 1, "loss": float(np.mean(losses)), "val_map50": val["map50"],
+                   "seconds": time.perf_counter() - t_start}
+            losses = []
+            history.append(rec)
+            if cfg.progress:
+                print(f"step {rec['step']}/{cfg.steps}: loss {rec['loss']:.4f}, val mAP50 {rec['val_map50']:.4f}, "
+                      f"{rec['seconds']:.0f} s", flush=True)
+            if val["map50"] >= best:
+                best = val["map50"]
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            (out / "history.json").write_text(json.dumps(history, indent=2))
+    net.load_state_dict(best_state)
+    dets = predict_items(net, val_items, category_ids) if val_items else []
+    thr, sweep = choose_threshold(coco, dets, [it.image_id for it in val_items])
+    val_point = operating_point(coco, dets, [it.image_id for it in val_items], thr) if val_items else {}
+    meta = {"class_names": class_names, "category_ids": category_ids, "width": cfg.width, "in_channels": 2,
+            "score_threshold": thr, "val_map50": best, "val_at_threshold": val_point, "train_args": args}
+    save_fast(out / "model.pt", net, meta)
+    seconds = time.perf_counter() - t_start
+    (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
+    return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": thr, "seconds": seconds,
+            "val_at_threshold": val_point, "history": history}

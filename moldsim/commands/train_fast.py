@@ -1,0 +1,74 @@
+"""``moldsim train-fast``: train the fast detector (docs/fast_detector.md) on a moldsim dataset."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("train-fast")
+@click.argument("dataset", type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Run folder: args.json, model.pt (best validation mAP50, with the recommended score threshold), "
+                   "history.json, threshold_sweep.json, provenance.json.")
+@click.option("--steps", type=click.IntRange(min=1), default=3000, show_default=True, help="Optimiser steps.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+@click.option("--crop", type=click.IntRange(min=32), default=128, show_default=True,
+              help="Side of the training windows, px of the network input grid (8 sensor pixels of 3.45 um "
+                   "each); a multiple of 16.")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=2e-3, show_default=True,
+              help="Peak AdamW learning rate (one-cycle schedule).")
+@click.option("--width", type=click.IntRange(min=4), default=16, show_default=True,
+              help="Channels of the network at output stride 4 (2x at 8, 3x at 16).")
+@click.option("--val-fraction", type=click.FloatRange(0.0, 0.9), default=0.15, show_default=True,
+              help="Fraction of the images held out for validation (model selection and the threshold).")
+@click.option("--val-every", type=click.IntRange(min=1), default=250, show_default=True,
+              help="Validate every N steps (and after the last).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the initialisation and the crops.")
+@click.option("--split-seed", type=int, default=0, show_default=True, help="Seed of the train/val split.")
+@click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
+@click.option("--no-progress", is_flag=True, help="No per-validation lines.")
+def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed, threads,
+            no_progress):
+    """Train the fast CenterNet-style detector on DATASET (train/val split of its images).
+
+    The shipped weights (assets/detector/fast_centrenet.pt) came from this command; their
+    provenance.json gives the exact call, dataset and commit.
+    """
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from detector.fast.train import FastTrainConfig, train_fast
+    from moldsim.errors import ConfigError
+    from moldsim.fsio import check_out_folder
+    from moldsim.provenance import package_versions
+
+    if crop % 16:
+        raise ConfigError(f"--crop: must be a multiple of 16, got {crop}")
+    check_out_folder(out_dir)
+    cfg = FastTrainConfig(dataset=str(dataset), out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop,
+                          lr=lr, width=width, seed=seed, split_seed=split_seed,
+                          split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every,
+                          threads=threads, progress=not no_progress)
+    result = train_fast(cfg)
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                                cwd=Path(__file__).resolve().parent).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    manifest = json.loads((Path(dataset) / "manifest.json").read_text())
+    scenario = manifest.get("scenario")
+    scenario = scenario if isinstance(scenario, dict) else {"source": scenario, "name": scenario}
+    prov = {"command": "moldsim train-fast " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train-fast"] else None,
+            "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+            "dataset": {"path": str(dataset), "scenario": scenario.get("source"),
+                        "scenario_name": scenario.get("name"), "seed": manifest.get("seed"),
+                        "samples_done": sum(s.get("status") == "done" for s in manifest.get("samples", []))},
+            "commit": commit, "seconds": round(result["seconds"], 1), "best_val_map50": result["best_val_map50"],
+            "score_threshold": result["score_threshold"],
+            "val_at_threshold": {k: v for k, v in result["val_at_threshold"].items() if k != "missed_complete"},
+            "versions": package_versions()}
+    (Path(out_dir) / "provenance.json").write_text(json.dumps(prov, indent=2, default=str))
+    click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f}, score threshold "
+               f"{result['score_threshold']:.2f}, {result['seconds'] / 60:.1f} min)")

@@ -1,0 +1,45 @@
+"""``moldsim train-fast`` and ``moldsim detect`` with the fast detector, on the tiny
+analytic dataset of conftest.py (a smoke run: the weights learn nothing in 4 steps)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("torch")
+
+
+def test_train_fast_then_detect(tiny_dataset, tmp_path):
+    from moldsim.cli import main
+
+    run = tmp_path / "run"
+    res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(run), "--steps", "4",
+                                    "--batch-size", "2", "--crop", "32", "--val-every", "2", "--threads", "1",
+                                    "--no-progress"])
+    assert res.exit_code == 0, res.output
+    for f in ("args.json", "model.pt", "history.json", "threshold_sweep.json", "provenance.json"):
+        assert (run / f).is_file(), f
+    prov = json.loads((run / "provenance.json").read_text())
+    assert prov["config"]["steps"] == 4 and prov["dataset"]["samples_done"] == 8
+    assert 0.05 <= prov["score_threshold"] <= 0.95
+    assert [h["step"] for h in json.loads((run / "history.json").read_text())] == [2, 4]
+
+    out = tmp_path / "dets.json"
+    sample = tiny_dataset / "samples" / "000003"
+    res = CliRunner().invoke(main, ["detect", str(sample), "--model", str(run / "model.pt"), "--out", str(out),
+                                    "--score-threshold", "0", "--no-view"])
+    assert res.exit_code == 0, res.output
+    dets = json.loads(out.read_text())
+    args = json.loads(out.with_suffix(".args.json").read_text())
+    assert args["fast"] is True and args["score_threshold"] == 0.0
+    assert dets and all(d["image_id"] == 4 and len(d["bbox"]) == 4 and d["keypoints"][2] in (0, 2) for d in dets)
+
+
+def test_detect_refuses_tta_with_the_fast_detector(tiny_dataset, tmp_path):
+    from moldsim.cli import main
+
+    res = CliRunner().invoke(main, ["detect", str(tiny_dataset / "samples" / "000000"), "--out",
+                                    str(tmp_path / "d.json"), "--tta"])
+    assert res.exit_code == 2 and "--tta" in res.output and not (tmp_path / "d.json").exists()

@@ -1,0 +1,89 @@
+"""The fast detector's network, decoder, checkpoints and metrics on inputs built in the test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from detector.fast.metrics import choose_threshold, iou_xywh, operating_point  # noqa: E402
+from detector.fast.net import STRIDE, build_net, decode, is_fast_checkpoint, load_fast, save_fast  # noqa: E402
+from detector.fast.train import targets  # noqa: E402
+from moldsim.errors import ConfigError  # noqa: E402
+
+
+def test_decode_inverts_the_training_targets():
+    boxes = np.array([[10.0, 20.0, 34.0, 40.0], [60.5, 8.25, 66.5, 14.25]])
+    labels = np.array([1, 2])
+    heat, reg, mask = targets(boxes, labels, (64, 96), 2)
+    assert heat.shape == (2, 64 // STRIDE, 96 // STRIDE) and mask.sum() == 2
+    logit = torch.from_numpy(np.log(np.clip(heat, 1e-6, 1 - 1e-6) / (1 - np.clip(heat, 1e-6, 1 - 1e-6))))
+    got, scores, got_labels = decode(logit, torch.from_numpy(reg), 0.5)
+    order = np.argsort(got_labels)
+    np.testing.assert_allclose(got[order], boxes, atol=1e-4)
+    assert got_labels[order].tolist() == [1, 2] and np.all(scores > 0.99)
+
+
+def test_decode_keeps_one_peak_per_blob_above_the_threshold():
+    heat = torch.full((1, 10, 10), -10.0)
+    heat[0, 4, 4], heat[0, 4, 5], heat[0, 8, 1] = 3.0, 2.0, -0.5  # p = 0.95, 0.88 (beside it), 0.38
+    box = torch.zeros(4, 10, 10)
+    got, scores, _ = decode(heat, box, 0.3)
+    assert len(got) == 2 and scores[0] == pytest.approx(1 / (1 + np.exp(-3.0)))
+    # a box of exp(0) = 1 px round the cell centre S (u + 0.5) - 0.5
+    np.testing.assert_allclose(got[0], [4 * STRIDE + 1.5 - 0.5, 4 * STRIDE + 1.5 - 0.5,
+                                        4 * STRIDE + 1.5 + 0.5, 4 * STRIDE + 1.5 + 0.5])
+
+
+def test_checkpoint_round_trip(tmp_path):
+    torch.manual_seed(0)
+    net = build_net(2, 2, 8).eval()
+    x = torch.rand(1, 2, 64, 80)
+    p = tmp_path / "w.pt"
+    save_fast(p, net, {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.4})
+    net2, meta = load_fast(p)
+    with torch.no_grad():
+        for a, b in zip(net(x), net2(x)):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert meta["score_threshold"] == 0.4 and is_fast_checkpoint(p)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    assert not is_fast_checkpoint(junk)
+    with pytest.raises(ConfigError, match="junk.pt"):
+        load_fast(junk)
+
+
+def test_iou_of_known_boxes():
+    np.testing.assert_allclose(iou_xywh([[0, 0, 2, 2]], [[1, 0, 2, 2], [5, 5, 1, 1], [0, 0, 2, 2]]),
+                               [[1 / 3, 0.0, 1.0]])
+
+
+def _coco():
+    anns = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "visible_fraction": 1.0},
+            {"image_id": 1, "category_id": 2, "bbox": [20, 20, 4, 4], "visible_fraction": 1.0},
+            {"image_id": 2, "category_id": 1, "bbox": [0, 0, 10, 10], "visible_fraction": 0.5}]
+    return {"annotations": anns}
+
+
+def test_operating_point_counts_matches_misses_and_false_positives():
+    dets = [{"image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 10], "score": 0.9},  # IoU 0.68: match
+            {"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.8},  # duplicate: FP
+            {"image_id": 1, "category_id": 1, "bbox": [20, 20, 4, 4], "score": 0.7},  # wrong class: FP
+            {"image_id": 2, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.3}]  # partial marker: match
+    p = operating_point(_coco(), dets, [1, 2], 0.2)
+    assert p["false_positives"] == 2 and p["fp_per_image"] == 1.0
+    assert p["n_complete"] == 2 and p["recall_complete"] == 0.5 and p["recall_all"] == pytest.approx(2 / 3)
+    q = operating_point(_coco(), dets, [1, 2], 0.85)
+    assert q["false_positives"] == 0 and q["recall_all"] == pytest.approx(1 / 3)
+
+
+def test_threshold_is_the_middle_of_the_best_interval():
+    dets = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.9},
+            {"image_id": 1, "category_id": 2, "bbox": [20, 20, 4, 4], "score": 0.6},
+            {"image_id": 1, "category_id": 1, "bbox": [50, 50, 5, 5], "score": 0.2}]  # FP below 0.2
+    thr, sweep = choose_threshold(_coco(), dets, [1])
+    # full recall with no FP for 0.21 <= t <= 0.60: the middle of that grid interval
+    ok = [p["threshold"] for p in sweep if p["recall_complete"] == 1.0 and p["fp_per_image"] == 0]
+    assert ok[0] == pytest.approx(0.21) and ok[-1] == pytest.approx(0.6)
+    assert thr == pytest.approx(ok[len(ok) // 2])
