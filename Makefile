@@ -8,7 +8,7 @@ DEMO   ?= data/demo
 .PHONY: setup demo test test-all bench clean help
 
 help:
-	@echo "make demo   - set up, generate the default scenario, preview it, refine + score it, print where results are"
+	@echo "make demo   - set up, generate the default scenario, preview it, detect (shipped detector) + refine + score it"
 	@echo "make test   - set up and run the tests (fast set; 'make test-all' includes the slow ones)"
 	@echo "make bench  - run the benchmarks in benchmarks/"
 
@@ -25,10 +25,12 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(BIN)/moldsim generate scenes/default.yaml --count 6 --seed 0 --workers 1 --out $(DEMO) --resume
 	$(BIN)/moldsim preview scenes/default.yaml --index 0 --seed 0 --spp 16 --scale 0.5 --out $(DEMO)/preview.png
-	$(BIN)/moldsim score $(DEMO) --refine dolp --refine s0 --method model --method hough --out $(DEMO)-score --no-progress
+	$(BIN)/moldsim detect $(DEMO)/samples/* --out $(DEMO)/detections.json
+	$(BIN)/moldsim score $(DEMO) $(DEMO)/detections.json --out $(DEMO)-score --no-progress
 	@echo
 	@echo "Dataset:     $(DEMO)/  (annotations: $(DEMO)/annotations.json, manifest: $(DEMO)/manifest.json)"
 	@echo "Preview:     $(DEMO)/preview.png"
+	@echo "Detections:  $(DEMO)/detections.json  (the shipped fast detector + the model refiner on DoLP)"
 	@echo "Score:       $(DEMO)-score/report.html  (summary: $(DEMO)-score/summary.json)"
 
 test: setup

@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from detector.fast.prep import crop_image, grid_factor, grid_to_per_angle, network_input
+from moldsim.paths import assets_dir
 
 #: The shipped weights (docs/fast_detector.md; provenance in the JSON beside them).
-SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "assets" / "detector" / "fast_centrenet.pt"
+SHIPPED_WEIGHTS = assets_dir() / "detector" / "fast_centrenet.pt"
 #: Per-angle pixels added round a box before refining (the refiner wants some background).
 REFINE_MARGIN_PX = 4.0
 

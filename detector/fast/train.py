@@ -48,6 +48,7 @@ class FastTrainConfig:
     split_fractions: tuple = (0.85, 0.15, 0.0)
     val_every: int = 250
     relight: float = 0.5  # probability of relighting a training crop (dimmer + ambient, with its noise)
+    init: str | None = None  # start from these fast-detector weights (continue a run)
     threads: int = 2
     progress: bool = True
 
@@ -232,8 +233,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
 
     from detector.dataset import split_image_ids
     from detector.evaluate import coco_map50
-    from detector.fast.metrics import choose_threshold, operating_point
-    from detector.fast.net import build_net, save_fast
+    from detector.fast.net import build_net
     from moldsim.provenance import package_versions
 
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.crop < 32 or cfg.crop % 16 or not cfg.lr > 0:
@@ -254,9 +254,17 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     (out / "args.json").write_text(json.dumps({**args, "split_sizes": {k: len(v) for k, v in split.items()},
                                                "versions": package_versions()}, indent=2, default=str))
     net = build_net(len(class_names), 2, cfg.width)
+    if cfg.init is not None:
+        from detector.fast.net import load_fast
+
+        start, start_meta = load_fast(cfg.init)
+        if start_meta["class_names"] != class_names or int(start_meta["width"]) != cfg.width:
+            raise ConfigError(f"{cfg.init}: classes/width {start_meta['class_names']}/{start_meta['width']} differ "
+                              f"from the dataset's/--width {class_names}/{cfg.width}")
+        net.load_state_dict(start.state_dict())
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
-    history, best, best_state = [], -1.0, None
+    history, best, point = [], -2.0, {}
     losses = []
     for step in range(cfg.steps):
         net.train()
@@ -277,8 +285,8 @@ def train_fast(cfg: FastTrainConfig) -> dict:
         losses.append(float(loss.detach()))
         last = step + 1 == cfg.steps
         if (step + 1) % cfg.val_every == 0 or last:
-            val = coco_map50(coco, predict_items(net, val_items, category_ids), [it.image_id for it in val_items]) \
-                if val_items else {"map50": -1.0}
+            dets = predict_items(net, val_items, category_ids) if val_items else []
+            val = coco_map50(coco, dets, [it.image_id for it in val_items]) if val_items else {"map50": -1.0}
             rec = {"step": step + 1, "loss": float(np.mean(losses)), "val_map50": val["map50"],
                    "seconds": time.perf_counter() - t_start}
             losses = []
@@ -286,18 +294,27 @@ def train_fast(cfg: FastTrainConfig) -> dict:
             if cfg.progress:
                 print(f"step {rec['step']}/{cfg.steps}: loss {rec['loss']:.4f}, val mAP50 {rec['val_map50']:.4f}, "
                       f"{rec['seconds']:.0f} s", flush=True)
-            if val["map50"] >= best:
+            if val["map50"] >= best:  # saved at once: an interrupted run keeps its best weights
                 best = val["map50"]
-                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+                point = _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, dets, best, rec)
             (out / "history.json").write_text(json.dumps(history, indent=2))
-    net.load_state_dict(best_state)
-    dets = predict_items(net, val_items, category_ids) if val_items else []
-    thr, sweep = choose_threshold(coco, dets, [it.image_id for it in val_items])
-    val_point = operating_point(coco, dets, [it.image_id for it in val_items], thr) if val_items else {}
-    meta = {"class_names": class_names, "category_ids": category_ids, "width": cfg.width, "in_channels": 2,
-            "score_threshold": thr, "val_map50": best, "val_at_threshold": val_point, "train_args": args}
-    save_fast(out / "model.pt", net, meta)
     seconds = time.perf_counter() - t_start
+    return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["threshold"],
+            "seconds": seconds, "val_at_threshold": point, "history": history}
+
+
+def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, dets, val_map50, rec) -> dict:
+    """Choose the threshold on validation and write ``model.pt`` (+ threshold_sweep.json);
+    returns the validation operating point at that threshold."""
+    from detector.fast.metrics import choose_threshold, operating_point
+    from detector.fast.net import save_fast
+
+    ids = [it.image_id for it in val_items]
+    thr, sweep = choose_threshold(coco, dets, ids)
+    point = operating_point(coco, dets, ids, thr) if val_items else {"threshold": thr}
+    meta = {"class_names": class_names, "category_ids": category_ids, "width": cfg.width, "in_channels": 2,
+            "score_threshold": thr, "val_map50": val_map50, "step": rec["step"],
+            "val_at_threshold": {k: v for k, v in point.items() if k != "missed_complete"}, "train_args": args}
+    save_fast(out / "model.pt", net, meta)
     (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
-    return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": thr, "seconds": seconds,
-            "val_at_threshold": val_point, "history": history}
+    return point

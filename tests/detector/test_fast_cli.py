@@ -25,6 +25,14 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     assert prov["config"]["steps"] == 4 and prov["dataset"]["samples_done"] == 8
     assert 0.05 <= prov["score_threshold"] <= 0.95
     assert [h["step"] for h in json.loads((run / "history.json").read_text())] == [2, 4]
+    again = tmp_path / "again"  # continuing from those weights
+    res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(again), "--steps", "2",
+                                    "--batch-size", "2", "--crop", "32", "--init", str(run / "model.pt"),
+                                    "--threads", "1", "--no-progress"])
+    assert res.exit_code == 0 and json.loads((again / "provenance.json").read_text())["config"]["init"], res.output
+    res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(tmp_path / "bad"), "--steps", "2",
+                                    "--width", "8", "--init", str(run / "model.pt"), "--no-progress"])
+    assert res.exit_code == 2 and "model.pt" in res.output and "width" in res.output
 
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
