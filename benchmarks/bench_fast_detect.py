@@ -101,6 +101,15 @@ def main(argv=None) -> None:
         for k in stages:
             stages[k].append(tm[k])
 
+    # the refine stage on exactly the 4 ground-truth boxes (the cost of 4 markers, whatever was detected)
+    gt4 = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in (x["bbox"] for x in anns)]
+    refine4, fits4 = [], []
+    for _ in range(a.repeats):
+        t0 = time.perf_counter()
+        fits4 = [det._refine(mosaic, cam.mosaic_layout, np.array(b), cam.black_level_dn, "dolp", "model", None,
+                             np.array([np.nan, np.nan])) for b in gt4]
+        refine4.append(time.perf_counter() - t0)
+
     # --- the paper's replica
     from detector.model import build_model
     from detector.polarimetry import representation, safe_dolp
@@ -143,6 +152,13 @@ def main(argv=None) -> None:
           f"over {a.repeats} runs")
     for k, v in stages.items():
         print(f"  {k:12s} median {_stats(v)[0] * 1e3:6.1f} ms  min {_stats(v)[1] * 1e3:6.1f} ms")
+    print(f"  refine of the {len(gt4)} ground-truth boxes (crop DoLP + model refiner): median "
+          f"{_stats(refine4)[0] * 1e3:.1f} ms; fast total with it in place of 'refine': "
+          f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(refine4)[0]) * 1e3:.1f} ms")
+    kp4 = np.array([x["keypoints"][:2] for x in anns])
+    errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits4, kp4) if ok]
+    print(f"  those fits: {sum(ok for _, ok in fits4)}/{len(fits4)} accepted, distance to the top-face centre "
+          f"{np.round(errs, 2).tolist()} px (no view given)")
     rmed, rmn = _stats(rep)
     print(f"paper's replica: median {rmed * 1e3:.0f} ms (min {rmn * 1e3:.0f}) over {a.replica_repeats} runs")
     for k, v in rep_stages.items():

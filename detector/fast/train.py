@@ -9,7 +9,8 @@ network input (:func:`detector.fast.prep.network_input`, the same function infer
 and its boxes on the input grid; the images are split train/val by
 :func:`detector.dataset.split_image_ids` (``split_fractions``, default 85/15/0: the
 held-out test is a separate dataset of another seed). Training items are random
-``crop`` px windows (most on a marker), half of them relit as under dimmer light plus
+``crop`` px windows (most on a marker), half of them with 1-3 polarized non-marker shapes
+pasted in (hard negatives, :func:`detector.augment.paste_distractors`), half relit as under dimmer light plus
 ambient light with the matching sensor noise (:mod:`detector.relight`), flipped and
 transposed at random (S0 and DoLP are scalars: a mirror or a transpose of the image is a
 valid image), with channel 0 scaled by a log-uniform gain in [0.7, 1.4].
@@ -49,6 +50,7 @@ class FastTrainConfig:
     val_every: int = 250
     relight: float = 0.5  # probability of relighting a training crop (dimmer + ambient, with its noise)
     init: str | None = None  # start from these fast-detector weights (continue a run)
+    distractors: float = 0.5  # probability of pasting 1-3 polarized non-marker shapes into a crop
     threads: int = 2
     progress: bool = True
 
@@ -147,10 +149,12 @@ def targets(boxes, labels, shape, num_classes: int):
     return heat, reg, mask
 
 
-def _crop(item: Item, rng, size: int, relight_p: float = 0.5):
+def _crop(item: Item, rng, size: int, relight_p: float = 0.5, distract_p: float = 0.0):
     """A random ``size`` square window (2 in 3 centred near a marker) of an item as network
-    input, relit (:func:`detector.relight.relight`: light x0.2-1, ambient up to 0.2 x the
-    mean, with its noise) with probability ``relight_p``, mirrored/transposed at random."""
+    input; with probability ``distract_p`` 1-3 polarized non-marker shapes pasted clear of
+    the markers (:func:`detector.augment.paste_distractors`); relit
+    (:func:`detector.relight.relight`: light x0.2-1, ambient up to 0.2 x the mean, with its
+    noise) with probability ``relight_p``; mirrored/transposed at random."""
     from detector.fast.prep import input_from_intensities
     from detector.relight import relight
 
@@ -167,6 +171,11 @@ def _crop(item: Item, rng, size: int, relight_p: float = 0.5):
     sx0, sy0, sx1, sy1 = max(0, x0), max(0, y0), min(w, x0 + size), min(h, y0 + size)
     if sx1 > sx0 and sy1 > sy0:
         win[:, sy0 - y0: sy1 - y0, sx0 - x0: sx1 - x0] = x[:, sy0:sy1, sx0:sx1]
+    bx = boxes - np.array([x0, y0, x0, y0], np.float64)
+    if distract_p > 0 and rng.random() < distract_p:  # hard negatives, clear of the markers' boxes
+        from detector.augment import paste_distractors
+
+        win = paste_distractors(win, rng, int(rng.integers(1, 4)), avoid_boxes=bx, max_size=max(8, size // 3))
     scale = item.scale
     if item.noise is not None and rng.random() < relight_p:
         factor = float(np.exp(rng.uniform(np.log(0.2), 0.0)))
@@ -174,7 +183,6 @@ def _crop(item: Item, rng, size: int, relight_p: float = 0.5):
         win = relight(win, factor, ambient, item.noise, rng)
         scale = factor * scale + 2 * ambient
     out = input_from_intensities(*win, scale=scale)
-    bx = boxes - np.array([x0, y0, x0, y0], np.float64)
     cxs, cys = (bx[:, 0] + bx[:, 2]) / 2, (bx[:, 1] + bx[:, 3]) / 2
     keep = (cxs >= 0) & (cxs < size) & (cys >= 0) & (cys < size)
     bx, lab = bx[keep], labels[keep]
@@ -270,7 +278,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
         net.train()
         xs, hs, rs, ms = [], [], [], []
         for _ in range(cfg.batch_size):
-            x, b, lab = _crop(train_items[rng.integers(len(train_items))], rng, cfg.crop, cfg.relight)
+            x, b, lab = _crop(train_items[rng.integers(len(train_items))], rng, cfg.crop, cfg.relight, cfg.distractors)
             h, r, m = targets(b, lab, x.shape[1:], len(class_names))
             xs.append(x), hs.append(h), rs.append(r), ms.append(m)
         x, heat, reg, mask = (torch.from_numpy(np.stack(a)) for a in (xs, hs, rs, ms))
