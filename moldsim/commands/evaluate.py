@@ -75,11 +75,12 @@ def _evaluate_fast(model_path, dataset, split, out_path):
         ids = split_image_ids([im["id"] for im in coco["images"]], tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
                               int(targs.get("split_seed", 0)))[split]
     result = evaluate_fast(det, dataset, ids)
-    dets = result.pop("detections")
+    result.pop("detections")
     op = result["at_threshold"]
     click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), {result['n_gt']} ground-truth "
                f"box(es); at threshold {op['threshold']:.2f}: recall of complete markers {op['recall_complete']:.4f} "
-               f"({op['n_complete']}), recall {op['recall_all']:.4f}, false positives per image {op['fp_per_image']:.4f}")
+               f"({op['n_complete']}), recall {op['recall_all']:.4f}, "
+               f"false positives per image {op['fp_per_image']:.4f}")
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"

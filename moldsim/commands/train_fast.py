@@ -32,8 +32,8 @@ import click
               help="Start from these fast-detector weights (continue a run; the schedule starts afresh).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
 @click.option("--no-progress", is_flag=True, help="No per-validation lines.")
-def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed, distractors,
-            init, threads, no_progress):
+def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed,
+            distractors, init, threads, no_progress):
     """Train the fast CenterNet-style detector on DATASET (train/val split of its images).
 
     The shipped weights (assets/detector/fast_centrenet.pt) came from this command; their
@@ -54,7 +54,8 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
     check_out_folder(out_dir)
     cfg = FastTrainConfig(dataset=str(dataset), out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop,
                           lr=lr, width=width, seed=seed, split_seed=split_seed,
-                          split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init, distractors=distractors,
+                          split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init,
+                          distractors=distractors,
                           threads=threads, progress=not no_progress)
     result = train_fast(cfg)
     try:
