@@ -52,11 +52,13 @@ from detector.refine.view import MarkerDims, MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 __all__ = ["ARMS", "BACKENDS", "BX", "BY", "C", "C2", "CX", "CY", "E1", "E2", "EARLY_MIN_CNR", "EXTENDED_NAMES",
-           "EXTENDED_SIZE", "L1M", "L1P", "L2M", "L2P", "PARAM_NAMES", "PHI1", "PHI2", "PIXEL_AREA_VARIANCE",
-           "PROFILES", "RELIEF_MODES", "RESCUABLE_REASONS", "A", "ModelParams", "S", "W", "W2", "across_peak",
-           "evaluate", "kernels", "overlap_extent", "refine_model"]
+           "EXTENDED_SIZE", "FLAT_RELIEF_PX", "L1M", "L1P", "L2M", "L2P", "PARAM_NAMES", "PHI1", "PHI2",
+           "PIXEL_AREA_VARIANCE", "PROFILES", "RELIEF_MODES", "RESCUABLE_REASONS", "A", "ModelParams", "S", "W", "W2",
+           "across_peak", "evaluate", "kernels", "overlap_extent", "refine_model"]
 
 RELIEF_MODES = ("view", "image", "off")
+#: below this base offset and draft (px) a view's relief is taken as flat: the 2-D fit is kept
+FLAT_RELIEF_PX = 0.005
 #: the 2-D fit's failures that a relief seen obliquely causes (a wall is not a bar; a faint
 #: bar of two thin wall lines drifts onto the strong bar): only these are rescued by the
 #: relief fit -- a missing arm, no contrast or a diverged fit are not
@@ -252,6 +254,9 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
             best.reason = f"{best.reason}; texture-tolerant fit: {robust}"
     relief_on = params.relief == "image" or (params.relief == "view" and view is not None)
     origin = (crop.x0 + ref_x, crop.y0 + ref_y)
+    if view is not None and relief_on and _flat_in_view(view, origin, best.vec if not best.reason else vec_start):
+        relief_on = False  # p = 0, t = 0: the 2-D cross is the relief model (a printed or flat marker)
+        best.quality["relief_negligible"] = 1.0
     fit = None
     if best.reason and relief_on and params.relief_rescue and plain.reason.startswith(RESCUABLE_REASONS):
         # the 2-D cross may fail only because it is not the relief (a wall beside the top
@@ -287,6 +292,16 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                     noise_sigma=best.quality.get("clutter_sigma", noise),
                     residual_variance=best.residual_variance, reduced_chi2=best.reduced_chi2,
                     quality=best.quality)
+
+
+def _flat_in_view(view: MarkerView, origin, vec) -> bool:
+    """Whether the view sees the marker as flat: every bar's base offset and draft below
+    :data:`FLAT_RELIEF_PX` at the fit's centre (a wall that narrow moves the 2-D fit by
+    less than ~0.01 px; the relief model, whose top face reads as the panel, could not
+    represent a flat cross at all)."""
+    phis = (float(vec[PHI1]), float(vec[PHI2]))
+    geometry = view.bar_geometry(origin[0] + vec[CX], origin[1] + vec[CY], phis)
+    return geometry is not None and all(max(abs(g.offset), g.draft) < FLAT_RELIEF_PX for g in geometry)
 
 
 def _rescuable(vec, params: ModelParams, box_local) -> bool:

@@ -370,3 +370,35 @@ def test_relief_fit_is_the_same_with_either_backend(rng):
             for b in ("numba", "numpy")]
     np.testing.assert_allclose(fits[0].centre, fits[1].centre, rtol=0, atol=1e-7)
     np.testing.assert_allclose(fits[0].cov, fits[1].cov, rtol=1e-6, atol=0)
+
+
+def test_a_flat_marker_in_a_view_keeps_the_2d_fit(rng):
+    """A view of a flat (printed, 1 um high) cross predicts p and the draft ~0: the 2-D cross
+    is then the relief model, and the fit with the view is the fit without it (the relief
+    model's top face reads as the panel: it cannot represent a flat cross). The same cross
+    seen with the CAD's 1.5 mm height does get the relief fit."""
+    from dataclasses import replace
+
+    from detector.synthetic import draw_cross
+
+    flat = _down_view(replace(DIMS, height_mm=0.001))
+    for _ in range(3):
+        centre = np.array([700.0, 200.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta = rng.uniform(0, 90)
+        image = draw_cross((120, 120), (60.0, 60.0) + (centre - centre.round()), (theta, theta + 90), 1.6, 30.0,
+                           0.6, 20.0, 100.0, rng, noise_sigma=1.0)
+        # the crop sits at the image position `centre` of the view (a crop's origin shifts it)
+        offset = centre.round() - 60.0
+        K = flat.K.copy()
+        K[0, 2] -= offset[0]
+        K[1, 2] -= offset[1]
+        view = MarkerView(K, flat.dist, flat.world_to_camera, None, flat.dims)
+        tall = MarkerView(K, flat.dist, flat.world_to_camera, None, DIMS)
+        box = (20.0, 20.0, 100.0, 100.0)
+        plain, with_view = refine_cross(image, box), refine_cross(image, box, view=view)
+        assert plain.accepted and with_view.accepted, (plain.reason, with_view.reason)
+        assert (with_view.x, with_view.y) == (plain.x, plain.y)
+        assert with_view.quality.get("relief_negligible") == 1.0
+        relief = refine_cross(image, box, view=tall)  # a flat cross is no relief: accepted or not, it was tried
+        assert "relief_negligible" not in relief.quality
+        assert "relief_shift_px" in relief.quality or "relief fit" in relief.reason
