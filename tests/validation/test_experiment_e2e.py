@@ -1,0 +1,81 @@
+"""``moldsim experiment`` end to end on the tiny CI configuration (one render per view at
+1/8 resolution, 2 spp): report files, the error budget's exact row, markers that cannot
+be triangulated listed with the exit status, resume after a lost view, bad input."""
+
+from __future__ import annotations
+
+import html
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from moldsim.cli import main
+
+TINY = Path(__file__).resolve().parents[1] / "data" / "experiment_tiny.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, renderer):
+    out = tmp_path_factory.mktemp("exp") / "report"
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress"])
+    return out, res
+
+
+def test_report_and_exact_budget_row(tiny_run):
+    out, res = tiny_run
+    assert res.exit_code in (0, 3), res.output
+    s = json.loads((out / "summary.json").read_text())
+    n_pairs = 3  # the three markers are >= 500 mm apart pairwise
+    assert s["pairs_scored_per_repeat"] == n_pairs
+    both = s["budget"]["both"]
+    assert both["n"] == 2 * n_pairs and both["max_abs"] < 1e-9  # exact centres and poses: numerical precision
+    assert s["budget"]["tracker_only"]["n"] == 2 * n_pairs and s["budget"]["tracker_only"]["max_abs"] > 1e-4
+    for name in ("report.html", "histogram.png", "run_args.json"):
+        assert (out / name).is_file()
+    page = (out / "report.html").read_text()
+    assert "Error budget" in page and "0.17" in page
+
+
+def test_failures_are_listed_and_set_the_exit_status(tiny_run):
+    out, res = tiny_run
+    s = json.loads((out / "summary.json").read_text())
+    not_ok = [(r["repeat"], k) for r in s["repeat_results"] for k, st in enumerate(r["status"]) if st != "ok"]
+    assert sorted((f["repeat"], f["marker"]) for f in s["failures"]) == sorted(not_ok)
+    assert (res.exit_code == 3) == bool(not_ok)
+    for f in s["failures"]:
+        assert f"marker {f['marker']} (repeat {f['repeat']}) not triangulated" in res.output
+        assert html.escape(f["reason"]) in (out / "report.html").read_text()
+    # every marker of every repeat has a row (listed, not dropped)
+    assert all(len(r["status"]) == 3 for r in s["repeat_results"]) and len(s["per_marker"]) == 3
+
+
+def test_a_lost_view_is_rendered_again_and_the_summary_is_the_same(tiny_run):
+    out, _ = tiny_run
+    before = (out / "summary.json").read_bytes()
+    kept = out / "views" / "0001" / "mean_e.npy"
+    stamp = kept.stat().st_mtime_ns
+    shutil.rmtree(out / "views" / "0004")
+    (out / "measure" / "r00_model_dolp_view_f1.json").unlink()
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress"])
+    assert res.exit_code in (0, 3), res.output
+    assert (out / "views" / "0004" / "mean_e.npy").is_file()
+    assert kept.stat().st_mtime_ns == stamp  # the other views came from the cache
+    assert (out / "summary.json").read_bytes() == before  # same seed, same bytes
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("crop_px=[101, 64]", "crop_px: must be two even sizes"),
+    ("part.markers.0.position_mm=[900, 0]", "part: markers.0.position_mm: (900, 0) is off the"),
+    ("views.spread=3", "views.spread: unknown key"),
+    ("view_scene.render.spp=0", "render.spp"),
+])
+def test_bad_input_is_one_line_and_status_2(tmp_path, setting, message):
+    out = tmp_path / "r"
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--set", setting])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0] and str(TINY) in lines[0], res.output
+    assert not out.exists()
