@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from validation.experiment import metrics, poses
 from validation.experiment.run import CONFIGURATIONS, ViewData, solve
@@ -142,8 +141,6 @@ def rows_of(views, rng, sigma):
 
 
 def test_budget_configurations_switch_their_sources(rng):
-    from validation.experiment.run import draw_errors  # noqa: F401  (the real draw is tested end to end)
-
     pts = np.array([[-1500.0, -500, 1.5], [0, 500, 1.5], [1500, -500, 1.5], [700, 0, 1.5]])
     views = synthetic_views(pts, rng=rng)
     exp = _Exp(len(pts))

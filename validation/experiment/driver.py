@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from moldsim.errors import MoldsimError
 from simgen.scenario import sample_rng
 from validation.experiment import metrics
 from validation.experiment.run import (CONFIGURATIONS, draw_errors, exact_points, measure_all, render_all, solve,
@@ -44,6 +45,10 @@ def run_experiment(exp, out, perfect_centres: bool = False, perfect_poses: bool 
     metas = [load_view(f)[0] for f in folders]
     views = [view_data(m) for m in metas]
     exact = exact_points(exp)
+    drift = max((float(np.abs(v.exact_world - exact[v.marker]).max()) for v in views), default=0.0)
+    if drift > 1e-6:  # the renders' ground truth and the part's markers must be one point
+        raise MoldsimError(f"{out / 'views'}: the cached views' markers are {drift:.3g} mm off the part's; "
+                           "use another --out")
     main = main_configuration(perfect_centres, perfect_poses)
     per_conf = {c: [] for c in CONFIGURATIONS}
     repeats, failures, view_rows = [], [], []

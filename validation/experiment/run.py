@@ -23,7 +23,6 @@ repeat), eye-hand ("eye-hand", per repeat), bootstrap ("bootstrap").
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +30,7 @@ import numpy as np
 
 from moldsim.provenance import write_json_atomic
 from simgen.scenario import sample_rng
-from validation.experiment import metrics, poses
+from validation.experiment import poses
 from validation.experiment.triangulate import triangulate
 from validation.experiment.views import load_view, measure_view, plan_views, render_view
 
