@@ -79,6 +79,8 @@ def run_experiment(exp, out, perfect_centres: bool = False, perfect_poses: bool 
         "result": metrics.summarise(main_pooled, sample_rng(exp.seed, 1, "bootstrap"), exp.results.bootstrap),
         "paper": metrics.PAPER,
         "budget": budget, "shares": shares,
+        "budget_errors_mm_per_m": {c: [None if not math.isfinite(v) else float(v)
+                                       for _, e in runs for v in e] for c, runs in per_conf.items()},
         "centres_2d": _centre_errors(views, view_rows),
         "per_marker": _per_marker(per_conf[main], exact),
         "reprojection_rms_px": _reprojection(per_conf[main]),

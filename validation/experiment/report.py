@@ -41,6 +41,13 @@ def histogram(summary: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
     if e:
         ax.hist(e, bins=min(30, max(5, len(e) // 3)), color="#4a7ab5", edgecolor="white")
+    for key, colour in (("perfect_poses", "#27ae60"), ("perfect_centres", "#8e44ad")):
+        if key == summary["configuration"]:
+            continue
+        b = [abs(v) for v in summary.get("budget_errors_mm_per_m", {}).get(key, []) if v is not None]
+        if b:
+            ax.hist(b, bins=min(30, max(5, len(b) // 3)), histtype="step", color=colour, lw=1.5,
+                    label=key.replace("_", " "))
     ax.axvline(summary["paper"]["median"], color="#c0392b", ls="--", label="paper median 0.17 mm/m")
     if summary["result"]["n"]:
         ax.axvline(summary["result"]["median"], color="#222", ls="-", label="simulation median")
@@ -89,7 +96,7 @@ def write_report(summary: dict, folder: Path, command: str = "") -> Path:
         s = summary["budget"][key]
         frac = sh["fraction_of_sum"].get(share_of.get(key, ""), None)
         rows.append([label, s["n"], _ci(s, "median"), _f(s["rms"]), _ci(s, "u95"),
-                     "" if frac is None else f"{100 * frac:.0f} %", "/".join(map(str, s["markers_triangulated"]))])
+                     "" if frac is None else ("n/a" if not math.isfinite(frac) else f"{100 * frac:.0f} %"), "/".join(map(str, s["markers_triangulated"]))])
     parts.append(_table(["configuration", "n", "median |e| (mm/m)", "RMS (mm/m)", "U95 (mm/m)", "share",
                          "markers triangulated per repeat"], rows))
     parts.append(f"<p>Sum of the three mean squares / the full one: {_f(sh['sum_over_full'])}.</p>")
