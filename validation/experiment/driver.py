@@ -69,6 +69,10 @@ def run_experiment(exp, out, perfect_centres: bool = False, perfect_poses: bool 
         pooled = np.concatenate([e for _, e in runs])
         s = metrics.summarise(pooled, boot, exp.results.bootstrap)
         s["markers_triangulated"] = [int(sum(st == "ok" for st in o.status)) for o, _ in runs]
+        e3 = np.concatenate([np.linalg.norm(o.points - exact, axis=1) for o, _ in runs])
+        e3 = e3[np.isfinite(e3)]
+        s["marker_error_mm"] = {"median": float(np.median(e3)) if len(e3) else math.nan,
+                                "rms": float(np.sqrt(np.mean(e3 ** 2))) if len(e3) else math.nan}
         budget[c] = s
     shares = _shares(budget)
     main_pooled = np.concatenate([e for _, e in per_conf[main]])

@@ -95,9 +95,11 @@ def write_report(summary: dict, folder: Path, command: str = "") -> Path:
     for key, label in BUDGET_ROWS:
         s = summary["budget"][key]
         frac = sh["fraction_of_sum"].get(share_of.get(key, ""), None)
-        rows.append([label, s["n"], _ci(s, "median"), _f(s["rms"]), _ci(s, "u95"),
-                     "" if frac is None else ("n/a" if not math.isfinite(frac) else f"{100 * frac:.0f} %"), "/".join(map(str, s["markers_triangulated"]))])
-    parts.append(_table(["configuration", "n", "median |e| (mm/m)", "RMS (mm/m)", "U95 (mm/m)", "share",
+        share = "" if frac is None else ("n/a" if not math.isfinite(frac) else f"{100 * frac:.0f} %")
+        rows.append([label, s["n"], _ci(s, "median"), _f(s["rms"]), _ci(s, "u95"), _f(s["marker_error_mm"]["median"]),
+                     share, "/".join(map(str, s["markers_triangulated"]))])
+    parts.append(_table(["configuration", "n", "median |e| (mm/m)", "RMS (mm/m)", "U95 (mm/m)",
+                         "median 3-D marker error (mm)", "share",
                          "markers triangulated per repeat"], rows))
     parts.append(f"<p>Sum of the three mean squares / the full one: {_f(sh['sum_over_full'])}.</p>")
     c2 = summary["centres_2d"]
