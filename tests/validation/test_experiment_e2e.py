@@ -30,9 +30,10 @@ def test_report_and_exact_budget_row(tiny_run):
     s = json.loads((out / "summary.json").read_text())
     n_pairs = 3  # the three markers are >= 500 mm apart pairwise
     assert s["pairs_scored_per_repeat"] == n_pairs
-    both = s["budget"]["both"]
+    both = s["budget"]["both_all_views"]
     assert both["n"] == 2 * n_pairs and both["max_abs"] < 1e-9  # exact centres and poses: numerical precision
-    assert s["budget"]["tracker_only"]["n"] == 2 * n_pairs and s["budget"]["tracker_only"]["max_abs"] > 1e-4
+    tracker = s["budget"]["perfect_centres_all_views"]
+    assert tracker["n"] == 2 * n_pairs and tracker["max_abs"] > 1e-4
     for name in ("report.html", "histogram.png", "run_args.json"):
         assert (out / name).is_file()
     page = (out / "report.html").read_text()

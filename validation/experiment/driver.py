@@ -21,8 +21,8 @@ from validation.experiment.views import load_view
 
 
 def main_configuration(perfect_centres: bool, perfect_poses: bool) -> str:
-    return {(False, False): "full", (True, False): "perfect_centres", (False, True): "perfect_poses",
-            (True, True): "both"}[(perfect_centres, perfect_poses)]
+    return {(False, False): "full", (True, False): "perfect_centres_all_views", (False, True): "perfect_poses",
+            (True, True): "both_all_views"}[(perfect_centres, perfect_poses)]
 
 
 def run_experiment(exp, out, perfect_centres: bool = False, perfect_poses: bool = False, progress: bool = True,

@@ -12,7 +12,9 @@ from moldsim.provenance import write_json_atomic
 
 BUDGET_ROWS = (("full", "all error sources"), ("perfect_centres", "exact centres (tracker + eye-hand)"),
                ("perfect_poses", "exact poses (centres only)"), ("tracker_only", "tracker only"),
-               ("eye_hand_only", "eye-hand only"), ("both", "exact centres and poses"))
+               ("eye_hand_only", "eye-hand only"), ("both", "exact centres and poses"),
+               ("perfect_centres_all_views", "exact centres, every view (tracker + eye-hand)"),
+               ("both_all_views", "exact centres and poses, every view"))
 
 
 def _f(v, digits=3) -> str:
@@ -86,9 +88,9 @@ def write_report(summary: dict, folder: Path, command: str = "") -> Path:
                      [f"paper §5.3 ({p['repeats']} repeats)", p["n_distances"], p["median"], p["iqr_low"],
                       p["iqr_high"], p["u95"]]]),
              "<img src='histogram.png' alt='histogram of distance errors'>",
-             "<h2>Error budget</h2><p>Same renders and measurements; only the error sources switched on "
-             "differ. Shares: each source's mean square over the sum of the three (independent sources "
-             "add in mean square).</p>"]
+             "<h2>Error budget</h2><p>Same renders, measurements and views (those whose refined fit was "
+             "accepted; the last two rows: every view); only the error sources switched on differ. Shares: "
+             "each source's mean square over the sum of the three (independent sources add in mean square).</p>"]
     sh = summary["shares"]
     share_of = {"perfect_poses": "centres", "tracker_only": "tracker", "eye_hand_only": "eye_hand"}
     rows = []

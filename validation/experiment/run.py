@@ -4,16 +4,22 @@ For each repeat ``r`` (new sensor noise, new tracker errors, a new eye-hand cali
 error; same part and same renders) every view's target marker is refined once, and the
 markers are triangulated under each *configuration* of the error budget:
 
-=================  ===================  ===================================
-configuration      centres              camera poses
-=================  ===================  ===================================
-full               refined              tracker error and eye-hand error
-perfect_centres    exact (ground truth) tracker error and eye-hand error
-perfect_poses      refined              exact
-both               exact                exact  (errors vanish: a test)
-tracker_only       exact                tracker error only
-eye_hand_only      exact                eye-hand error only
-=================  ===================  ===================================
+=========================  ===========  ===================================
+configuration              centres      camera poses
+=========================  ===========  ===================================
+full                       refined      tracker error and eye-hand error
+perfect_centres            exact        tracker error and eye-hand error
+perfect_poses              refined      exact
+both                       exact        exact  (errors vanish: a test)
+tracker_only               exact        tracker error only
+eye_hand_only              exact        eye-hand error only
+perfect_centres_all_views  exact        tracker and eye-hand; every view in which the marker is seen
+both_all_views             exact        exact; every view
+=========================  ===========  ===================================
+
+The first six use the same views (those whose refined fit was accepted), so that their
+mean squares add up to the full one's; the last two use every view that sees the marker
+(``--perfect-centres`` headlines with them).
 
 Randomness: every stream is ``simgen.scenario.sample_rng(seed, index, name)``: views
 ("views", per marker), sensor noise ("noise-r", per view), tracker ("tracker", per
@@ -34,13 +40,15 @@ from validation.experiment import poses
 from validation.experiment.triangulate import triangulate
 from validation.experiment.views import load_view, measure_view, plan_views, render_view
 
-CONFIGURATIONS = {  # name: (exact centres, tracker error, eye-hand error)
-    "full": (False, True, True),
-    "perfect_centres": (True, True, True),
-    "perfect_poses": (False, False, False),
-    "both": (True, False, False),
-    "tracker_only": (True, True, False),
-    "eye_hand_only": (True, False, True),
+CONFIGURATIONS = {  # name: (exact centres, tracker error, eye-hand error, all views)
+    "full": (False, True, True, False),
+    "perfect_centres": (True, True, True, False),
+    "perfect_poses": (False, False, False, False),
+    "both": (True, False, False, False),
+    "tracker_only": (True, True, False, False),
+    "eye_hand_only": (True, False, True, False),
+    "perfect_centres_all_views": (True, True, True, True),
+    "both_all_views": (True, False, False, True),
 }
 
 
@@ -125,7 +133,7 @@ def draw_errors(exp, n_views: int, repeat: int) -> tuple[np.ndarray, np.ndarray]
 def solve(exp, views: list[ViewData], rows: list[dict] | None, D: np.ndarray, E: np.ndarray,
           configuration: str) -> Outcome:
     """Triangulate every marker of one repeat under one configuration."""
-    exact_centres, with_tracker, with_eye_hand = CONFIGURATIONS[configuration]
+    exact_centres, with_tracker, with_eye_hand, all_views = CONFIGURATIONS[configuration]
     X = poses.rigid(exp.robot.eye_hand_rotation_deg, exp.robot.eye_hand_translation_mm)
     C_true = np.stack([v.camera_true for v in views])
     C_used = poses.measured_cameras(C_true, X, D if with_tracker else np.repeat(np.eye(4)[None], len(views), 0),
@@ -144,6 +152,9 @@ def solve(exp, views: list[ViewData], rows: list[dict] | None, D: np.ndarray, E:
             row = rows[i] if rows is not None else None
             if row is not None and not row["visible"] >= exp.measurement.min_visible:
                 reasons.append(row["reason"])
+                continue
+            if exact_centres and not all_views and row is not None and not row["valid"]:
+                reasons.append(row["reason"])  # the budget's rows use the views the refiner accepted
                 continue
             if exact_centres:
                 xy.append(views[i].truth_xy)
