@@ -77,3 +77,20 @@ def test_view_scene_holds_the_patch_and_its_markers():
         # the patch stays on the part
         cx, cy = plan.patch_centre_mm
         assert abs(cx) + w / 2 <= 1800 + 1e-9 and abs(cy) + h / 2 <= 650 + 1e-9
+
+
+def test_auto_exposure_keeps_a_bright_window_below_full_well(rng):
+    """A window expecting 10x the full well: with the scene's exposure every pixel
+    saturates (NaN); auto-exposure at 0.8 of the full well leaves none saturated."""
+    from simgen.schema import Sensor
+    from validation.experiment.views import exposure_factor, noisy_image
+
+    sensor = Sensor(exposure_ms=60.0, prnu_pct=0.0)
+    meta = {"camera": {"width_px": 64, "height_px": 64, "bit_depth": 12, "pixel_pitch_mm": 0.00345,
+                       "mosaic_layout": [[90, 45], [135, 0]]}, "sensor": sensor.model_dump()}
+    mean_e = np.full((64, 64), 10.0 * sensor.full_well_e, dtype=np.float32)
+    assert np.isnan(noisy_image(meta, mean_e, "s0", 1, rng)).all()
+    assert math.isclose(exposure_factor(mean_e, sensor.full_well_e, 0.8), 0.08)
+    img = noisy_image(meta, mean_e, "s0", 1, rng, exposure_fill=0.8)
+    assert not np.isnan(img).any()
+    assert exposure_factor(mean_e / 100, sensor.full_well_e, 0.8) == 1.0  # never longer than the scene's

@@ -97,6 +97,9 @@ class Measurement(_Model):
     use_view: bool = Field(True, description="give the model refiner the view (its relief fit's p prior)")
     frames: int = Field(1, ge=1, le=100, description="noisy frames averaged per view")
     box_margin_px: float = Field(2.0, ge=0, le=100)
+    exposure_fill: float | None = Field(
+        None, gt=0, le=1, description="auto-exposure: shorten a view's exposure so that its brightest 0.1 % of "
+        "pixels expect this fraction of the full well; null = the scene's exposure for every view")
     min_visible: float = Field(0.5, ge=0, le=1, description="views where less of the top face is seen are skipped")
     perfect_sigma_px: float = Field(0.01, gt=0, description="per-observation sigma given to exact centres")
     fallback_sigma_px: float = Field(0.25, gt=0, description="per-axis sigma of fits without a covariance (hough)")

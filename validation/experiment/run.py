@@ -104,12 +104,14 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
     import sys
 
     m = exp.measurement
-    name = f"r{repeat:02d}_{m.method}_{m.image}_{'view' if m.use_view else 'noview'}_f{m.frames}.json"
+    name = f"r{repeat:02d}_{m.method}_{m.image}_{'view' if m.use_view else 'noview'}_f{m.frames}"
+    name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "") + ".json"
+    key = m.model_dump(exclude_none=True)
     path = out / "measure" / name
     if path.is_file():
         try:
             cached = json.loads(path.read_text())
-            if cached.get("measurement") == m.model_dump() and len(cached.get("views", [])) == len(folders):
+            if cached.get("measurement") == key and len(cached.get("views", [])) == len(folders):
                 return cached["views"]
         except (OSError, ValueError):
             pass
@@ -117,7 +119,7 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
     for folder in tqdm(folders, desc=f"refine r{repeat}", unit="view", disable=not progress, file=sys.stderr):
         meta, mean_e = load_view(folder)
         rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}")))
-    write_json_atomic(path, {"measurement": m.model_dump(), "views": rows})
+    write_json_atomic(path, {"measurement": key, "views": rows})
     return rows
 
 

@@ -243,10 +243,22 @@ def load_view(folder: Path) -> tuple[dict, np.ndarray]:
     return meta, mean_e
 
 
-def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator) -> np.ndarray:
+def exposure_factor(mean_e: np.ndarray, full_well_e: float, fill: float | None, quantile: float = 0.999) -> float:
+    """Auto-exposure: the factor (<= 1) on the exposure that puts the ``quantile`` of the
+    window's expected electrons at ``fill`` x full well; 1 when ``fill`` is None or the
+    window is not that bright. Photo-electrons are linear in the exposure time, so the
+    render's ``mean_e`` scaled by it is the render at the shorter exposure."""
+    if fill is None:
+        return 1.0
+    level = float(np.quantile(mean_e, quantile))
+    return min(1.0, fill * full_well_e / level) if level > 0 else 1.0
+
+
+def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator,
+                exposure_fill: float | None = None) -> np.ndarray:
     """One polarimetric image (per-angle frame) of a view: the sensor's noise drawn from
     ``rng`` on ``frames`` frames, averaged, demosaicked as the detector does; saturated
-    superpixels are NaN."""
+    superpixels are NaN. ``exposure_fill``: auto-exposure (:func:`exposure_factor`)."""
     from detector.camera import camera_from_sample_meta
     from detector.capture import Capture
     from simgen import sensor as sensor_model
@@ -254,6 +266,10 @@ def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np
     from validation.frames import SampleImages
 
     sensor = Sensor.model_validate(meta["sensor"])
+    k = exposure_factor(mean_e, sensor.full_well_e, exposure_fill)
+    if k < 1.0:
+        mean_e = mean_e * np.float32(k)
+        sensor = sensor.model_copy(update={"exposure_ms": sensor.exposure_ms * k})  # dark current follows
     bits = int(meta["camera"]["bit_depth"])
     raw = sensor_model.apply_dofp_sensor(mean_e.astype(np.float64), sensor, bits, rng, frames=frames)
     camera = camera_from_sample_meta(meta, "view.json")
@@ -280,7 +296,7 @@ def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Gen
     if t["visible_fraction"] < measurement.min_visible or t["bbox"] is None:
         out["reason"] = f"marker not in view (visible fraction {t['visible_fraction']:.2f})"
         return out
-    img = noisy_image(meta, mean_e, measurement.image, measurement.frames, rng)
+    img = noisy_image(meta, mean_e, measurement.image, measurement.frames, rng, measurement.exposure_fill)
     x, y, w, h = t["bbox"]
     m = measurement.box_margin_px
     view = view_from_sample_meta(meta, "view.json") if measurement.use_view else None
