@@ -49,6 +49,7 @@ measurement:
   use_view: true
   frames: 1
   box_margin_px: 2
+  exposure_fill: 0.8    # auto-exposure: near-normal views mirror the ring light and saturate at the 60 ms exposure
 results:
   min_distance_mm: 1000
   bootstrap: 2000
