@@ -119,8 +119,10 @@ def test_ctrl_c_stops_cleanly_and_resume_continues(executor, reference, scene_fi
     out = tmp_path / "interrupted"
     proc = _popen(scene_file, out, *(executor or ("--workers", "2")))
     deadline = time.time() + 120
-    while not list((out / "samples").glob("[0-9]*")) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
+    # interrupted once the run has begun (its manifest written, the samples pending): waiting for a
+    # finished sample instead raced with the end of a 3-sample run on an idle machine (exit 0)
+    while not (out / "manifest.json").exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole process group
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, (proc.returncode, err)
