@@ -39,7 +39,15 @@ def _popen(scene_file, out, *extra) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "moldsim", "generate", str(scene_file), "--count", str(COUNT),
                              "--seed", str(SEED), "--out", str(out), "--no-progress", *extra],
                             env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
+
+
+def _default_sigint() -> None:
+    """In the child before exec: Ctrl-C's default action (a test run started in the background
+    of a non-interactive shell, as CI may start it, has SIGINT ignored, and an ignored SIGINT
+    is inherited: the run would never see the test's Ctrl-C and finish with exit 0)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _ray_task_pids() -> list[int]:
