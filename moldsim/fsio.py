@@ -88,6 +88,28 @@ def write_text_atomic(path: str | Path, text: str) -> None:
 
 
 @contextlib.contextmanager
+def published_folder(final: str | Path):
+    """Yield a hidden temporary folder beside ``final`` (``.NAME.tmp-PID``, which a resume
+    sweeps away when a killed run leaves it); when the block succeeds it becomes ``final``
+    in one rename, or is dropped when ``final`` already exists (an earlier complete copy
+    is kept: a resume never redoes work); when it fails it is removed."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.parent / f".{final.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if final.exists():
+            shutil.rmtree(tmp)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextlib.contextmanager
 def staged_folder(out: str | Path):
     """Yield a hidden staging folder inside ``out``; when the block succeeds its files are
     moved into ``out`` (each with an atomic rename); when it fails they are removed, and

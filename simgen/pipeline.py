@@ -7,7 +7,6 @@ complete, so a killed run never leaves a half-written sample behind.
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from moldsim.fsio import published_folder
 from moldsim.provenance import package_versions, write_json_atomic
 from simgen import groundtruth, io, sensor as sensor_model
 from simgen.instance import SceneInstance, build_instance
@@ -159,12 +159,7 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
     the burst byte for byte, float16 Stokes); see :mod:`simgen.storage`."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
-    final = samples_dir / f"{res.index:06d}"
-    tmp = samples_dir / f".{res.index:06d}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    with published_folder(samples_dir / f"{res.index:06d}") as tmp:
         pngs = [(tmp / "raw.png", res.frames[0]), (tmp / "instances.png", res.labels)]
         if len(res.frames) > 1 and layout == "full":
             (tmp / "burst").mkdir()
@@ -185,11 +180,4 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
         files = sorted(p for p in tmp.rglob("*") if p.is_file())
         meta["files"] = {str(p.relative_to(tmp)): io.sha256_file(p) for p in files}
         write_json_atomic(tmp / "meta.json", meta)
-        if final.exists():  # an earlier, complete copy: keep it (resume never redoes work)
-            shutil.rmtree(tmp)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return meta

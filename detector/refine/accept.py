@@ -41,6 +41,13 @@ class Outcome:
     quality: dict
 
 
+def better(outcome: Outcome, best: Outcome | None) -> bool:
+    """Whether ``outcome`` (one profile's fit) should replace ``best``: an accepted fit beats a
+    rejected one, and between two alike the lower reduced chi^2 wins."""
+    return best is None or (not outcome.reason and bool(best.reason)) or (
+        bool(outcome.reason) == bool(best.reason) and outcome.reduced_chi2 < best.reduced_chi2)
+
+
 def distance_to_edge(point, direction, half_extent) -> float:
     """Distance from ``point`` (inside) along unit ``direction`` to the crop's border."""
     distance = math.inf

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.refine.accept import EARLY_MIN_CNR, Outcome, early_reason, judge, judge_relief
+from detector.refine.accept import EARLY_MIN_CNR, Outcome, better, early_reason, judge, judge_relief
 from detector.refine.backend import BACKENDS, get_backend, kernels
 from detector.refine.common import NAN_COV, CrossFit, crop_box, direction_deg, rejected, robust_noise_sigma
 from detector.refine.cross import (ARMS, BX, BY, C2, CX, CY, E1, E2, EXTENDED_NAMES, EXTENDED_SIZE, L1M, L1P, L2M,
@@ -237,8 +237,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
         else:
             outcome = judge(vec, profile, problem, residual, hessian, noise, params, half_extent, box_local, backend)
         outcome.quality["iterations"] = float(iterations)
-        if best is None or (not outcome.reason and best.reason) or (
-                bool(outcome.reason) == bool(best.reason) and outcome.reduced_chi2 < best.reduced_chi2):
+        if better(outcome, best):
             best = outcome
         if not best.reason:
             break

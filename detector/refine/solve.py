@@ -64,23 +64,31 @@ class Problem:
             vec[W2] = math.exp(min(max(q[W2], -30.0), 30.0))
         return vec
 
-    def residual_jac(self, q, jacobian: bool = True):
-        """Stacked residuals (data, then the arm-length prior) and their Jacobian."""
+    def _data_terms(self, q, jacobian: bool):
+        """``(vec, data residual, its Jacobian or None, prior residual)`` at ``q``: residuals
+        weighted by the IRLS weights (the weighted residual is what is minimised), the
+        Jacobian in fitted coordinates (width and blur as logarithms)."""
         vec = self.to_full(q)
         model, jac = evaluate(vec, self.xx, self.yy, self.profile, jacobian=jacobian)
-        prior = self.prior_weight * (vec[list(ARMS)] - self.prior_centre)
-        data_residual = model - self.data
+        residual = model - self.data
         if self.sqrt_weights is not None:
-            data_residual = data_residual * self.sqrt_weights
+            residual = residual * self.sqrt_weights
+        prior = self.prior_weight * (vec[list(ARMS)] - self.prior_centre)
+        if jacobian:
+            jac[:, W] *= vec[W]
+            jac[:, S] *= vec[S]
+            if vec.shape[0] > 14:
+                jac[:, W2] *= vec[W2]
+            if self.sqrt_weights is not None:
+                jac = jac * self.sqrt_weights[:, None]
+        return vec, residual, jac, prior
+
+    def residual_jac(self, q, jacobian: bool = True):
+        """Stacked residuals (data, then the arm-length prior) and their Jacobian."""
+        vec, data_residual, jac, prior = self._data_terms(q, jacobian)
         residual = np.concatenate([data_residual, prior])
         if not jacobian:
             return residual, None
-        jac[:, W] *= vec[W]
-        jac[:, S] *= vec[S]
-        if vec.shape[0] > 14:
-            jac[:, W2] *= vec[W2]
-        if self.sqrt_weights is not None:
-            jac = jac * self.sqrt_weights[:, None]
         prior_jac = np.zeros((4, vec.shape[0]))
         prior_jac[range(4), list(ARMS)] = self.prior_weight
         return residual, np.vstack([jac, prior_jac])
@@ -88,21 +96,10 @@ class Problem:
     def normal_equations(self, q, jacobian: bool = True):
         """``(cost, J^T J, J^T r, data residual)`` of the stacked problem without stacking
         (speed: the prior rows are diagonal, their terms are added in place)."""
-        vec = self.to_full(q)
-        model, jac = evaluate(vec, self.xx, self.yy, self.profile, jacobian=jacobian)
-        residual = model - self.data
-        if self.sqrt_weights is not None:  # the weighted residual is what is minimised
-            residual = residual * self.sqrt_weights
-        prior = self.prior_weight * (vec[list(ARMS)] - self.prior_centre)
+        _, residual, jac, prior = self._data_terms(q, jacobian)
         cost = float(residual @ residual + prior @ prior)
         if not jacobian:
             return cost, None, None, residual
-        jac[:, W] *= vec[W]
-        jac[:, S] *= vec[S]
-        if vec.shape[0] > 14:
-            jac[:, W2] *= vec[W2]
-        if self.sqrt_weights is not None:
-            jac = jac * self.sqrt_weights[:, None]
         hessian, gradient = jac.T @ jac, jac.T @ residual
         hessian[list(ARMS), list(ARMS)] += self.prior_weight**2
         gradient[list(ARMS)] += self.prior_weight * prior

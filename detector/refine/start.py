@@ -143,19 +143,26 @@ def arm_extent(t: np.ndarray, signal: np.ndarray, start: float):
     above = present & (profile >= threshold) & (threshold > 0)
     results = []
     for step in (1, -1):
-        k = int(round(step * start)) - lo
-        last, gap, cut = k, 0, True
-        while 0 <= k < profile.size:
-            if above[k]:
-                last, gap = k, 0
-            elif present[k]:
-                gap += 1
-                if gap >= 3:
-                    cut = False
-                    break
-            k += step
+        last, cut = follow_arm(above, present, int(round(step * start)) - lo, step, 3)
         results.append((abs(last + lo) + 0.5, cut))
     return results
+
+
+def follow_arm(above: np.ndarray, present: np.ndarray, k: int, step: int, max_gap: int) -> tuple[int, bool]:
+    """Walk a bar's binned profile from bin ``k`` in direction ``step`` (+1 / -1): the last
+    bin ``above`` its level before ``max_gap`` ``present`` bins below it, and whether the
+    walk ran off the profile instead (the arm is cut by the crop). Bins not ``present``
+    (no pixels) neither extend the arm nor end it."""
+    last, gap = k, 0
+    while 0 <= k < above.size:
+        if above[k]:
+            last, gap = k, 0
+        elif present[k]:
+            gap += 1
+            if gap >= max_gap:
+                return last, False
+        k += step
+    return last, True
 
 
 def binned_crop(pixels: np.ndarray) -> np.ndarray:

@@ -30,12 +30,12 @@ import math
 import cv2
 import numpy as np
 
-from detector.refine.accept import Outcome, judge_texture, texture_early_reason
+from detector.refine.accept import Outcome, better, judge_texture, texture_early_reason
 from detector.refine.common import NAN_COV, quantile, robust_noise_sigma
 from detector.refine.cross import (BX, BY, C2, CX, CY, L1M, L1P, L2M, L2P, PHI1, PHI2, PROFILES, A, C, W, W2, band_mask,
                                    bar_peak, extend, overlap_extent)
 from detector.refine.solve import PRIOR_WEIGHT, Problem, solve
-from detector.refine.start import binned_crop, binned_mean, grids, radon_directions, smooth
+from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, radon_directions, smooth
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 CAUCHY = 2.385  # Cauchy loss scale in residual sigmas: 95 % efficient on Gaussian noise
@@ -134,18 +134,9 @@ def robust_arm_lengths(vec, xx, yy, data_all, finite):
         level = 0.3 * quantile(profile[outside], 0.5)
         if level <= 0:
             continue
+        above = present & (profile >= level)
         for step, index in ((1, L1P + 2 * k), (-1, L1M + 2 * k)):
-            i = int(round(step * (extent + 2))) - lo
-            last, gap, cut = i, 0, True
-            while 0 <= i < profile.size:
-                if present[i] and profile[i] >= level:
-                    last, gap = i, 0
-                elif present[i]:
-                    gap += 1
-                    if gap >= 4:
-                        cut = False
-                        break
-                i += step
+            last, cut = follow_arm(above, present, int(round(step * (extent + 2))) - lo, step, 4)
             vec[index] = abs(last + lo) + 0.5 + (1.0 if cut else 0.0)
 
 
@@ -237,8 +228,7 @@ def fit_texture(pixels, finite, xx, yy, params, box_local, half_extent, backend)
             outcome = _judged(vec, profile, data, xx, yy, params, box_local, half_extent, noise, scale_floor,
                               prior_weight, vec0, backend)
         outcome.quality["iterations"] = float(iterations)
-        if best is None or (not outcome.reason and best.reason) or (
-                bool(outcome.reason) == bool(best.reason) and outcome.reduced_chi2 < best.reduced_chi2):
+        if better(outcome, best):
             best = outcome
         if not best.reason:
             break

@@ -27,7 +27,6 @@ import copy
 import hashlib
 import json
 import math
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 from moldsim.errors import ConfigError, MoldsimError
+from moldsim.fsio import published_folder
 from moldsim.provenance import write_json_atomic
 from simgen.scenario import _validate, sample_rng
 
@@ -216,20 +216,9 @@ def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
         "markers": [t.to_json() for t in truths],
         "render": {"variant": variant, "spp": scene.render.spp, "seed": seed, "seconds": r.seconds},
     }
-    views_dir.mkdir(parents=True, exist_ok=True)
-    tmp = views_dir / f".{plan.index:04d}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with published_folder(final) as tmp:
         np.save(tmp / "mean_e.npy", mean_e.astype(np.float32))
         write_json_atomic(tmp / "view.json", meta)
-        if final.exists():
-            shutil.rmtree(tmp)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final
 
 
