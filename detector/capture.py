@@ -24,7 +24,6 @@ Convention: frames, mosaic layout
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from detector.camera import CameraModel, camera_for_size, camera_from_sample_meta, load_camera
 from detector.demosaic import demosaic
+from moldsim import dataset_format
 from moldsim.conventions import stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
 
@@ -148,19 +148,12 @@ def _frames_of(path: Path) -> tuple[list[Path], dict | None]:
         return [path], None
     if not path.is_dir():
         raise CaptureError(f"{path}: no such file or folder")
-    meta_path = path / "meta.json"
-    if (path / "raw.png").is_file() or meta_path.is_file():
-        if not (path / "raw.png").is_file():
-            raise CaptureError(f"{path / 'raw.png'}: missing (sample folder with meta.json)")
-        meta = None
-        if meta_path.is_file():
-            try:
-                meta = json.loads(meta_path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise CaptureError(f"{meta_path}: cannot read JSON ({exc})") from None
-        burst = sorted(p for p in (path / "burst").glob("*") if p.suffix.lower() in FRAME_SUFFIXES) \
-            if (path / "burst").is_dir() else []
-        return [path / "raw.png", *burst], meta
+    if dataset_format.is_sample_folder(path):
+        try:
+            sample = dataset_format.read_sample(path, require_meta=False, burst_suffixes=FRAME_SUFFIXES)
+        except dataset_format.DatasetFormatError as exc:
+            raise CaptureError(str(exc)) from None
+        return list(sample.frames), sample.meta
     frames = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES)
     if not frames:
         raise CaptureError(f"{path}: empty burst folder (no .png/.tif/.tiff frames)")
@@ -173,7 +166,7 @@ def _resolve_camera(camera, meta, frames: list[Path], path: Path) -> CameraModel
     if camera is not None:
         return load_camera(camera)
     if meta is not None:
-        return camera_from_sample_meta(meta, str(path / "meta.json"))
+        return camera_from_sample_meta(meta, str(path / dataset_format.META))
     first = _read_frame(frames[0])
     try:
         return camera_for_size(first.shape[1], first.shape[0], str(frames[0]))
@@ -221,7 +214,7 @@ def read_capture(path: str | Path, camera: CameraModel | str | Path | None = Non
         expected = (meta.get("sensor") or {}).get("burst")
         # "burst" may count all frames or only the extra ones in burst/: accept both.
         if isinstance(expected, int) and expected not in (len(frames), len(frames) - 1):
-            raise CaptureError(f"{path / 'meta.json'}: sensor.burst says {expected} frames, "
+            raise CaptureError(f"{path / dataset_format.META}: sensor.burst says {expected} frames, "
                                f"found {len(frames)} (raw.png + burst/)")
     mosaic = total / len(frames) - cam.black_level_dn
     return Capture(mosaic, cam, len(frames), saturated, path, (x0, y0), tuple(frames))

@@ -32,10 +32,11 @@ from detector.augment import MODES, augment, paste_distractors, random_crop
 from detector.capture import read_capture
 from detector.polarimetry import canonical_name, default_intensity_scale, representation
 from detector.relight import SensorNoise, draw_relight, relight
+from moldsim import dataset_format as fmt
 from moldsim.conventions import POLARIZER_ANGLES, stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
 
-DATASET_FORMAT = "moldsim-dataset/1"
+DATASET_FORMAT = fmt.DATASET_FORMAT
 DEFAULT_SPLIT = (0.65, 0.15, 0.20)
 SPLITS = ("train", "val", "test", "all")
 
@@ -79,24 +80,9 @@ def unscale_coords(xy: np.ndarray, scale: float) -> np.ndarray:
 
 
 def load_dataset_index(root: Path) -> tuple[dict, dict]:
-    """``(manifest, annotations)`` of a dataset folder, checked; ConfigError naming the file."""
-    out = []
-    for name in ("manifest.json", "annotations.json"):
-        p = root / name
-        try:
-            out.append(json.loads(p.read_text()))
-        except OSError as exc:
-            raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{p}: not valid JSON ({exc})") from None
-    manifest, coco = out
-    if manifest.get("format") != DATASET_FORMAT:
-        raise ConfigError(f"{root / 'manifest.json'}: format: expected {DATASET_FORMAT!r}, "
-                          f"got {manifest.get('format')!r}")
-    for key in ("images", "annotations", "categories"):
-        if not isinstance(coco.get(key), list):
-            raise ConfigError(f"{root / 'annotations.json'}: {key}: missing list")
-    return manifest, coco
+    """``(manifest, annotations)`` of a dataset folder, checked
+    (:func:`moldsim.dataset_format.read_index`); ConfigError naming the file."""
+    return fmt.read_index(root)
 
 
 class MoldsimDetectionDataset(torch.utils.data.Dataset):
@@ -155,7 +141,7 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         self.category_ids = [int(c["id"]) for c in cats]
         self.class_names = [str(c["name"]) for c in cats]
         self._label_of = {cid: k + 1 for k, cid in enumerate(self.category_ids)}
-        done_dirs = {s.get("dir") for s in self.manifest.get("samples", []) if s.get("status") == "done"}
+        done_dirs = fmt.done_dirs(self.manifest)
         images = [im for im in self.coco["images"]
                   if not done_dirs or str(Path(im["file_name"]).parent) in done_dirs]
         self.splits = split_image_ids([im["id"] for im in images], split_fractions, split_seed)
@@ -176,7 +162,7 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
     def capture_path(self, image: dict) -> Path:
         """The sample folder of an image record (or its raw file if not in a sample folder)."""
         raw = self.root / image["file_name"]
-        return raw.parent if (raw.parent / "meta.json").is_file() else raw
+        return raw.parent if (raw.parent / fmt.META).is_file() else raw
 
     def load_intensities(self, image: dict) -> np.ndarray:
         """(4, h, w) float64 per-angle intensities of an image record, checked against it."""
@@ -189,12 +175,12 @@ class MoldsimDetectionDataset(torch.utils.data.Dataset):
         stack = np.stack([per[a] for a in POLARIZER_ANGLES])
         if (stack.shape[2], stack.shape[1]) != (int(image["width"]), int(image["height"])):
             raise CaptureError(f"{self.root / image['file_name']}: per-angle size {stack.shape[2]}x{stack.shape[1]} "
-                               f"!= annotations.json width/height {image['width']}x{image['height']}")
+                               f"!= {fmt.ANNOTATIONS} width/height {image['width']}x{image['height']}")
         return stack, int(cap.n_frames)
 
     def _sensor_noise(self, image: dict, n_frames: int, scale: float):
         """The sample's :class:`detector.relight.SensorNoise` (needed only to relight)."""
-        meta_path = self.capture_path(image) / "meta.json"
+        meta_path = self.capture_path(image) / fmt.META
         try:
             return SensorNoise.from_meta(json.loads(meta_path.read_text()), n_frames, 1.0 / (scale * scale))
         except (OSError, ValueError, KeyError, TypeError) as exc:

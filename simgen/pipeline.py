@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from moldsim import dataset_format as fmt
+from moldsim.dataset_format import LAYOUTS, SAMPLE_FORMAT
 from moldsim.fsio import published_folder
 from moldsim.provenance import package_versions, write_json_atomic
 from simgen import groundtruth, io, sensor as sensor_model
@@ -22,10 +24,6 @@ from simgen.mitsuba_scene import scene_to_mitsuba
 from simgen.render import JIT_VARIANT, load_scene, render_stokes, select_variant
 from simgen.scenario import Scenario, sample_rng
 from simgen.schema import Scene
-
-SAMPLE_FORMAT = "moldsim-sample/1"
-#: Storage layouts of a sample folder (see :mod:`simgen.storage`).
-LAYOUTS = ("full", "compact")
 
 
 @dataclass
@@ -159,18 +157,18 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
     the burst byte for byte, float16 Stokes); see :mod:`simgen.storage`."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
-    with published_folder(samples_dir / f"{res.index:06d}") as tmp:
-        pngs = [(tmp / "raw.png", res.frames[0]), (tmp / "instances.png", res.labels)]
+    with published_folder(samples_dir / fmt.sample_name(res.index)) as tmp:
+        pngs = [(tmp / fmt.RAW, res.frames[0]), (tmp / fmt.INSTANCES, res.labels)]
         if len(res.frames) > 1 and layout == "full":
-            (tmp / "burst").mkdir()
-            pngs += [(tmp / "burst" / f"{k:03d}.png", f) for k, f in enumerate(res.frames[1:])]
+            (tmp / fmt.BURST_DIR).mkdir()
+            pngs += [(tmp / fmt.burst_frame(k), f) for k, f in enumerate(res.frames[1:])]
         # PNG encoding releases the GIL: the files are written in parallel.
         with ThreadPoolExecutor(max_workers=min(len(pngs), os.cpu_count() or 1)) as pool:
             done = [pool.submit(io.write_png16, p, img) for p, img in pngs]
             dtype = np.float32 if layout == "full" else np.float16
-            io.write_exr(tmp / "stokes.exr", {f"S{k}": res.stokes_dn[k] for k in range(3)}, dtype)
+            io.write_exr(tmp / fmt.STOKES, {f"S{k}": res.stokes_dn[k] for k in range(3)}, dtype)
             if layout == "compact":
-                io.write_exr(tmp / "mean_e.exr", {"E": res.mean_e})
+                io.write_exr(tmp / fmt.MEAN_E, {"E": res.mean_e})
             for d in done:
                 d.result()
         meta = sample_meta(res, scenario)
@@ -179,5 +177,5 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
                               "sample's noise stream by simgen.storage.read_frames", "stokes_exr": "float16"}
         files = sorted(p for p in tmp.rglob("*") if p.is_file())
         meta["files"] = {str(p.relative_to(tmp)): io.sha256_file(p) for p in files}
-        write_json_atomic(tmp / "meta.json", meta)
+        write_json_atomic(tmp / fmt.META, meta)
     return meta

@@ -24,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from moldsim import dataset_format as fmt
 from moldsim.errors import MoldsimError
 
 
 def sample_layout(sample_dir: str | Path) -> str:
     """"full" or "compact", from the sample's ``meta.json``."""
-    meta = json.loads((Path(sample_dir) / "meta.json").read_text())
+    meta = json.loads((Path(sample_dir) / fmt.META).read_text())
     return (meta.get("layout") or {}).get("name", "full")
 
 
@@ -47,16 +48,16 @@ def read_frames(sample_dir: str | Path) -> np.ndarray:
     from simgen.schema import Sensor
 
     d = Path(sample_dir)
-    meta = json.loads((d / "meta.json").read_text())
-    raw = cv2.imread(str(d / "raw.png"), cv2.IMREAD_UNCHANGED)
+    meta = json.loads((d / fmt.META).read_text())
+    raw = cv2.imread(str(d / fmt.RAW), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise MoldsimError(f"{d / 'raw.png'}: cannot read")
+        raise MoldsimError(f"{d / fmt.RAW}: cannot read")
     if (meta.get("layout") or {}).get("name", "full") == "full":
-        burst = sorted((d / "burst").glob("*.png")) if (d / "burst").is_dir() else []
+        burst = sorted((d / fmt.BURST_DIR).glob(f"*{fmt.FRAME_SUFFIX}")) if (d / fmt.BURST_DIR).is_dir() else []
         return np.stack([raw] + [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in burst])
     from simgen.io import read_exr
 
-    mean_e = read_exr(d / "mean_e.exr")["E"]
+    mean_e = read_exr(d / fmt.MEAN_E)["E"]
     sensor = Sensor.model_validate(meta["scene"]["sensor"])
     frames = sensor_model.apply_dofp_sensor(mean_e, sensor, int(meta["camera"]["bit_depth"]),
                                             sample_rng(int(meta["seed"]), int(meta["index"]), "noise"),

@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from moldsim import dataset_format as fmt
+from moldsim.dataset_format import DATASET_FORMAT
 from moldsim.errors import MoldsimError
 from simgen.io import sha256_file
 
-DATASET_FORMAT = "moldsim-dataset/1"
 RECOVER = ("delete manifest.json and rerun generate --resume (each sample's meta.json is then checked "
            "against the scenario and seed), or start afresh in an empty --out")
 
@@ -27,9 +28,12 @@ def read_manifest(path: Path) -> dict:
         m = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise MoldsimError(f"{path}: not a readable moldsim manifest ({exc}); {RECOVER}") from None
-    if not isinstance(m, dict) or m.get("format") != DATASET_FORMAT:
-        got = f"format {m.get('format')!r}" if isinstance(m, dict) else f"a JSON {type(m).__name__}"
-        raise MoldsimError(f"{path}: not a {DATASET_FORMAT} manifest ({got}); {RECOVER}")
+    if not isinstance(m, dict):
+        raise MoldsimError(f"{path}: not a {DATASET_FORMAT} manifest (a JSON {type(m).__name__}); {RECOVER}")
+    try:
+        fmt.check_format(m.get("format"), path)
+    except fmt.DatasetFormatError as exc:
+        raise MoldsimError(f"{exc}; {RECOVER}") from None
     ok = (isinstance(m.get("seed"), int) and isinstance(m.get("count"), int) and isinstance(m.get("versions"), dict)
           and isinstance(m.get("scenario"), dict) and isinstance(m["scenario"].get("config"), dict)
           and isinstance(m.get("samples"), list) and len(m["samples"]) == m["count"])
@@ -47,7 +51,7 @@ def sample_problem(sample_dir: Path, index: int, seed: int, scenario, entry: dic
     its own meta.json). ``kind``: "damaged" (a file does not match its record), "unknown"
     (no readable meta.json says what the sample is) or "foreign" (a sample of another seed
     or scenario)."""
-    meta_path = sample_dir / "meta.json"
+    meta_path = sample_dir / fmt.META
     if not sample_dir.is_dir():
         return "missing", "damaged"
     if not meta_path.is_file():
@@ -67,7 +71,7 @@ def sample_problem(sample_dir: Path, index: int, seed: int, scenario, entry: dic
     if meta["scene"] != scenario.sample(index, seed).model_dump(mode="json"):
         return "meta.json's scene is not this scenario's (another scenario or --set)", "foreign"
     on_disk = sorted(str(p.relative_to(sample_dir)) for p in sample_dir.rglob("*") if p.is_file())
-    on_disk.remove("meta.json")
+    on_disk.remove(fmt.META)
     if on_disk != sorted(meta["files"]):
         missing = sorted(set(meta["files"]) - set(on_disk))
         extra = sorted(set(on_disk) - set(meta["files"]))
@@ -87,7 +91,7 @@ def verify_dataset(out: str | Path) -> list[str]:
     from simgen.writer import build_annotations
 
     out = Path(out)
-    path = out / "manifest.json"
+    path = out / fmt.MANIFEST
     if not path.exists():
         raise MoldsimError(f"{path}: missing; not a moldsim dataset, or its manifest was deleted ({RECOVER})")
     m = read_manifest(path)
@@ -97,7 +101,7 @@ def verify_dataset(out: str | Path) -> list[str]:
         raise MoldsimError(f"{exc}; {RECOVER}") from None
     problems = []
     for entry in m["samples"]:
-        i, d = entry["index"], out / "samples" / f"{entry['index']:06d}"
+        i, d = entry["index"], out / fmt.SAMPLES_DIR / fmt.sample_name(entry["index"])
         if entry["status"] != "done":
             problems.append(f"{d}: {entry['status']}" + (f" ({entry['error']})" if entry.get("error") else "")
                             + "; generate --resume makes it")
@@ -105,12 +109,12 @@ def verify_dataset(out: str | Path) -> list[str]:
         problem, _ = sample_problem(d, i, m["seed"], scenario, entry)
         if problem:
             problems.append(f"{d}: {problem}; generate --resume redoes it")
-    names = {f"{i:06d}" for i in range(m["count"])}
-    for d in sorted((out / "samples").glob("*")):
+    names = {fmt.sample_name(i) for i in range(m["count"])}
+    for d in sorted((out / fmt.SAMPLES_DIR).glob("*")):
         if d.name not in names:
             problems.append(f"{d}: not a sample of the manifest (a leftover?); remove it")
     if not problems:
-        ann = out / "annotations.json"
+        ann = out / fmt.ANNOTATIONS
         try:
             same = json.loads(ann.read_text()) == json.loads(json.dumps(build_annotations(out)))
         except (OSError, ValueError):

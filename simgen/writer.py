@@ -30,13 +30,15 @@ import time
 import warnings
 from pathlib import Path
 
+from moldsim import dataset_format as fmt
+from moldsim.dataset_format import DATASET_FORMAT
 from moldsim.errors import MoldsimError
 from moldsim.executor import ExecutorConfig, Resources, TaskFailed, check_resources, run_tasks, threads_per_task
 from moldsim.fsio import LOCK_NAME, FolderLock, check_out_folder
 from moldsim.provenance import append_run_args, package_versions, read_run_args, write_json_atomic
 from simgen.io import sha256_file
 from simgen.scenario import Scenario
-from simgen.verify import DATASET_FORMAT, read_manifest, sample_problem
+from simgen.verify import read_manifest, sample_problem
 
 CATEGORIES = [
     {"id": 1, "name": "cross", "supercategory": "marker", "keypoints": ["centre"], "skeleton": []},
@@ -71,7 +73,7 @@ def _sample_job(scenario: Scenario, index: int, seed: int, samples_dir: str, lay
     try:
         res = render_sample(scenario, index, seed)
         meta = write_sample(res, scenario, Path(samples_dir), layout)
-        meta_sha = sha256_file(Path(samples_dir) / f"{index:06d}" / "meta.json")
+        meta_sha = sha256_file(Path(samples_dir) / fmt.sample_name(index) / fmt.META)
         return index, {"files": meta["files"], "meta_sha256": meta_sha, "timings": res.timings}, ""
     except MoldsimError as exc:
         return index, None, str(exc)
@@ -119,9 +121,9 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
     cpus = task_cpus or threads_per_task(executor.workers)
     need = Resources(cpus=cpus, memory_bytes=sample_memory_bytes(scenario.fixed()))
     check_resources(executor, need)  # before the first write (a connected Ray cluster)
-    samples_dir = out / "samples"
+    samples_dir = out / fmt.SAMPLES_DIR
     samples_dir.mkdir(exist_ok=True)
-    manifest_path = out / "manifest.json"
+    manifest_path = out / fmt.MANIFEST
     config = scenario.as_dict()
     versions = package_versions()
     old = read_manifest(manifest_path) if manifest_path.exists() else None
@@ -151,7 +153,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         # checked against its own meta.json and kept by --resume.
         now = time.monotonic()
         if force or count <= 100 or now - last_flush[0] >= MANIFEST_EVERY_S:
-            manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": f"samples/{i:06d}"})
+            manifest["samples"] = [status.get(i, {"index": i, "status": "pending", "dir": fmt.sample_rel(i)})
                                    for i in range(count)]
             write_json_atomic(manifest_path, manifest)
             last_flush[0] = now
@@ -165,7 +167,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
             status[index] = _done_entry(index, info["files"], info["meta_sha256"])
             timings[index] = {k: round(v, 4) for k, v in info["timings"].items()}
         else:
-            status[index] = {"index": index, "status": "failed", "dir": f"samples/{index:06d}", "error": error}
+            status[index] = {"index": index, "status": "failed", "dir": fmt.sample_rel(index), "error": error}
             failures.append((index, error))
         flush(force=False)
         bar.update(1)
@@ -188,12 +190,12 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         raise MoldsimError(f"{len(failures)} of {count} samples failed (sample {first[0]}: {first[1]}); "
                            f"see {manifest_path}; rerun with --resume to retry them")
     if run_args is not None:
-        append_run_args(out, "generate", run_args, timings_s={f"{i:06d}": t for i, t in sorted(timings.items())})
+        append_run_args(out, "generate", run_args, timings_s={fmt.sample_name(i): t for i, t in sorted(timings.items())})
     return manifest
 
 
 def _done_entry(index: int, files: dict, meta_sha256: str) -> dict:
-    return {"index": index, "status": "done", "dir": f"samples/{index:06d}", "sha256": files,
+    return {"index": index, "status": "done", "dir": fmt.sample_rel(index), "sha256": files,
             "meta_sha256": meta_sha256}
 
 
@@ -216,12 +218,12 @@ def _verified_samples(samples_dir: Path, existing: list[int], seed: int, scenari
     status = {}
     done_before = {e["index"] for e in old["samples"] if e["status"] == "done"} if old is not None else set()
     for i in sorted(set(existing) | done_before):
-        d = samples_dir / f"{i:06d}"
+        d = samples_dir / fmt.sample_name(i)
         trusted = old["samples"][i] if i in done_before else None
         problem, kind = sample_problem(d, i, seed, scenario, trusted)
         if problem is None:
-            meta = json.loads((d / "meta.json").read_text())
-            status[i] = _done_entry(i, meta["files"], sha256_file(d / "meta.json"))
+            meta = json.loads((d / fmt.META).read_text())
+            status[i] = _done_entry(i, meta["files"], sha256_file(d / fmt.META))
         elif trusted is None and kind in ("foreign", "unknown"):
             # nothing vouches for this folder: it may be another dataset's sample; never delete it
             hint = "use the seed and scenario it was made with, or " if kind == "foreign" else ""
@@ -243,7 +245,7 @@ def _progress(n: int, enabled: bool, initial_done: int, total: int):
 def write_annotations(out: str | Path) -> dict:
     """(Re)build ``annotations.json`` (COCO) from the complete sample folders."""
     coco = build_annotations(out)
-    write_json_atomic(Path(out) / "annotations.json", coco, indent=None)
+    write_json_atomic(Path(out) / fmt.ANNOTATIONS, coco, indent=None)
     return coco
 
 
@@ -252,12 +254,12 @@ def build_annotations(out: str | Path) -> dict:
     out = Path(out)
     images, annotations = [], []
     ann_id = 1
-    for meta_path in sorted((out / "samples").glob("[0-9]*/meta.json")):
+    for meta_path in sorted((out / fmt.SAMPLES_DIR).glob(f"[0-9]*/{fmt.META}")):
         meta = json.loads(meta_path.read_text())
         idx = meta["index"]
         cam, sen, scene = meta["camera"], meta["sensor"], meta["scene"]
         images.append({
-            "id": idx, "file_name": f"samples/{idx:06d}/raw.png",
+            "id": idx, "file_name": fmt.raw_rel(idx),
             "width": cam["per_angle_width_px"], "height": cam["per_angle_height_px"],
             "mosaic_width": cam["width_px"], "mosaic_height": cam["height_px"],
             "distance_mm": scene["pose"]["distance_mm"], "tilt_deg": scene["pose"]["tilt_deg"],

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the frame convention cited above)
+from moldsim import dataset_format
 from moldsim.errors import MoldsimError
 
 
@@ -61,12 +62,7 @@ class SampleImages:
 
 def frame_files(sample_dir: str | Path) -> list[Path]:
     """``[raw.png, burst/000.png, burst/001.png, ...]`` of a sample folder."""
-    sample_dir = Path(sample_dir)
-    raw = sample_dir / "raw.png"
-    if not raw.is_file():
-        raise MoldsimError(f"{raw}: missing (not a moldsim sample folder)")
-    burst = sorted((sample_dir / "burst").glob("*.png")) if (sample_dir / "burst").is_dir() else []
-    return [raw, *burst]
+    return list(dataset_format.read_sample(sample_dir, require_meta=False).frames)
 
 
 def load_sample(sample_dir: str | Path, n_frames: int | None = None, demosaic: str = "bilinear") -> SampleImages:
@@ -87,12 +83,8 @@ def load_sample(sample_dir: str | Path, n_frames: int | None = None, demosaic: s
     from detector.capture import Capture, read_capture
 
     sample_dir = Path(sample_dir)
-    files = frame_files(sample_dir)
-    meta_path = sample_dir / "meta.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MoldsimError(f"{meta_path}: cannot read ({exc})") from None
+    sample = dataset_format.read_sample(sample_dir)
+    files, meta, meta_path = list(sample.frames), sample.meta, sample.meta_path
     n = len(files) if n_frames is None else int(n_frames)
     if not 1 <= n <= len(files):
         raise MoldsimError(f"{sample_dir}: asked for {n} frame(s), the sample has {len(files)} (raw.png + burst/)")
@@ -115,7 +107,7 @@ def instance_mask(sample_dir: str | Path, marker_id: int) -> np.ndarray | None:
     or None when the file is missing."""
     import cv2
 
-    path = Path(sample_dir) / "instances.png"
+    path = Path(sample_dir) / dataset_format.INSTANCES
     if not path.is_file():
         return None
     labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -151,7 +143,8 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
     files = frame_files(sample_dir)
     if len(files) < 2:
         return {}
-    camera = camera_from_sample_meta(json.loads((sample_dir / "meta.json").read_text()), str(sample_dir / "meta.json"))
+    meta_path = sample_dir / dataset_format.META
+    camera = camera_from_sample_meta(json.loads(meta_path.read_text()), str(meta_path))
     sums: dict = {}
     for path in files:
         frame = read_capture(path, camera)

@@ -16,17 +16,20 @@ import math
 from pathlib import Path
 
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+from moldsim import dataset_format
 from moldsim.errors import MoldsimError
 
 REQUIRED_DETECTION_FIELDS = ("image_id", "category_id", "bbox", "score")
 
 
 def load_annotations(dataset: str | Path) -> dict:
-    """The COCO dict of a dataset folder (or of an annotations.json path)."""
+    """The COCO dict of a dataset folder (or of an annotations.json path); a dataset
+    folder of another format version is refused (:mod:`moldsim.dataset_format`)."""
     path = Path(dataset)
     if path.is_dir():
-        path = path / "annotations.json"
-    coco = _read_json(path, "COCO JSON", " (a moldsim dataset folder holds annotations.json)")
+        dataset_format.check_dataset_version(path)
+        path = path / dataset_format.ANNOTATIONS
+    coco = _read_json(path, "COCO JSON", f" (a moldsim dataset folder holds {dataset_format.ANNOTATIONS})")
     if not isinstance(coco, dict):
         raise MoldsimError(f"{path}: expected a COCO object, got a JSON {type(coco).__name__}")
     for key in ("images", "annotations", "categories"):

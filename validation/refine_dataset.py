@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+from moldsim import dataset_format
 from validation.frames import instance_mask, load_sample, temporal_noise
 from validation.groundtruth import load_annotations
 from validation.matching import greedy_match
@@ -107,7 +108,7 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
         sigma_one = temporal_noise(sample_dir, image_types, xyxys) if with_crlb else {}
         for n_frames in frames:
             sample = load_sample(sample_dir, n_frames)
-            view = view_from_sample_meta(sample.meta, str(sample_dir / "meta.json")) if use_view else None
+            view = view_from_sample_meta(sample.meta, str(sample_dir / dataset_format.META)) if use_view else None
             for image_type in image_types:
                 pixels = sample.image(image_type)
                 refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
+from moldsim import dataset_format
 from moldsim.errors import ConfigError
 from moldsim.yamlio import read_yaml
 
@@ -168,7 +169,7 @@ def _model_detections(dataset: Path, model_path: Path, threshold: float) -> list
     from detector.model import load_checkpoint
 
     model, meta = load_checkpoint(model_path)
-    coco = json.loads((dataset / "annotations.json").read_text())
+    coco = json.loads((dataset / dataset_format.ANNOTATIONS).read_text())
     dets = []
     for im in coco["images"]:
         dets += detect_capture(model, meta, read_capture(dataset / Path(im["file_name"]).parent), int(im["id"]),
@@ -204,7 +205,7 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
     dets = refine_dataset(dataset, (analysis["image"],), (analysis["method"],), (frames,), detections=boxes,
                           box_margin_px=float(analysis["box_margin_px"]), progress=False,
                           use_view=bool(analysis["view"]))
-    coco = json.loads((dataset / "annotations.json").read_text())
+    coco = json.loads((dataset / dataset_format.ANNOTATIONS).read_text())
     result = score(coco, dets, ScoreConfig(tolerance_px=float(analysis["tolerance_px"]),
                                            score_threshold=float(analysis["score_threshold"]),
                                            score_rejected=bool(analysis["score_rejected"])),

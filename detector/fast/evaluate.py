@@ -27,10 +27,11 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     from detector.dataset import load_dataset_index
     from detector.evaluate import coco_map50
     from detector.fast.metrics import operating_point
+    from moldsim import dataset_format
 
     root = Path(dataset)
     manifest, coco = load_dataset_index(root)
-    done = {s.get("dir") for s in manifest.get("samples", []) if s.get("status") == "done"}
+    done = dataset_format.done_dirs(manifest)
     images = [im for im in coco["images"] if str(Path(im["file_name"]).parent) in done
               and (image_ids is None or int(im["id"]) in set(image_ids))]
     if progress:

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from moldsim import dataset_format
 from moldsim.errors import ConfigError
 
 
@@ -87,7 +88,7 @@ def load_items(root, image_ids=None):
 
     root = Path(root)
     manifest, coco = load_dataset_index(root)
-    done = {s.get("dir") for s in manifest.get("samples", []) if s.get("status") == "done"}
+    done = dataset_format.done_dirs(manifest)
     cats = sorted(coco["categories"], key=lambda c: c["id"])
     label_of = {int(c["id"]): k + 1 for k, c in enumerate(cats)}
     anns: dict[int, list] = {}
@@ -105,7 +106,7 @@ def load_items(root, image_ids=None):
         i = block_intensities(cap.mosaic, cap.camera.mosaic_layout, f)
         stack = np.stack([i[0], i[45], i[90], i[135]])
         try:
-            meta = json.loads((sample / "meta.json").read_text())
+            meta = json.loads((sample / dataset_format.META).read_text())
             noise = SensorNoise.from_meta(meta, cap.n_frames, float(f * f))
         except (OSError, ValueError, KeyError, TypeError):
             noise = None

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
+from moldsim import dataset_format
 from moldsim.errors import ConfigError
 
 
@@ -185,7 +186,7 @@ class MarkerView:
         return result
 
 
-def view_from_sample_meta(meta: dict, source: str = "meta.json") -> MarkerView:
+def view_from_sample_meta(meta: dict, source: str = dataset_format.META) -> MarkerView:
     """The :class:`MarkerView` of a simgen sample (its ``meta.json``, parsed).
 
     Uses ``camera.K_per_angle``, ``camera.distortion``, ``camera.world_to_camera``,
@@ -238,7 +239,7 @@ def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0,
     else:
         path = Path(capture)
         folder = path if path.is_dir() else path.parent
-        source = folder / "meta.json"
+        source = folder / dataset_format.META
         if not source.is_file():
             return None
     if source.suffix.lower() in (".yaml", ".yml"):

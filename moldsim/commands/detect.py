@@ -5,27 +5,6 @@ from __future__ import annotations
 import click
 
 
-def _image_id(path, fallback: int) -> int:
-    """The dataset image id of a sample folder / raw.png inside a moldsim dataset, else ``fallback``."""
-    import json
-    from pathlib import Path
-
-    p = Path(path).resolve()
-    sample = p if p.is_dir() else p.parent
-    root = sample.parent.parent
-    ann = root / "annotations.json"
-    if sample.parent.name == "samples" and ann.is_file():
-        try:
-            images = json.loads(ann.read_text()).get("images", [])
-        except (OSError, json.JSONDecodeError):
-            return fallback
-        rel = f"samples/{sample.name}/raw.png"
-        for im in images:
-            if im.get("file_name") == rel:
-                return int(im["id"])
-    return fallback
-
-
 def _split_model(model_path, captures):
     """``(model, captures)``: the old form ``detect MODEL.pt CAPTURE...`` still works."""
     from pathlib import Path
@@ -85,6 +64,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     from detector.fast.net import is_fast_checkpoint
     from detector.fast.pipeline import SHIPPED_WEIGHTS
     from moldsim import __version__
+    from moldsim.dataset_format import dataset_image_id
 
     model_file = Path(model_path) if model_path is not None else SHIPPED_WEIGHTS
     fast = model_path is None or is_fast_checkpoint(model_file)
@@ -107,7 +87,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
                                    view_file) if refine else box_centre
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
-        image_id = _image_id(cap_path, k + 1)
+        image_id = dataset_image_id(cap_path)
+        image_id = k + 1 if image_id is None else image_id
         capture = read_capture(cap_path, camera_path)
         if fast:
             view = None

@@ -45,6 +45,7 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
     from pathlib import Path
 
     from detector.fast.train import FastTrainConfig, train_fast
+    from moldsim.dataset_format import MANIFEST, read_json
     from moldsim.errors import ConfigError
     from moldsim.fsio import check_out_folder
     from moldsim.provenance import package_versions
@@ -63,7 +64,7 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
                                 cwd=Path(__file__).resolve().parent).stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
         commit = None
-    manifest = json.loads((Path(dataset) / "manifest.json").read_text())
+    manifest = read_json(Path(dataset) / MANIFEST)
     scenario = manifest.get("scenario")
     scenario = scenario if isinstance(scenario, dict) else {"source": scenario, "name": scenario}
     prov = {"command": "moldsim train-fast " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train-fast"] else None,
