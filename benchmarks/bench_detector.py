@@ -2,7 +2,7 @@
 (optionally) training seconds per epoch on a dataset. Prints figures; asserts nothing.
 
     .venv/bin/python benchmarks/bench_detector.py [--sizes 800 512 320] [--repeats 3]
-        [--dataset DATASET --epochs 1 --model mobilenet --repr dolp --image-size 512 [--crop-size 256]]
+        [--dataset DATASET --epochs 1 --arch mobilenet --image dolp --image-size 512 [--crop-size 256]]
 """
 
 from __future__ import annotations
@@ -68,8 +68,8 @@ def main() -> None:
     ap.add_argument("--proposals", type=int, default=None, help="RPN proposals per image (default torchvision's)")
     ap.add_argument("--dataset", default=None, help="moldsim dataset folder for the training benchmark")
     ap.add_argument("--epochs", type=int, default=1)
-    ap.add_argument("--model", default="mobilenet", choices=["mobilenet", "r50"])
-    ap.add_argument("--repr", dest="representation", default="dolp")
+    ap.add_argument("--arch", "--model", dest="model", default="mobilenet", choices=["mobilenet", "r50"])
+    ap.add_argument("--image", "--repr", dest="representation", default="dolp")
     ap.add_argument("--image-size", type=int, default=512)
     ap.add_argument("--batch-size", type=int, default=2)
     ap.add_argument("--augment", default="polar")

@@ -71,8 +71,8 @@ def main() -> None:
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--run", default="runs/paper_h360")
-    ap.add_argument("--model", default="mobilenet", choices=["mobilenet", "r50"])
-    ap.add_argument("--repr", dest="representation", default="dolp")
+    ap.add_argument("--arch", "--model", dest="model", default="mobilenet", choices=["mobilenet", "r50"])
+    ap.add_argument("--image", "--repr", dest="representation", default="dolp")
     ap.add_argument("--augment", default="polar")
     ap.add_argument("--epochs", type=int, default=50)
     ap.add_argument("--distractors", type=int, default=3, help="hard-negative shapes per window (0 = none)")
@@ -96,8 +96,8 @@ def main() -> None:
         print(f"generate: {dt:.0f} s for {args.count} samples")
     if not (run_dir / "history.json").is_file() or \
             len(json.loads((run_dir / "history.json").read_text())) < args.epochs:
-        cmd = [*MOLDSIM, "train", str(dataset), "--repr", args.representation, "--augment", args.augment,
-               "--model", args.model, "--epochs", str(args.epochs), "--image-size", str(args.image_size),
+        cmd = [*MOLDSIM, "train", str(dataset), "--image", args.representation, "--augment", args.augment,
+               "--arch", args.model, "--epochs", str(args.epochs), "--image-size", str(args.image_size),
                "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--proposals", str(args.proposals),
                "--schedule", "cosine", "--cache", "--distractors", str(args.distractors), "--relight", str(args.relight),
                "--val-every", str(args.val_every), "--out", str(run_dir), "--no-progress"]

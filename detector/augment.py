@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from detector.names import AUGMENT_MODES
 from moldsim.conventions import rotate_stokes, stokes_from_intensities
 
 #: AoLP' = AoLP + POLARIZATION_ROTATION_SIGN * phi when the image content rotates by phi
@@ -50,7 +51,7 @@ from moldsim.conventions import rotate_stokes, stokes_from_intensities
 #: checked against a physically rolled render.
 POLARIZATION_ROTATION_SIGN = +1
 
-MODES = ("none", "conventional", "polar", "combined")
+MODES = AUGMENT_MODES
 _ANGLES = {3: (0.0, 45.0, 90.0), 4: (0.0, 45.0, 90.0, 135.0)}
 # Stokes (S0, S1, S2) from the intensities, Eq. 1; for three channels Eq. 3 gives
 # I135 = I0 + I90 - I45, hence S2 = 2 I45 - I0 - I90.

@@ -27,9 +27,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from detector.names import DEMOSAIC_METHODS
 from moldsim.conventions import POLARIZER_ANGLES, angle_offset_per_angle, angle_position_in_superpixel, check_layout
 
-METHODS = ("superpixel", "bilinear")
+METHODS = DEMOSAIC_METHODS
 
 
 def _check_mosaic(mosaic: np.ndarray) -> np.ndarray:

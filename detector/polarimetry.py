@@ -46,11 +46,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from detector.names import REPRESENTATIONS, SINGLE_IMAGES  # noqa: F401  (SINGLE_IMAGES: re-exported)
 from moldsim.conventions import aolp_deg, intensity_at
 
-SINGLE_IMAGES = ("s0", "s1", "s2", "dolp", "aolp", "i0", "i45", "i90", "i135")
-REPRESENTATIONS = {"int3": 3, "int4": 4, "stokes": 3, "hsl": 3, "pauli": 3, "poincare": 3,
-                   **{name: 1 for name in SINGLE_IMAGES}}
 _ALIASES = {"hsl-like": "hsl", "hsl_like": "hsl", "poincaré": "poincare", "intensities3": "int3",
             "intensities4": "int4"}
 DEFAULT_MIN_S0 = 1e-6

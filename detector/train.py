@@ -2,7 +2,7 @@
 
 ``train(TrainConfig(...))`` writes into ``out``:
 
-* ``args.json``    the configuration, versions and the split sizes (written first);
+* ``run_args.json`` the configuration, versions and split sizes (written first);
 * ``model.pt``     the checkpoint with the best validation mAP50 (the last epoch if the
                    validation split is empty);
 * ``last.pt``      the checkpoint of the last epoch;
@@ -19,8 +19,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from moldsim import __version__
 from moldsim.errors import ConfigError
+from moldsim.provenance import record_run
 
 
 @dataclass
@@ -144,10 +144,8 @@ def train(cfg: TrainConfig) -> dict:
             "in_channels": n_channels(train_ds.representation), "image_mean": mean, "image_std": std,
             "demosaic": cfg.demosaic, "detector_kwargs": dict(cfg.detector_kwargs),
             "train_args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}}
-    (out / "args.json").write_text(json.dumps({
-        **meta["train_args"], "versions": {"moldsim": __version__, "torch": str(torch.__version__)},
-        "split_sizes": {k: len(v) for k, v in train_ds.splits.items()},
-        "image_mean": mean, "image_std": std}, indent=2))
+    record_run(out, "train", meta["train_args"], folder=True,
+               split_sizes={k: len(v) for k, v in train_ds.splits.items()}, image_mean=mean, image_std=std)
     model = build_model(cfg.model, len(train_ds.class_names), meta["in_channels"], mean, std, cfg.image_size,
                         cfg.weights, **cfg.detector_kwargs)
     device = resolve_device(cfg.device)

@@ -33,9 +33,25 @@ def write_json_atomic(path: str | Path, obj, indent: int | None = 1) -> None:
             fh.write("\n")
 
 
-def read_run_args(folder: str | Path) -> list:
-    """The invocations recorded in ``folder/run_args.json`` ([] if none); one-line error if corrupt."""
-    path = Path(folder) / "run_args.json"
+#: The run log of a folder of outputs: ``FOLDER/run_args.json``; of a file output
+#: ``OUT.json``: ``OUT.run_args.json`` beside it (:func:`run_args_path`).
+RUN_ARGS = "run_args.json"
+
+
+def run_args_path(out: str | Path, folder: bool | None = None) -> Path:
+    """Where the runs that wrote ``out`` are recorded: ``out/run_args.json`` for a folder of
+    outputs, ``out`` with the suffix ``.run_args.json`` for a file (``dets.json`` ->
+    ``dets.run_args.json``). ``folder``: whether ``out`` is a folder (default: whether it
+    is one on disk now)."""
+    out = Path(out)
+    folder = out.is_dir() if folder is None else folder
+    return out / RUN_ARGS if folder else out.with_suffix("." + RUN_ARGS)
+
+
+def read_run_args(out: str | Path, folder: bool | None = None) -> list:
+    """The invocations recorded for ``out`` (:func:`run_args_path`; [] if none); one-line
+    error if the log is corrupt."""
+    path = run_args_path(out, folder)
     if not path.exists():
         return []
     try:
@@ -47,8 +63,16 @@ def read_run_args(folder: str | Path) -> list:
     return runs
 
 
-def append_run_args(folder: str | Path, command: str, args: dict, **extra) -> None:
-    """Record one invocation (its arguments, versions and ``extra`` fields) in ``folder/run_args.json``."""
-    runs = read_run_args(folder)
+def record_run(out: str | Path, command: str, args: dict, folder: bool | None = None, **extra) -> Path:
+    """Record one invocation of ``command`` that wrote ``out``: the one way every moldsim
+    command records its arguments.
+
+    Appends ``{"command", "args", "argv", "versions", **extra}`` to the JSON list in
+    :func:`run_args_path` (written atomically); the last entry is the latest run. Returns
+    that path."""
+    path = run_args_path(out, folder)
+    runs = read_run_args(out, folder)
     runs.append({"command": command, "args": args, "argv": sys.argv, "versions": package_versions(), **extra})
-    write_json_atomic(Path(folder) / "run_args.json", runs)
+    write_json_atomic(path, json.loads(json.dumps(runs, default=str)))
+    return path
+

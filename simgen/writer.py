@@ -35,7 +35,7 @@ from moldsim.dataset_format import DATASET_FORMAT
 from moldsim.errors import MoldsimError
 from moldsim.executor import ExecutorConfig, Resources, TaskFailed, check_resources, run_tasks, threads_per_task
 from moldsim.fsio import LOCK_NAME, FolderLock, check_out_folder
-from moldsim.provenance import append_run_args, package_versions, read_run_args, write_json_atomic
+from moldsim.provenance import package_versions, read_run_args, record_run, write_json_atomic
 from simgen.io import sha256_file
 from simgen.scenario import Scenario
 from simgen.verify import read_manifest, sample_problem
@@ -190,7 +190,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         raise MoldsimError(f"{len(failures)} of {count} samples failed (sample {first[0]}: {first[1]}); "
                            f"see {manifest_path}; rerun with --resume to retry them")
     if run_args is not None:
-        append_run_args(out, "generate", run_args, timings_s={fmt.sample_name(i): t for i, t in sorted(timings.items())})
+        record_run(out, "generate", run_args, timings_s={fmt.sample_name(i): t for i, t in sorted(timings.items())})
     return manifest
 
 

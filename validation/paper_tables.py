@@ -53,7 +53,7 @@ REDUCED_OVERRIDES = {"render.resolution_scale": 0.5}
 FULL_TABLE3_COMMAND = ("moldsim generate scenes/paper.yaml --count 196 --out data/paper-full --workers 2 && "
                        "moldsim paper-tables --table 3 --dataset data/paper-full --out report/paper-full")
 FULL_TABLE2_COMMAND = ("moldsim paper-tables --table 2 --dataset data/paper-full --out report/paper-full "
-                       "--model r50 --epochs 100 --batch-size 8 --image-size 800 --lr 1e-4 "
+                       "--arch r50 --epochs 100 --batch-size 8 --image-size 800 --lr 1e-4 "
                        "[--weights COCO-pretrained-r50.pth]")
 
 

@@ -1,6 +1,6 @@
 """Training the fast detector (:mod:`detector.fast.net`) on a moldsim dataset.
 
-``train_fast(FastTrainConfig(...))`` writes into ``out``: ``args.json`` (first), then
+``train_fast(FastTrainConfig(...))`` writes into ``out``: ``run_args.json`` (first), then
 ``model.pt`` (the weights of the best validation mAP50, with the score threshold chosen on
 validation, see :func:`choose_threshold`), ``history.json`` and ``provenance.json``.
 
@@ -243,7 +243,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     from detector.dataset import split_image_ids
     from detector.evaluate import coco_map50
     from detector.fast.net import build_net
-    from moldsim.provenance import package_versions
+    from moldsim.provenance import record_run
 
     if cfg.steps < 1 or cfg.batch_size < 1 or cfg.crop < 32 or cfg.crop % 16 or not cfg.lr > 0:
         raise ConfigError("train-fast: steps and batch size must be >= 1, crop a multiple of 16 >= 32 px, lr > 0")
@@ -260,8 +260,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     train_items = [it for it in items if it.image_id in set(split["train"])]
     val_items = [it for it in items if it.image_id in set(split["val"])]
     args = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
-    (out / "args.json").write_text(json.dumps({**args, "split_sizes": {k: len(v) for k, v in split.items()},
-                                               "versions": package_versions()}, indent=2, default=str))
+    record_run(out, "train-fast", args, folder=True, split_sizes={k: len(v) for k, v in split.items()})
     net = build_net(len(class_names), 2, cfg.width)
     if cfg.init is not None:
         from detector.fast.net import load_fast

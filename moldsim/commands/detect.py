@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from moldsim.commands import options
+
 
 def _split_model(model_path, captures):
     """``(model, captures)``: the old form ``detect MODEL.pt CAPTURE...`` still works."""
@@ -19,30 +21,20 @@ def _split_model(model_path, captures):
 @click.option("--model", "model_path", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Detector weights: a fast detector (`moldsim train-fast`) or a Faster R-CNN model.pt "
                    "(`moldsim train`). Default: the shipped fast detector, assets/detector/fast_centrenet.pt.")
-@click.option("--camera", "camera_path", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Camera YAML for raw files (default: sample meta.json or the shipped camera of the file size).")
+@options.camera()
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), required=True,
               help="Detections JSON (COCO results: image_id, category_id, bbox [x,y,w,h] per-angle px, score, "
-                   "keypoints [x,y,v]); the arguments go to OUT with suffix .args.json.")
+                   "keypoints [x,y,v]); the arguments go to OUT with the suffix .run_args.json.")
 @click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
               help="Minimum score kept. Default: the fast detector's recommended threshold (chosen on its "
                    "validation split, stored in its weights), 0.05 for a Faster R-CNN model.")
 @click.option("--refine/--no-refine", default=True, show_default=True,
               help="Refine each box's centre with the accurate refiner (else the keypoint is the box centre).")
-@click.option("--image", "refine_image", default="dolp", show_default=True,
-              type=click.Choice(["s0", "s1", "s2", "dolp", "aolp", "i0", "i45", "i90", "i135"]),
-              help="Image the refiner works on (the fast detector: dolp or s0).")
-@click.option("--method", "refine_method", type=click.Choice(["model", "hough"]), default="model", show_default=True,
-              help="Refiner: model (ours, near the CRLB) or hough (the paper's).")
-@click.option("--view/--no-view", "use_view", default=True, show_default=True,
-              help="Give the model refiner each capture's view (a sample's meta.json, or --view-file): the top "
-                   "face's centre of the 3-D relief; --no-view fits the relief from the image alone.")
-@click.option("--view-file", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="JSON/YAML with a meta.json's camera and scene fields (see `moldsim refine --help`), "
-                   "for every capture.")
-@click.option("--tta", is_flag=True,
-              help="Faster R-CNN only. Test-time augmentation: also detect on the frame's three mirror images "
-                   "(polarization mirrored with them) and fuse the boxes; about 4x the time.")
+@options.image(param="refine_image", note="The fast detector: dolp or s0.")
+@options.method(param="refine_method")
+@options.view()
+@options.view_file()
+@options.tta()
 def command(captures, model_path, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
             use_view, view_file, tta):
     """Detect markers in CAPTURE files/folders (raw mosaics, burst folders, sample folders).
@@ -63,8 +55,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     from detector.capture import read_capture
     from detector.fast.net import is_fast_checkpoint
     from detector.fast.pipeline import SHIPPED_WEIGHTS
-    from moldsim import __version__
     from moldsim.dataset_format import dataset_image_id
+    from moldsim.provenance import record_run
 
     model_file = Path(model_path) if model_path is not None else SHIPPED_WEIGHTS
     fast = model_path is None or is_fast_checkpoint(model_file)
@@ -104,10 +96,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         click.echo(f"{cap_path}: {len(dets)} detection(s)")
     out = Path(out_path)
     write_text_atomic(out, json.dumps(results, indent=1))
-    args = {"command": "detect", "model": str(model_file), "fast": fast, "captures": [str(c) for c in captures],
-            "camera": camera_path, "score_threshold": threshold, "out": str(out),
-            "refine": refine, "refine_image": refine_image, "refine_method": refine_method, "view": use_view,
-            "view_file": view_file, "tta": tta,
-            "moldsim_version": __version__, "model_meta": {k: v for k, v in meta.items() if k != "train_args"},
-            "per_capture": per_capture}
-    write_text_atomic(out.with_suffix(".args.json"), json.dumps(args, indent=2, default=str))
+    args = {"model": str(model_file), "captures": [str(c) for c in captures], "camera": camera_path,
+            "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
+            "refine_method": refine_method, "view": use_view, "view_file": view_file, "tta": tta}
+    record_run(out, "detect", args, folder=False, fast=fast,
+               model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from moldsim.commands import options
+
 
 @click.command("evaluate")
 @click.argument("model_path", metavar="MODEL", type=click.Path(exists=True, dir_okay=False))
@@ -13,12 +15,12 @@ import click
                    "default: test. For a fast detector (`moldsim train-fast`) the default is all: its held-out "
                    "data is a dataset of its own.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
-              help="Result JSON with the arguments (default: evaluate-<split>.json next to MODEL).")
+              help="Result JSON (default: evaluate-<split>.json next to MODEL); the arguments go to OUT with the "
+                   "suffix .run_args.json.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=2, show_default=True)
-@click.option("--tta", is_flag=True,
-              help="Test-time augmentation: fuse the detections of each frame and its three mirror images "
-                   "(polarization mirrored with them); about 4x the time.")
-def command(model_path, dataset, split, out_path, batch_size, tta):
+@options.tta()
+@options.no_progress()
+def command(model_path, dataset, split, out_path, batch_size, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -32,13 +34,14 @@ def command(model_path, dataset, split, out_path, batch_size, tta):
             from moldsim.errors import ConfigError
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
-        return _evaluate_fast(model_path, dataset, split or "all", out_path)
+        return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress)
     split = split or "test"
 
     from detector.dataset import MoldsimDetectionDataset
     from detector.evaluate import evaluate_dataset
     from detector.model import load_checkpoint
     from moldsim import __version__
+    from moldsim.provenance import record_run
 
     model, meta = load_checkpoint(model_path)
     targs = meta.get("train_args", {})
@@ -46,7 +49,7 @@ def command(model_path, dataset, split, out_path, batch_size, tta):
                                  image_size=int(meta["image_size"]), split_seed=int(targs.get("split_seed", 0)),
                                  split_fractions=tuple(targs.get("split_fractions", (0.65, 0.15, 0.2))),
                                  demosaic=meta["demosaic"])
-    result = evaluate_dataset(model, meta, ds, batch_size=batch_size, tta=tta)
+    result = evaluate_dataset(model, meta, ds, batch_size=batch_size, tta=tta, progress=not no_progress)
     dets = result.pop("detections")
     click.echo(f"mAP50 = {result['map50']:.4f}{' (mirror TTA)' if tta else ''} on {result['n_images']} {split} image(s), "
                f"{result['n_gt']} ground-truth box(es), {len(dets)} detection(s)")
@@ -56,9 +59,11 @@ def command(model_path, dataset, split, out_path, batch_size, tta):
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset),
                                "split": split, "batch_size": batch_size, "tta": tta, "moldsim_version": __version__,
                                **result}, indent=2))
+    record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
+                                 "batch_size": batch_size, "tta": tta}, folder=False)
 
 
-def _evaluate_fast(model_path, dataset, split, out_path):
+def _evaluate_fast(model_path, dataset, split, out_path, progress):
     import json
     from pathlib import Path
 
@@ -66,6 +71,7 @@ def _evaluate_fast(model_path, dataset, split, out_path):
     from detector.fast.evaluate import evaluate_fast
     from detector.fast.pipeline import FastDetector
     from moldsim import __version__
+    from moldsim.provenance import record_run
 
     det = FastDetector(model_path)
     ids = None
@@ -74,7 +80,7 @@ def _evaluate_fast(model_path, dataset, split, out_path):
         _, coco = load_dataset_index(Path(dataset))
         ids = split_image_ids([im["id"] for im in coco["images"]], tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
                               int(targs.get("split_seed", 0)))[split]
-    result = evaluate_fast(det, dataset, ids)
+    result = evaluate_fast(det, dataset, ids, progress=progress)
     result.pop("detections")
     op = result["at_threshold"]
     click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), {result['n_gt']} ground-truth "
@@ -86,3 +92,5 @@ def _evaluate_fast(model_path, dataset, split, out_path):
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "moldsim_version": __version__, **result}, indent=2))
+    record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out)},
+               folder=False, fast=True)

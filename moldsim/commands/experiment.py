@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from moldsim.commands import options
+
 #: Exit status when the report was written but some markers could not be triangulated.
 EXIT_NOT_TRIANGULATED = 3
 
@@ -23,19 +25,14 @@ EXIT_NOT_TRIANGULATED = 3
               help="Headline with the exact top-face centres (ground truth) instead of the refined ones.")
 @click.option("--perfect-poses", is_flag=True,
               help="Headline with the exact camera poses (no tracker or eye-hand error).")
-@click.option("--method", type=click.Choice(["model", "hough"]), default=None,
-              help="Refiner method (default: the file's measurement.method).")
-@click.option("--image", type=click.Choice(["dolp", "s0"]), default=None,
-              help="Image refined (default: the file's measurement.image).")
-@click.option("--no-view", is_flag=True,
-              help="Do not give the model refiner the view (its relief fit then estimates the projected height "
-                   "vector p, px, from the image).")
+@options.method(default=None, note="Default: the file's measurement.method.")
+@options.image(choices=("dolp", "s0"), default=None, note="Here dolp or s0; default: the file's measurement.image.")
+@options.view(default=None, note="Default: the file's measurement.use_view.")
 @click.option("--compare-refiners", is_flag=True,
               help="Also measure with model and hough on DoLP and S0 and tabulate their share (4x the refining).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a key of CONFIG (YAML value), e.g. views.per_marker=3; repeatable.")
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
-def command(config, out, repeats, perfect_centres, perfect_poses, method, image, no_view, compare_refiners,
+@options.overrides(note="Here a key of CONFIG, e.g. views.per_marker=3.")
+@options.no_progress()
+def command(config, out, repeats, perfect_centres, perfect_poses, method, image, use_view, compare_refiners,
             overrides, no_progress):
     """Render, measure and triangulate the markers of the experiment in CONFIG (YAML, see
     scenes/experiment_3d.yaml and docs/experiment.md); score the distances between marker
@@ -46,7 +43,7 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
     markers could not be triangulated (listed in the report and on stderr).
     """
     from moldsim.fsio import FolderLock, check_out_folder, staged_folder
-    from moldsim.provenance import append_run_args
+    from moldsim.provenance import record_run
     from simgen.scenario import parse_overrides
     from validation.experiment.config import load_experiment
     from validation.experiment.driver import run_experiment
@@ -59,8 +56,8 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
         sets["measurement.method"] = method
     if image is not None:
         sets["measurement.image"] = image
-    if no_view:
-        sets["measurement.use_view"] = False
+    if use_view is not None:
+        sets["measurement.use_view"] = use_view
     exp = load_experiment(config, sets)
     check_out_folder(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -70,7 +67,7 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
         summary["config"] = exp.model_dump(mode="json")
         with staged_folder(out) as stage:
             write_report(summary, stage, command="moldsim experiment " + " ".join(sys.argv[2:]))
-        append_run_args(out, "experiment", {"config": str(config), "repeats": exp.repeats,
+        record_run(out, "experiment", {"config": str(config), "repeats": exp.repeats,
                                             "perfect_centres": perfect_centres, "perfect_poses": perfect_poses,
                                             "method": exp.measurement.method, "image": exp.measurement.image,
                                             "view": exp.measurement.use_view, "compare_refiners": compare_refiners,

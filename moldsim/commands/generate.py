@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from moldsim.commands import options
+
 
 @click.command("generate")
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
@@ -17,22 +19,15 @@ import click
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Samples rendered at once: local worker processes (render threads are split between "
                    "them), or Ray tasks in flight (on a cluster: as many as it runs at once).")
-@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="Where samples run: a local process pool, or Ray (each sample a task declaring its cores "
-                   "and memory; see docs/scale_out.md). The bytes are the same either way.")
-@click.option("--address", default=None, metavar="ADDR",
-              help="Ray cluster to join (ray://head:10001, or 'auto' on a cluster node); default: start a "
-                   "local Ray instance for this command.")
+@options.executor()
+@options.address()
 @click.option("--task-cpus", type=click.IntRange(min=1), default=None,
               help="Render threads (cores) per sample; default: this machine's cores / --workers.")
-@click.option("--layout", type=click.Choice(["full", "compact"]), default="full", show_default=True,
-              help="full: every burst frame a PNG, float32 Stokes; compact: raw.png + mean_e.exr (the burst "
-                   "regenerated on read, byte-identical: simgen.storage.read_frames), float16 Stokes.")
+@options.layout()
 @click.option("--resume", is_flag=True, help="Complete an interrupted run in --out (same scenario and seed; "
               "any executor).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override a scenario field, e.g. --set render.spp=64 --set pose.distance_mm='{range: [500, 900]}'.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@options.overrides(note="Here a scenario field, e.g. --set pose.distance_mm='{range: [500, 900]}'.")
+@options.no_progress()
 def command(scenario, count, seed, out, workers, executor, address, task_cpus, layout, resume, overrides,
             no_progress):
     """Generate COUNT samples of SCENARIO (a YAML file in scenes/) into --out.

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import click
 
+from detector.names import ARCHITECTURES
+from moldsim.commands import options
+
 
 def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: int, progress: bool) -> Path:
     """Generate (or complete) the reduced scenes/paper.yaml dataset in OUT/dataset."""
@@ -36,18 +39,14 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
                    "(--count samples, render.resolution_scale=0.5).")
 @click.option("--count", type=click.IntRange(min=1), default=12, show_default=True,
               help="Samples to generate when no --dataset is given.")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Scenario override for the generated dataset (on top of render.resolution_scale=0.5).")
+@options.overrides(note="Here a field of scenes/paper.yaml for the generated dataset (on top of render.resolution_scale=0.5).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Render workers.")
-@click.option("--method", "methods", multiple=True, type=click.Choice(["hough", "model"]),
-              help="Refiner method(s) for Table 3 (default: both).")
-@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
-              help="Accurate-centre tolerance tau, per-angle px of the dataset's images (integer = pixel centre).")
-@click.option("--box-margin", type=click.FloatRange(min=0), default=0.0, show_default=True,
-              help="Grow each ground-truth box by this many per-angle px before refining.")
-@click.option("--no-crlb", is_flag=True, help="Skip the Cramer-Rao bounds (faster).")
-@click.option("--model", "arch", type=click.Choice(["mobilenet", "r50"]), default="mobilenet", show_default=True,
-              help="Table 2 backbone (the paper: r50 = ResNet-50-FPN).")
+@options.method(multiple=True, param="methods", note="For Table 3; repeatable; default: both.")
+@options.tolerance()
+@options.box_margin()
+@options.no_crlb()
+@options.arch(default="mobilenet", note="Table 2's (the paper: r50).")
+@options.deprecated_alias("--model", "--arch", "arch", type=click.Choice(list(ARCHITECTURES)))
 @click.option("--epochs", type=click.IntRange(min=1), default=2, show_default=True, help="Table 2 epochs per model.")
 @click.option("--image-size", type=click.IntRange(min=32), default=320, show_default=True,
               help="Table 2 network input, longer side in px.")
@@ -58,7 +57,7 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
               help="Table 2 RPN proposals per image (fewer is faster on a CPU).")
 @click.option("--weights", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Local weights to start Table 2 models from (the paper fine-tuned COCO weights).")
-@click.option("--no-progress", is_flag=True, help="No progress bars.")
+@options.no_progress()
 def command(out, which, dataset, count, overrides, workers, methods, tolerance, box_margin, no_crlb, arch, epochs,
             image_size, batch_size, lr, proposals, weights, no_progress):
     """Reproduce the paper's Table 3 (accurate-centre rate per image, ground-truth boxes)
@@ -71,7 +70,7 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
     """
     import json
 
-    from moldsim.provenance import append_run_args, write_json_atomic
+    from moldsim.provenance import record_run, write_json_atomic
     from validation import paper_tables as pt
     from validation.report import jsonable, write_csv, write_report
 
@@ -97,7 +96,7 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
         write_json_atomic(out / "table2.json", jsonable(t2))
         click.echo(pt.table2_text(t2))
     md, page = pt.write_documents(out)  # both tables that OUT holds, whichever this run made
-    append_run_args(out, "paper-tables", {"table": which, "dataset": str(dataset), "count": count,
+    record_run(out, "paper-tables", {"table": which, "dataset": str(dataset), "count": count,
                                           "set": list(overrides), "methods": list(methods), "tolerance_px": tolerance,
                                           "box_margin_px": box_margin, "crlb": not no_crlb, "model": arch,
                                           "epochs": epochs, "image_size": image_size, "batch_size": batch_size,

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-IMAGES = ["i0", "i45", "i90", "i135", "s0", "s1", "s2", "aolp", "dolp"]
+from detector.names import SINGLE_IMAGES
+from moldsim.commands import options
 
 
 def parse_frames(values) -> list[int | None]:
@@ -42,19 +43,16 @@ def headline(summary: dict) -> str:
 @click.argument("detections", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Report folder: summary.json, breakdowns.json, markers.csv, breakdown_*.csv, plots/, report.html.")
-@click.option("--refine", "images", multiple=True, type=click.Choice(IMAGES),
-              help="Refine the boxes (DETECTIONS', or the ground-truth boxes when DETECTIONS is omitted) on this "
-                   "image first; repeatable. The refined detections are written to OUT/detections.json.")
-@click.option("--method", "methods", multiple=True, type=click.Choice(["model", "hough"]),
-              help="Refiner method(s) for --refine (default: model); repeatable.")
+@options.image(multiple=True, param="images",
+               note="Refine the boxes (DETECTIONS', or the ground-truth boxes when DETECTIONS is omitted) on this "
+                    "image first; repeatable. The refined detections are written to OUT/detections.json.")
+@options.deprecated_alias("--refine", "--image", "images", multiple=True, type=click.Choice(list(SINGLE_IMAGES)))
+@options.method(multiple=True, param="methods", note="For --image; repeatable; default: model.")
 @click.option("--frames", "frames", multiple=True, metavar="N|all",
-              help="Burst frames averaged for --refine (raw.png = frame 0, burst/000.png = 1, ...); repeatable; "
+              help="Burst frames averaged for --image (raw.png = frame 0, burst/000.png = 1, ...); repeatable; "
                    "default: all.")
-@click.option("--box-margin", type=click.FloatRange(min=0), default=0.0, show_default=True,
-              help="Grow each box by this many per-angle px on every side before refining.")
-@click.option("--tolerance", type=click.FloatRange(min=0, min_open=True), default=0.5, show_default=True,
-              help="Accurate-centre tolerance tau, per-angle px (one value per 2x2 superpixel; "
-                   "0.5 px = one sensor pixel).")
+@options.box_margin()
+@options.tolerance()
 @click.option("--reference", type=click.Choice(["top", "base"]), default="top", show_default=True,
               help="Ground-truth centre: the top-face centre (the annotation keypoint) or the base-plane centre.")
 @click.option("--min-iou", type=click.FloatRange(0, 1), default=0.5, show_default=True,
@@ -68,18 +66,15 @@ def headline(summary: dict) -> str:
 @click.option("--image-type", default=None, help="Label for detections that do not say which image was refined.")
 @click.option("--score-rejected", is_flag=True,
               help="Diagnostic: also score rejected fits' candidate centres as if accepted.")
-@click.option("--no-crlb", is_flag=True, help="With --refine: skip the Cramer-Rao bounds.")
-@click.option("--no-view", is_flag=True,
-              help="With --refine: do not give the model refiner the samples' views (camera and panel pose from "
-                   "meta.json, which predict each marker's projected height vector, px); it then sees the image "
-                   "alone, as on a capture with no known pose.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@options.no_crlb()
+@options.view(note="With --image.")
+@options.no_progress()
 def command(dataset, detections, out, images, methods, frames, box_margin, tolerance, reference, min_iou,
-            score_threshold, min_visible, image_type, score_rejected, no_crlb, no_view, no_progress):
+            score_threshold, min_visible, image_type, score_rejected, no_crlb, use_view, no_progress):
     """Score the centres in DETECTIONS (COCO results JSON) against DATASET's ground truth.
 
     Keypoints are the refined centres in per-angle px (x right, y down, integer = pixel
-    centre; v = 0 when the refiner rejected the marker). Without DETECTIONS, --refine
+    centre; v = 0 when the refiner rejected the marker). Without DETECTIONS, --image
     runs the refiner on the ground-truth boxes (the paper's Table 3 protocol). See
     docs/validation.md for every metric and file.
     """
@@ -87,7 +82,7 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
 
     from moldsim.errors import MoldsimError
     from moldsim.fsio import check_out_folder, staged_folder
-    from moldsim.provenance import append_run_args
+    from moldsim.provenance import record_run
     from validation.groundtruth import load_annotations, load_detections
     from validation.report import write_report
     from validation.score import ScoreConfig, score
@@ -96,7 +91,7 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
     coco = load_annotations(dataset)
     dets = load_detections(detections) if detections is not None else None
     if dets is None and not images:
-        raise MoldsimError(f"{dataset}: no DETECTIONS file given: pass one, or --refine IMAGE to refine the "
+        raise MoldsimError(f"{dataset}: no DETECTIONS file given: pass one, or --image IMAGE to refine the "
                            "ground-truth boxes")
     with staged_folder(out) as stage:  # the report's files appear only once all of them are written
         if images:
@@ -104,7 +99,7 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
 
             dets = refine_dataset(dataset, images, methods or ("model",), parse_frames(frames or ("all",)),
                                   detections=dets, box_margin_px=box_margin, with_crlb=not no_crlb,
-                                  progress=not no_progress, use_view=not no_view)
+                                  progress=not no_progress, use_view=use_view)
             (stage / "detections.json").write_text(json.dumps(dets))
         try:
             config = ScoreConfig(tolerance_px=tolerance, reference=reference, min_iou=min_iou,
@@ -114,10 +109,10 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
         except ValueError as exc:
             raise MoldsimError(f"{detections or out / 'detections.json'}: {exc}") from None
         page = out / write_report(result, stage, title=f"moldsim score — {dataset}").relative_to(stage)
-    append_run_args(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
-                                   "refine": list(images), "methods": list(methods), "frames": list(frames),
+    record_run(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
+                                   "image": list(images), "methods": list(methods), "frames": list(frames),
                                    "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference,
-                                   "view": not no_view,
+                                   "view": use_view,
                                    "min_iou": min_iou, "score_threshold": score_threshold, "min_visible": min_visible,
                                    "image_type": image_type, "score_rejected": score_rejected, "crlb": not no_crlb})
     click.echo(headline(result.summary))

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from moldsim.commands import options
+
 
 @click.command("sweep")
 @click.argument("sweep_file", metavar="SWEEP.yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -13,12 +15,9 @@ import click
               help="Sweep folder: datasets/, points/NNN/, sweep.json, sweep.csv, plots/, index.html.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Render worker processes per point.")
-@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="Where the points' samples run: a local process pool, or Ray (docs/scale_out.md); the bytes "
-                   "are the same either way.")
-@click.option("--address", default=None, metavar="ADDR",
-              help="Ray cluster to join (ray://head:10001 or 'auto'); default: a local Ray instance.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@options.executor()
+@options.address()
+@options.no_progress()
 def command(sweep_file, out, workers, executor, address, no_progress):
     """Run the sweep in SWEEP.yaml (format: docs/validation.md, e.g. scenes/sweeps/distance.yaml).
 
@@ -27,7 +26,7 @@ def command(sweep_file, out, workers, executor, address, no_progress):
     degrees, ms; intervals 95 % (rates Wilson, bias t, RMS/median bootstrap).
     """
     from moldsim.executor import ExecutorConfig, check_executor, session
-    from moldsim.provenance import append_run_args
+    from moldsim.provenance import record_run
     from validation.sweep import copy_sweep_file, load_sweep, run_sweep
 
     exe = ExecutorConfig(kind=executor, workers=workers, address=address)
@@ -36,7 +35,7 @@ def command(sweep_file, out, workers, executor, address, no_progress):
     with session(exe):  # joins the cluster (or starts Ray) before anything is written
         copy_sweep_file(sweep, out)
         rows = run_sweep(sweep, out, workers=workers, progress=not no_progress, executor=exe)
-    append_run_args(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers,
+    record_run(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers,
                                    "executor": executor, "address": address})
     keys = [k for k, _ in sweep.parameters]
     for r in rows:

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import click
 
-REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
-                   "s0", "s1", "s2", "dolp", "aolp", "i0", "i45", "i90", "i135"]
+from detector.names import ARCHITECTURES, AUGMENT_MODES, REPRESENTATIONS
+from moldsim.commands import options
 
 
 @click.command("train")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
-@click.option("--repr", "representation", type=click.Choice(REPRESENTATIONS), default="dolp", show_default=True,
-              help="Network input representation (paper Table 1; docs/detector.md).")
-@click.option("--augment", type=click.Choice(["none", "conventional", "polar", "combined"]), default="none",
+@options.network_image()
+@options.deprecated_alias("--repr", "--image", "representation", type=click.Choice(list(REPRESENTATIONS)))
+@click.option("--augment", type=click.Choice(list(AUGMENT_MODES)), default="none",
               show_default=True, help="Augmentation mode (paper §3.3, §4.2).")
-@click.option("--model", "arch", type=click.Choice(["r50", "mobilenet"]), default="r50", show_default=True,
-              help="r50 = Faster R-CNN ResNet-50-FPN (the paper's); mobilenet = MobileNetV3-Large-FPN (CPU-friendly).")
+@options.arch()
+@options.deprecated_alias("--model", "--arch", "arch", type=click.Choice(list(ARCHITECTURES)))
 @click.option("--epochs", type=click.IntRange(min=1), default=100, show_default=True)
 @click.option("--image-size", type=click.IntRange(min=32), default=800, show_default=True,
               help="Longer side of the network input in px (per-angle images are area-resized to it).")
@@ -26,7 +26,7 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
               help="Local weights file to start from (e.g. COCO-pretrained .pth); nothing is downloaded.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of augmentation, shuffling and init.")
 @click.option("--split-seed", type=int, default=0, show_default=True, help="Seed of the 65/15/20 split.")
-@click.option("--demosaic", type=click.Choice(["superpixel", "bilinear"]), default="superpixel", show_default=True)
+@options.demosaic()
 @click.option("--proposals", type=click.IntRange(min=1), default=None,
               help="RPN proposals kept per image in training and inference (default: torchvision's 2000/1000); "
                    "fewer is much faster on a CPU, e.g. 128 for a few markers per image.")
@@ -51,8 +51,8 @@ REPRESENTATIONS = ["int3", "int4", "stokes", "hsl", "pauli", "poincare",
 @click.option("--device", default="auto", show_default=True,
               help="torch device: auto (CUDA if available, else CPU), cpu, cuda, cuda:N.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Run folder: args.json, model.pt (best val mAP50), last.pt, history.json.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+              help="Run folder: run_args.json, model.pt (best val mAP50), last.pt, history.json.")
+@options.no_progress()
 def command(dataset, representation, augment, arch, epochs, image_size, batch_size, lr, weights, seed, split_seed,
             demosaic, proposals, crop_size, distractors, relight, cache, schedule, warmup_steps, val_every, workers, device,
             out_dir, no_progress):

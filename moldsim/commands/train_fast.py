@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import click
 
+from moldsim.commands import options
+
 
 @click.command("train-fast")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Run folder: args.json, model.pt (best validation mAP50, with the recommended score threshold), "
+              help="Run folder: run_args.json, model.pt (best validation mAP50, with the recommended score threshold), "
                    "history.json, threshold_sweep.json, provenance.json.")
 @click.option("--steps", type=click.IntRange(min=1), default=3000, show_default=True, help="Optimiser steps.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
@@ -31,7 +33,7 @@ import click
 @click.option("--init", "init", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Start from these fast-detector weights (continue a run; the schedule starts afresh).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
-@click.option("--no-progress", is_flag=True, help="No per-validation lines.")
+@options.no_progress()
 def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed,
             distractors, init, threads, no_progress):
     """Train the fast CenterNet-style detector on DATASET (train/val split of its images).

@@ -19,7 +19,7 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
                                     "--batch-size", "2", "--crop", "32", "--val-every", "2", "--threads", "1",
                                     "--no-progress"])
     assert res.exit_code == 0, res.output
-    for f in ("args.json", "model.pt", "history.json", "threshold_sweep.json", "provenance.json"):
+    for f in ("run_args.json", "model.pt", "history.json", "threshold_sweep.json", "provenance.json"):
         assert (run / f).is_file(), f
     prov = json.loads((run / "provenance.json").read_text())
     assert prov["config"]["steps"] == 4 and prov["dataset"]["samples_done"] == 8
@@ -40,8 +40,8 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
                                     "--score-threshold", "0", "--no-view"])
     assert res.exit_code == 0, res.output
     dets = json.loads(out.read_text())
-    args = json.loads(out.with_suffix(".args.json").read_text())
-    assert args["fast"] is True and args["score_threshold"] == 0.0
+    run = json.loads(out.with_suffix(".run_args.json").read_text())[-1]
+    assert run["fast"] is True and run["args"]["score_threshold"] == 0.0
     assert dets and all(d["image_id"] == 4 and len(d["bbox"]) == 4 and d["keypoints"][2] in (0, 2) for d in dets)
 
 

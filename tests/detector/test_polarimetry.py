@@ -123,7 +123,7 @@ def test_polar_command_writes_float_images_previews_and_args(tmp_path):
     np.testing.assert_allclose(exr["aolp"], expected_aolp, atol=0.1)
     for png in ("s0.png", "dolp.png", "aolp.png", "aolp_dolp_hsv.png"):
         assert cv2.imread(str(out / png)).shape[:2] == (h, w)
-    args = json.loads((out / "args.json").read_text())
+    args = json.loads((out / "run_args.json").read_text())[-1]["args"]
     assert args["camera"] == str(cam) and args["demosaic"] == "superpixel"
     res = CliRunner().invoke(command, [str(raw), "--camera", str(cam), "--out", str(tmp_path / "t"),
                                        "--format", "tiff"])
@@ -133,4 +133,4 @@ def test_polar_command_writes_float_images_previews_and_args(tmp_path):
     assert res.exit_code == 0, res.output
     facing = OpenEXR.File(str(tmp_path / "f" / "aolp.exr")).channels()["Y"].pixels
     np.testing.assert_allclose(facing, 180.0 - expected_aolp, atol=0.1)  # 63.4 deg -> 116.6 deg
-    assert json.loads((tmp_path / "f" / "args.json").read_text())["aolp_convention"] == "facing-source"
+    assert json.loads((tmp_path / "f" / "run_args.json").read_text())[-1]["args"]["aolp_convention"] == "facing-source"

@@ -40,7 +40,7 @@ def test_refine_cli_finds_the_centre(tmp_path, rng):
     fit = fits["fits"][0] if isinstance(fits, dict) else fits[0]
     assert fit["accepted"]
     assert abs(fit["x"] - centre[0]) < 0.1 and abs(fit["y"] - centre[1]) < 0.1
-    assert "args" in fits or (tmp_path / "fits.args.json").exists()
+    assert json.loads((tmp_path / "fits.run_args.json").read_text())[-1]["command"] == "refine"
 
 
 def test_refine_cli_bad_boxes_is_one_line(tmp_path, rng):
@@ -96,7 +96,7 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
                             "s0", flag, "--out", str(out)], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         doc = json.loads(out.read_text())
-        assert doc["args"]["view"] is (flag == "--view")
+        assert json.loads(out.with_suffix(".run_args.json").read_text())[-1]["args"]["view"] is (flag == "--view")
         fit = doc["fits"][0]
         assert fit["accepted"], fit["reason"]
         errors[flag] = float(np.hypot(fit["x"] - centre[0], fit["y"] - centre[1]))

@@ -68,10 +68,11 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
                                      "mobilenet", "--epochs", "2", "--image-size", "128", "--batch-size", "2",
                                      "--lr", "1e-3", "--proposals", "64", "--out", str(run), "--no-progress"])
     assert res.exit_code == 0, res.output
-    for f in ("args.json", "model.pt", "last.pt", "history.json"):
+    for f in ("run_args.json", "model.pt", "last.pt", "history.json"):
         assert (run / f).is_file()
-    args = json.loads((run / "args.json").read_text())
-    assert args["representation"] == "stokes" and args["augment"] == "polar" and args["split_sizes"]["train"] == 5
+    args = json.loads((run / "run_args.json").read_text())[-1]
+    assert args["args"]["representation"] == "stokes" and args["args"]["augment"] == "polar"
+    assert args["split_sizes"]["train"] == 5
     history = json.loads((run / "history.json").read_text())
     assert [h["epoch"] for h in history] == [1, 2] and all(h["loss"] > 0 for h in history)
     ckpt = torch.load(run / "model.pt", weights_only=True)
@@ -105,7 +106,7 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
                                       "--score-threshold", "0", "--no-refine"])
     assert res.exit_code == 0, res.output
     dets = json.loads(out.read_text())
-    assert (tmp_path / "dets.args.json").is_file()
+    assert (tmp_path / "dets.run_args.json").is_file()
     assert dets  # score threshold 0: the detector's top boxes are all reported
     for d in dets:
         assert set(d) == {"image_id", "category_id", "bbox", "score", "keypoints"}
@@ -115,7 +116,7 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
     res = CliRunner().invoke(detect, [str(run / "model.pt"), str(sample), "--out", str(tmp_path / "tta.json"),
                                       "--score-threshold", "0", "--no-refine", "--tta"])
     assert res.exit_code == 0, res.output
-    assert json.loads((tmp_path / "tta.args.json").read_text())["tta"] is True
+    assert json.loads((tmp_path / "tta.run_args.json").read_text())[-1]["args"]["tta"] is True
     tta_dets = json.loads((tmp_path / "tta.json").read_text())
     assert tta_dets
     for d in tta_dets:  # fused boxes stay in the frame's pixels

@@ -121,7 +121,7 @@ def test_every_reader_refuses_another_version_naming_it(tmp_path):
 
 def test_the_cli_refuses_another_version_in_one_line(tmp_path):
     root = old_dataset(tmp_path)
-    r = CliRunner().invoke(main, ["score", str(root), "--refine", "dolp", "--out", str(tmp_path / "rep")])
+    r = CliRunner().invoke(main, ["score", str(root), "--image", "dolp", "--out", str(tmp_path / "rep")])
     assert r.exit_code == 2, r.output
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and "version '0'" in lines[0] and "manifest.json: format" in lines[0]

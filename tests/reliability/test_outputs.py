@@ -17,7 +17,7 @@ from reliability_helpers import one_error_line, run_cli
 CAMERA = {"name": "tiny", "sensor": "test", "width_px": 64, "height_px": 48, "pixel_pitch_mm": 0.00345,
           "bit_depth": 12, "mosaic_layout": [[90, 45], [135, 0]], "black_level_dn": 0}
 POLAR_FILES = {"s0.exr", "s1.exr", "s2.exr", "dolp.exr", "aolp.exr", "s0.png", "dolp.png", "aolp.png",
-               "aolp_dolp_hsv.png", "args.json"}
+               "aolp_dolp_hsv.png", "run_args.json"}
 
 
 @pytest.fixture

@@ -54,4 +54,4 @@ def test_score_command_bad_detections_is_one_line_naming_the_field(tmp_path, dat
     assert res.exit_code == 2
     assert res.output.strip().count("\n") == 0 and f"{dets}: [2].bbox:" in res.output
     res = CliRunner().invoke(main, ["score", str(dataset_dir), "--out", str(tmp_path / "r")])
-    assert res.exit_code == 2 and "--refine" in res.output
+    assert res.exit_code == 2 and "--image IMAGE" in res.output
