@@ -68,10 +68,10 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
         with staged_folder(out) as stage:
             write_report(summary, stage, command="moldsim experiment " + " ".join(sys.argv[2:]))
         record_run(out, "experiment", {"config": str(config), "repeats": exp.repeats,
-                                            "perfect_centres": perfect_centres, "perfect_poses": perfect_poses,
-                                            "method": exp.measurement.method, "image": exp.measurement.image,
-                                            "view": exp.measurement.use_view, "compare_refiners": compare_refiners,
-                                            "set": list(overrides)})
+                                       "perfect_centres": perfect_centres, "perfect_poses": perfect_poses,
+                                       "method": exp.measurement.method, "image": exp.measurement.image,
+                                       "view": exp.measurement.use_view, "compare_refiners": compare_refiners,
+                                       "set": list(overrides)})
     click.echo(headline(summary))
     click.echo(f"report: {out / 'report.html'}  (summary: {out / 'summary.json'})")
     if summary["failures"]:

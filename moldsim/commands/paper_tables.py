@@ -39,7 +39,8 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
                    "(--count samples, render.resolution_scale=0.5).")
 @click.option("--count", type=click.IntRange(min=1), default=12, show_default=True,
               help="Samples to generate when no --dataset is given.")
-@options.overrides(note="Here a field of scenes/paper.yaml for the generated dataset (on top of render.resolution_scale=0.5).")
+@options.overrides(note="Here a field of scenes/paper.yaml for the generated dataset (on top of "
+                         "render.resolution_scale=0.5).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Render workers.")
 @options.method(multiple=True, param="methods", note="For Table 3; repeatable; default: both.")
 @options.tolerance()
@@ -97,8 +98,8 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
         click.echo(pt.table2_text(t2))
     md, page = pt.write_documents(out)  # both tables that OUT holds, whichever this run made
     record_run(out, "paper-tables", {"table": which, "dataset": str(dataset), "count": count,
-                                          "set": list(overrides), "methods": list(methods), "tolerance_px": tolerance,
-                                          "box_margin_px": box_margin, "crlb": not no_crlb, "model": arch,
-                                          "epochs": epochs, "image_size": image_size, "batch_size": batch_size,
-                                          "lr": lr, "proposals": proposals, "weights": weights})
+                                     "set": list(overrides), "methods": list(methods), "tolerance_px": tolerance,
+                                     "box_margin_px": box_margin, "crlb": not no_crlb, "model": arch,
+                                     "epochs": epochs, "image_size": image_size, "batch_size": batch_size,
+                                     "lr": lr, "proposals": proposals, "weights": weights})
     click.echo(f"\nwritten: {md}, {page}")

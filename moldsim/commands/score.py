@@ -110,10 +110,10 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
             raise MoldsimError(f"{detections or out / 'detections.json'}: {exc}") from None
         page = out / write_report(result, stage, title=f"moldsim score — {dataset}").relative_to(stage)
     record_run(out, "score", {"dataset": str(dataset), "detections": str(detections) if detections else None,
-                                   "image": list(images), "methods": list(methods), "frames": list(frames),
-                                   "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference,
-                                   "view": use_view,
-                                   "min_iou": min_iou, "score_threshold": score_threshold, "min_visible": min_visible,
-                                   "image_type": image_type, "score_rejected": score_rejected, "crlb": not no_crlb})
+                              "image": list(images), "methods": list(methods), "frames": list(frames),
+                              "box_margin_px": box_margin, "tolerance_px": tolerance, "reference": reference,
+                              "view": use_view,
+                              "min_iou": min_iou, "score_threshold": score_threshold, "min_visible": min_visible,
+                              "image_type": image_type, "score_rejected": score_rejected, "crlb": not no_crlb})
     click.echo(headline(result.summary))
     click.echo(f"report: {page}  (summary: {out / 'summary.json'})")

@@ -36,7 +36,7 @@ def command(sweep_file, out, workers, executor, address, no_progress):
         copy_sweep_file(sweep, out)
         rows = run_sweep(sweep, out, workers=workers, progress=not no_progress, executor=exe)
     record_run(out, "sweep", {"sweep": str(sweep_file), "out": str(out), "workers": workers,
-                                   "executor": executor, "address": address})
+                              "executor": executor, "address": address})
     keys = [k for k, _ in sweep.parameters]
     for r in rows:
         values = ", ".join(f"{k}={r[k]}" for k in keys)
