@@ -168,6 +168,79 @@ def test_double_edge_crosses_are_found(rng):
     assert np.sqrt(np.mean(np.square(errors))) < 0.05
 
 
+@pytest.fixture(scope="module")
+def unit_wall_lines():
+    """100 noise-free DoLP-like crosses of contrast 1 on 0: only the outline's wall lines
+    (``profile="double_edge"``, lines 0.6 px wide), random geometry (walls 3-6 px apart)."""
+    generator = np.random.default_rng(4343)
+    cases = []
+    for _ in range(100):
+        geometry = random_cross_geometry(generator, SIZE, width_range=(3.0, 6.0))
+        box = geometry.pop("box")
+        cases.append((draw_cross((SIZE, SIZE), contrast=1.0, background=0.0, profile="double_edge",
+                                 line_width=WALL_LINE_PX, **geometry), box, geometry))
+    return cases
+
+
+WALL_LINE_PX = 0.6
+
+
+def wall_line_crlb(geometry, contrast, noise_sigma):
+    """The bound of the model the fit uses ("double_edge": Gaussian lines), at the drawn
+    lines' equivalent: a box line ``lw`` wide adds ``lw^2 / 12`` to the blur's variance,
+    and its integral across, ``contrast * lw``, is the model line's ``C s sqrt(2 pi)``."""
+    blur = math.sqrt(geometry["blur_sigma"] ** 2 + WALL_LINE_PX**2 / 12)
+    s = math.sqrt(blur**2 + 1 / 12)
+    return cross_crlb(contrast=contrast * WALL_LINE_PX / (s * math.sqrt(2 * math.pi)), noise_sigma=noise_sigma,
+                      blur_sigma=blur, bar_width=geometry["bar_width"], arm_length=geometry["arm_length"],
+                      angles_deg=geometry["angles_deg"], centre=geometry["centre"], shape=(SIZE, SIZE),
+                      profile="double_edge")
+
+
+def wall_line_errors(cases, rng, cnr):
+    """Centre errors of the accepted "double_edge" fits, their bounds, and the rejections."""
+    errors, bounds, rejected = [], [], 0
+    for unit, box, geometry in cases:
+        image = add_noise(10.0 + cnr * unit, rng, 1.0)
+        fit = refine_cross(image, box, params=ModelParams(profile="double_edge"))
+        if not fit.accepted:
+            rejected += 1
+            continue
+        errors.append((fit.x - geometry["centre"][0], fit.y - geometry["centre"][1]))
+        bounds.append(np.diag(wall_line_crlb(geometry, cnr, 1.0)))
+    return np.array(errors), np.array(bounds), rejected
+
+
+def test_wall_line_crosses_at_cnr_20_are_within_1_5_crlb(unit_wall_lines, rng):
+    """The DoLP signature (issue 10, item 4): wall lines of contrast-to-noise 20 (the drawn
+    line's intensity over the noise sigma; its blurred peak is ~5 sigmas). RMS within
+    1.5x the bound of the "double_edge" model (measured 0.90-0.96x over 95 accepted: the
+    RMS of ~95 draws has a ~7 % sampling error); a few at sigma ~0.1 px are rejected by
+    the information test (measured 5/100)."""
+    errors, bounds, rejected = wall_line_errors(unit_wall_lines, rng, 20.0)
+    rms, bound = np.sqrt((errors**2).mean(axis=0)), np.sqrt(bounds.mean(axis=0))
+    normalised = np.sqrt((errors**2 / bounds).mean(axis=0))
+    print(f"double_edge, CNR 20: RMS {rms} px, CRLB {bound} px, ratio {rms / bound}, own {normalised}, "
+          f"rejected {rejected}/100")
+    assert rejected <= 10
+    assert np.all(rms <= 1.5 * bound)
+    assert np.all(normalised <= 1.5)
+
+
+def test_wall_line_mean_error_is_below_0_01_px(unit_wall_lines, rng):
+    """At CNR 400 the bound is ~3e-3 px, so the standard error of the mean of ~100 fits is
+    ~5e-4 px: a bias of 0.01 px would stand out by ~20 standard errors. (Here the model's
+    lines, which run through the centre and have no end caps, differ from the drawn
+    outline: RMS 1.6-1.8x the bound at this CNR, measured; at CNR 20 it does not show.)"""
+    errors, _, rejected = wall_line_errors(unit_wall_lines, rng, 400.0)
+    mean = errors.mean(axis=0)
+    standard_error = errors.std(axis=0) / math.sqrt(len(errors))
+    print(f"double_edge, CNR 400: mean {mean} px (s.e. {standard_error}), rejected {rejected}/100")
+    assert rejected <= 5
+    assert np.all(standard_error < 0.002)
+    assert np.all(np.abs(mean) <= 0.01)
+
+
 def test_rejects_a_cross_with_one_arm_missing(rng):
     for k in range(20):
         geometry = random_cross_geometry(rng, SIZE)
