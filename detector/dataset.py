@@ -1,4 +1,4 @@
-"""A torch Dataset over a moldsim dataset folder (the on-disk format: README.md, "Dataset format").
+"""A torch Dataset over a moldsim dataset folder (the on-disk format: docs/dataset-format.md).
 
 Each item is ``(image, target)``: ``image`` is the ``(C, H, W)`` float32 representation
 (:mod:`detector.polarimetry`) of the sample's per-angle intensities, resized so that its

@@ -68,7 +68,7 @@ def mosaic_frame(rng, s0, s1, s2, layout=SONY_MOSAIC_LAYOUT, noise_dn=8.0, black
 
 
 def make_tiny_dataset(root: Path, rng, n_images=8, width=128, height=96, burst=2):
-    """Write a dataset in the moldsim format (README.md, "Dataset format") under ``root``; return root."""
+    """Write a dataset in the moldsim format (docs/dataset-format.md) under ``root``; return root."""
     from pycocotools import mask as mask_utils
 
     root = Path(root)
