@@ -25,6 +25,19 @@ def package_versions() -> dict:
     return out
 
 
+def git_commit(path: str | Path | None = None) -> str | None:
+    """The commit checked out where ``path`` lies (default: this package's checkout), or
+    None when that is not a git checkout or git is missing."""
+    import subprocess
+
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, cwd=where)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
 def write_json_atomic(path: str | Path, obj, indent: int | None = 1) -> None:
     """Write JSON so that a reader (or a crash, or a full disk) never sees a half-written file."""
     with atomic_path(path) as tmp:

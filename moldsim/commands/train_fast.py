@@ -42,7 +42,6 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
     provenance.json gives the exact call, dataset and commit.
     """
     import json
-    import subprocess
     import sys
     from pathlib import Path
 
@@ -50,7 +49,7 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
     from moldsim.dataset_format import MANIFEST, read_json
     from moldsim.errors import ConfigError
     from moldsim.fsio import check_out_folder
-    from moldsim.provenance import package_versions
+    from moldsim.provenance import git_commit, package_versions
 
     if crop % 16:
         raise ConfigError(f"--crop: must be a multiple of 16, got {crop}")
@@ -61,11 +60,7 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
                           distractors=distractors,
                           threads=threads, progress=not no_progress)
     result = train_fast(cfg)
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                                cwd=Path(__file__).resolve().parent).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
+    commit = git_commit()
     manifest = read_json(Path(dataset) / MANIFEST)
     scenario = manifest.get("scenario")
     scenario = scenario if isinstance(scenario, dict) else {"source": scenario, "name": scenario}
