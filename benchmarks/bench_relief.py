@@ -68,7 +68,7 @@ def measure(sample: Path, image_only: bool = True) -> list[tuple]:
     if image_only:
         ways["relief, image"] = dict(params=ModelParams(relief="image"))
     images = [(f"{name}, {source}", image_by_name(s0, s1, s2, name))
-              for source, (s0, s1, s2) in (("noise-free", noise_free), (f"{burst.n_frames} frames", burst.stokes()))
+              for source, (s0, s1, s2) in (("noise-free", noise_free), (f"{burst.n_frames} frames", burst.stokes("bilinear")))
               for name in ("s0", "dolp")]
     rows = []
     for label, img in images:

@@ -31,6 +31,13 @@ from detector.names import DEMOSAIC_METHODS
 from moldsim.conventions import POLARIZER_ANGLES, angle_offset_per_angle, angle_position_in_superpixel, check_layout
 
 METHODS = DEMOSAIC_METHODS
+#: the demosaic the refiners' images are made with (``moldsim refine``, ``detect``'s
+#: refinement, ``score``, the 3-D experiment): with ``superpixel`` each angle sits +-0.25 px
+#: off, and the false polarization that gives at every S0 edge (the bars' walls, the
+#: weave) draws a line beside each wall in DoLP, on which the relief fit lands (development
+#: renders, default scene seed 5, 10-frame DoLP: 9 of 21 accepted, median error 3.6 px,
+#: against 6 of 21, 0.7 px, with ``bilinear``)
+REFINE_DEMOSAIC = "bilinear"
 
 
 def _check_mosaic(mosaic: np.ndarray) -> np.ndarray:

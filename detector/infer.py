@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from detector.capture import Capture, read_capture
+from detector.demosaic import REFINE_DEMOSAIC
 from moldsim.conventions import POLARIZER_ANGLES
 
 CentreFn = Callable[[np.ndarray, Capture], np.ndarray]
@@ -33,10 +34,11 @@ def box_centre(boxes: np.ndarray, capture: Capture | None = None) -> np.ndarray:
     return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)
 
 
-def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = "superpixel",
+def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = REFINE_DEMOSAIC,
                    use_view: bool = True, view_file=None) -> CentreFn:
     """A centre function that refines each box with :func:`detector.refine.refine_crosses`
-    on the capture's ``image`` (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`).
+    on the capture's ``image`` demosaiced by ``demosaic`` (default
+    :data:`detector.demosaic.REFINE_DEMOSAIC`, not the network's demosaic) (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`).
     With ``use_view`` the "model" refiner gets the capture's view
     (:func:`detector.refine.view_for_capture`: ``view_file``, else a sample's meta.json).
 

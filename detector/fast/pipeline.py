@@ -123,7 +123,9 @@ class FastDetector:
     def _refine(mosaic, layout, box, black_level, image, method, view, fallback):
         from detector.refine import refine_cross
 
-        crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX)
+        from detector.demosaic import REFINE_DEMOSAIC
+
+        crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
         local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
         fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):

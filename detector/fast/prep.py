@@ -150,7 +150,7 @@ def grid_to_per_angle(xy, factor: int) -> np.ndarray:
 
 
 def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level: float = 0.0,
-               margin: float = 0.0):
+               margin: float = 0.0, demosaic: str = "superpixel"):
     """One polarimetric image at full per-angle resolution inside ``box`` only.
 
     Parameters
@@ -161,10 +161,13 @@ def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level:
     name : "dolp" or "s0".
     black_level : DN subtracted.
     margin : per-angle pixels added on every side before cropping.
+    demosaic : "superpixel" (the split, as :func:`detector.demosaic.split_superpixel`) or
+        "bilinear" (:func:`detector.demosaic.bilinear`: every angle on the superpixel
+        centres, what the refiners are given, :data:`detector.demosaic.REFINE_DEMOSAIC`).
 
     Returns
     -------
-    image : (h, w) float32 (superpixel split, as :func:`detector.demosaic.split_superpixel`).
+    image : (h, w) float32.
     origin : ``(ox, oy)`` per-angle position of the crop's pixel (0, 0).
     """
     h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
@@ -174,7 +177,12 @@ def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level:
     y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
     sub = mosaic[2 * y0: 2 * y1, 2 * x0: 2 * x1]
     rows = check_layout(layout)
-    per = {rows[r][c]: sub[r::2, c::2].astype(np.float32) for r in (0, 1) for c in (0, 1)}
+    if demosaic == "bilinear":
+        from detector.demosaic import bilinear
+
+        per = {a: img.astype(np.float32) for a, img in bilinear(sub, layout).items()}
+    else:
+        per = {rows[r][c]: sub[r::2, c::2].astype(np.float32) for r in (0, 1) for c in (0, 1)}
     s0, dolp = stokes_dolp(per[0], per[45], per[90], per[135], black_level)
     if name == "dolp":
         return dolp, (x0, y0)

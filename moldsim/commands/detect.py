@@ -75,8 +75,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
 
         model, meta = load_checkpoint(model_file)
         threshold = 0.05 if score_threshold is None else score_threshold
-        centre_fn = refined_centre(refine_image, refine_method, meta.get("demosaic", "superpixel"), use_view,
-                                   view_file) if refine else box_centre
+        centre_fn = refined_centre(refine_image, refine_method, use_view=use_view,
+                                   view_file=view_file) if refine else box_centre
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
         image_id = dataset_image_id(cap_path)

@@ -42,6 +42,7 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
     check_out_file(out_path)  # before any work
     try:
         from detector.capture import read_capture
+        from detector.demosaic import REFINE_DEMOSAIC
         from detector.polarimetry import image_by_name
     except ImportError as exc:
         raise MoldsimError(f"detector.capture / detector.polarimetry unavailable: {exc}") from None
@@ -49,7 +50,7 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
 
     boxes = read_boxes(boxes_path)
     view = view_for_capture(capture, view_file) if use_view and method == "model" else None
-    s0, s1, s2 = read_capture(capture, camera_path).stokes()
+    s0, s1, s2 = read_capture(capture, camera_path).stokes(REFINE_DEMOSAIC)
     image = image_by_name(s0, s1, s2, image_name)
     params = (ModelParams if method == "model" else HoughParams)(margin_px=box_margin)
     fits = refine_crosses(image, boxes, method=method, params=params, view=view)

@@ -69,6 +69,24 @@ def test_crop_image_is_the_full_frame_dolp_inside_the_box(rng):
     assert origin == (0, 0) and clipped.shape == (40, 50)
 
 
+def test_crop_image_bilinear_is_the_full_frame_bilinear_dolp_inside_the_box(rng):
+    """The refiner's crop (``demosaic="bilinear"``) is the full frame's bilinear DoLP
+    inside the box, away from the crop's own border row (whose quarter-pixel shift
+    replicates the crop's edge, not the frame's)."""
+    from detector.demosaic import bilinear
+
+    per = _per_angle(rng, 40, 50)
+    mosaic = mosaic_from_angles(per, SONY_MOSAIC_LAYOUT).astype(np.uint16)
+    ref = bilinear(mosaic, SONY_MOSAIC_LAYOUT)
+    _, full = stokes_dolp(*(ref[a].astype(np.float32) for a in (0, 45, 90, 135)))
+    crop, (ox, oy) = crop_image(mosaic, SONY_MOSAIC_LAYOUT, (10.3, 5.7, 30.2, 20.9), "dolp", margin=2,
+                                demosaic="bilinear")
+    h, w = crop.shape
+    np.testing.assert_allclose(crop[1:-1, 1:-1], full[oy + 1: oy + h - 1, ox + 1: ox + w - 1], rtol=1e-5, atol=1e-6)
+    split, _ = crop_image(mosaic, SONY_MOSAIC_LAYOUT, (10.3, 5.7, 30.2, 20.9), "dolp", margin=2)
+    assert np.abs(split - crop).max() > 1e-3  # the two demosaics differ on this random scene
+
+
 def test_grid_pixel_centres_map_to_their_blocks_centres():
     # grid pixel u averages per-angle pixels 4u .. 4u + 3: its centre is per-angle 4u + 1.5
     np.testing.assert_allclose(grid_to_per_angle([[0, 0], [2, 5]], 4), [[1.5, 1.5], [9.5, 21.5]])

@@ -104,7 +104,42 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
     from detector.capture import read_capture
     from detector.refine import refine_cross, view_for_capture
 
-    s0 = read_capture(d).stokes()[0]
+    from detector.demosaic import REFINE_DEMOSAIC
+
+    s0 = read_capture(d).stokes(REFINE_DEMOSAIC)[0]
     api = refine_cross(s0, (centre[0] - 40, centre[1] - 40, centre[0] + 40, centre[1] + 40), view=view_for_capture(d))
     cli = json.loads((tmp_path / "fits--view.json").read_text())["fits"][0]
     assert (cli["x"], cli["y"]) == (api.x, api.y)
+
+
+def test_refine_cli_refines_dolp_demosaiced_bilinearly(tmp_path, rng):
+    """``moldsim refine`` gives the refiner the bilinear demosaic (every angle on the
+    superpixel centres, :data:`detector.demosaic.REFINE_DEMOSAIC`), as ``score`` does: with
+    the superpixel split each angle sits +-0.25 px off and its false polarization at S0's
+    edges would be fitted as walls. A cross polarized at 0 deg on an unpolarized panel: the
+    CLI's fit is the API's on the bilinear DoLP, and not the one on the split's."""
+    from detector.capture import read_capture
+    from detector.demosaic import mosaic_from_angles
+    from detector.polarimetry import image_by_name
+    from detector.refine import refine_cross
+
+    centre = (61.37, 47.81)
+    d = _sample_folder(tmp_path, centre, rng)
+    s0 = draw_cross((96, 128), centre, (20.0, 110.0), bar_width=3.0, arm_length=30.0, blur_sigma=1.0,
+                    contrast=1200.0, background=1500.0, rng=rng, noise_sigma=5.0)
+    dolp = 0.3 * np.clip((s0 - 1500.0) / 1200.0, 0.0, 1.0)
+    per = {a: s0 / 2 * (1 + dolp * np.cos(np.radians(2 * a))) for a in (0, 45, 90, 135)}
+    layout = json.loads((d / "meta.json").read_text())["camera"]["mosaic_layout"]
+    cv2.imwrite(str(d / "raw.png"), np.clip(np.rint(mosaic_from_angles(per, layout)), 0, 4095).astype(np.uint16))
+    box = (centre[0] - 26, centre[1] - 26, centre[0] + 26, centre[1] + 26)
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"bbox": [box[0], box[1], 52, 52]}]))
+    out = tmp_path / "fits.json"
+    r = subprocess.run([sys.executable, "-m", "moldsim.cli", "refine", str(d), "--boxes", str(boxes), "--image", "dolp",
+                        "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    cli = json.loads(out.read_text())["fits"][0]
+    fits = {m: refine_cross(image_by_name(*read_capture(d).stokes(m), "dolp"), box) for m in ("bilinear", "superpixel")}
+    assert cli["accepted"] and fits["bilinear"].accepted
+    assert (cli["x"], cli["y"]) == (fits["bilinear"].x, fits["bilinear"].y)
+    assert (cli["x"], cli["y"]) != (fits["superpixel"].x, fits["superpixel"].y)
