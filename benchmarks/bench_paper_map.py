@@ -6,7 +6,7 @@ Three steps, each skipped when its output already exists (so the run can be resu
 1. ``moldsim generate scenes/paper.yaml`` into ``--dataset`` (``--count`` samples, the
    paper's conditions, optionally at ``--resolution-scale`` and ``--spp`` to fit a CPU);
 2. ``moldsim train`` into ``--run`` (the arguments below; defaults are the CPU recipe
-   measured in the README: MobileNetV3-FPN from scratch on DoLP, 256 px windows at the
+   measured in docs/results.md: MobileNetV3-FPN from scratch on DoLP, 256 px windows at the
    per-angle resolution, polarization-preserving augmentation, polarized distractor
    shapes as hard negatives, relighting, cosine schedule);
 3. mAP50 on the test split (pycocotools) and detections >= ``--threshold`` on the four

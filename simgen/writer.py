@@ -1,6 +1,6 @@
 """The dataset writer: many samples, in parallel, resumable, reproducible.
 
-Layout (the contract with ``detector``; see the README)::
+Layout (the contract with ``detector``; see docs/dataset-format.md)::
 
     DATASET/manifest.json  annotations.json  run_args.json  samples/000000/{raw.png, burst/, stokes.exr,
                                                                      instances.png, meta.json}

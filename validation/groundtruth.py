@@ -1,7 +1,7 @@
 """Reading a dataset's ground truth and checking detection files.
 
-A dataset's ``annotations.json`` is COCO with moldsim's extra fields (README, "Dataset
-format"); a detections file is a COCO results list. Both are validated here so that a
+A dataset's ``annotations.json`` is COCO with moldsim's extra fields
+(docs/dataset-format.md); a detections file is a COCO results list. Both are validated here so that a
 bad file gives one line naming the file and the field (:class:`moldsim.errors.MoldsimError`).
 
 Convention: pixels

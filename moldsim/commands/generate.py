@@ -34,7 +34,7 @@ def command(scenario, count, seed, out, workers, executor, address, task_cpus, l
 
     Units: mm and degrees in the scenario; exposure in ms. Output: raw 12-bit DoFP
     mosaics, noise-free Stokes EXRs, COCO annotations (per-angle pixels, integer =
-    pixel centre) and a manifest; see the README's "Dataset format".
+    pixel centre) and a manifest; see docs/dataset-format.md.
     """
     from moldsim.executor import ExecutorConfig, check_executor, session
     from simgen.scenario import load_scenario, parse_overrides

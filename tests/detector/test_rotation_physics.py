@@ -87,7 +87,7 @@ def test_polarization_rotation_matches_a_rolled_camera(renders, alpha):
     # The conventional rotation leaves the polarization unturned: every AoLP is off by alpha
     # (known answer, within 5 %). The polarization rotation's error is the floor set by
     # resampling the thin walls and the renders' Monte Carlo noise (measured 0.95-2.32 deg):
-    # at most 3 deg, so the ratio the README quotes is asserted >= alpha / 3 deg.
+    # at most 3 deg, so the ratio docs/detector.md quotes is asserted >= alpha / 3 deg.
     assert ac == pytest.approx(alpha, rel=0.05)
     assert ap <= 3.0
     assert ip < ic
