@@ -59,6 +59,12 @@ __all__ = ["ARMS", "BACKENDS", "BX", "BY", "C", "C2", "CX", "CY", "E1", "E2", "E
 RELIEF_MODES = ("view", "image", "off")
 #: below this base offset and draft (px) a view's relief is taken as flat: the 2-D fit is kept
 FLAT_RELIEF_PX = 0.005
+#: a rescued relief fit (its 2-D fit was rejected: only the rescue's coarse starts placed
+#: it) must lie within this fraction of its box's size from the box's centre -- the box is
+#: the detector's claim of where the cross is -- except along an axis where the box meets
+#: the image's border (development render, default scene seed 5, noise-free S0: a weave
+#: crossing 22.8 px from the marker was accepted without it)
+RESCUE_BOX_FRACTION = 0.25
 #: the 2-D fit's failures that a relief seen obliquely causes (a wall is not a bar; a faint
 #: bar of two thin wall lines drifts onto the strong bar): only these are rescued by the
 #: relief fit -- a missing arm, no contrast or a diverged fit are not
@@ -263,6 +269,8 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
         # relief fit then starts from it, or from the coarse start, and is judged on its own
         fit, rescue_from = _rescue(pixels, finite, xx, yy, (plain.vec, vec_start), origin, params, view, noise,
                                    box_local, half_extent)
+        if not isinstance(fit, str) and not _near_box_centre(np.add(origin, fit.centre), box, image.shape):
+            fit = f"centre more than {RESCUE_BOX_FRACTION:g} of the box from its centre"
         if not isinstance(fit, str):
             fit.quality["relief_rescued"] = 1.0
             best = Outcome(rescue_from, plain.profile, "", plain.cov, plain.residual_variance, plain.reduced_chi2,
@@ -291,6 +299,18 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
                     noise_sigma=best.quality.get("clutter_sigma", noise),
                     residual_variance=best.residual_variance, reduced_chi2=best.reduced_chi2,
                     quality=best.quality)
+
+
+def _near_box_centre(centre, box, shape) -> bool:
+    """Whether ``centre`` (x, y) lies within :data:`RESCUE_BOX_FRACTION` of ``box``'s size
+    from its centre, on each axis whose box edges are both inside the image ``shape``."""
+    for k, size in ((0, shape[1]), (1, shape[0])):
+        lo, hi = box[k], box[k + 2]
+        if lo <= 0.5 or hi >= size - 1.5:  # cut by the image's border: the box is not the cross's extent
+            continue
+        if abs(centre[k] - 0.5 * (lo + hi)) > RESCUE_BOX_FRACTION * (hi - lo):
+            return False
+    return True
 
 
 def _flat_in_view(view: MarkerView, origin, vec) -> bool:

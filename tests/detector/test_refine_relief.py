@@ -139,6 +139,39 @@ def test_a_relief_the_2d_cross_rejects_is_kept_with_the_view():
     assert rescued >= 3  # the case exists
 
 
+def test_a_rescued_fit_far_from_its_box_centre_is_refused():
+    """A rescued relief fit (its 2-D fit rejected) is placed only by the rescue's coarse
+    starts, which on a weave can find a crossing of tows instead of the marker: it must lie
+    within RESCUE_BOX_FRACTION of its box's size from the box's centre. The crosses the
+    rescue keeps above, with their boxes moved by 0.3 of their size, are refused for it;
+    moved so that the box meets the image's border, where the box is not the cross's
+    extent, the rule does not apply and they are kept."""
+    from detector.refine.model import RESCUE_BOX_FRACTION
+
+    rng = np.random.default_rng(3)  # the draw of the test above
+    panel_noise = np.random.default_rng(4)
+    refused = kept = 0
+    for k in range(16):
+        kwargs, box, p = _relief_case(rng)
+        kwargs["blur_sigma"] = 0.5
+        if k % 3 == 0:
+            kwargs["wall_levels"] = np.array([1.0, 0.8, -0.9, -0.7])
+        image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.05, kwargs["shape"])
+        if refine_cross(image, box, params=ModelParams(relief="off")).accepted:
+            continue
+        shift = 0.3 * (box[3] - box[1])
+        moved = (box[0], box[1] + shift, box[2], box[3] + shift)
+        for extra, counted in ((30, "refused"), (0, "kept")):  # rows below the moved box: 0 = it meets the border
+            rows = int(math.ceil(moved[3])) + extra - image.shape[0]
+            wide = np.vstack([image, 1.0 + panel_noise.normal(0.0, 0.05, (rows, image.shape[1]))])  # more panel below
+            fit = refine_cross(wide, moved, view=LocalView(tuple(p), K_SCALE))
+            if counted == "refused":
+                refused += not fit.accepted and f"more than {RESCUE_BOX_FRACTION:g} of the box" in fit.reason
+            else:
+                kept += fit.accepted and math.hypot(fit.x - kwargs["centre"][0], fit.y - kwargs["centre"][1]) <= 0.5
+    assert refused >= 3 and kept >= 3, (refused, kept)
+
+
 def test_relief_fit_reports_the_scatter_of_its_centre(rng):
     """The covariance says how far the centre scatters over noise draws: the empirical
     standard deviation of 24 draws is within its own sampling error (~15 %, 3 sigma ~ 45 %)
