@@ -26,6 +26,14 @@ from detector.refine.cross import (BX, BY, C2, CX, CY, E1, L1M, L1P, L2M, L2P, P
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 EARLY_MIN_CNR = 1.5  # the plain fit's early speed gate on the binned fit's contrast-to-noise
+#: with a view, an accepted 2-D cross lies on the visible walls, on the base's side of the
+#: top face: the relief fit started from it must move toward the top face, along p by at
+#: least this fraction of |p| (development renders, 37 accepted fits <= 0.5 px off moved
+#: 1.25-2x |p|; four 1.2-4.1 px off moved -2.4 to +0.1 px) ...
+MIN_MOVE_ALONG_P = 0.5
+#: ... where |p| is at least this (px): below it the walls are thin and the 2-D cross
+#: already sits on the top face
+MIN_P_FOR_MOVE_PX = 0.3
 
 
 @dataclass
@@ -285,6 +293,12 @@ def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bo
             across = abs(-math.sin(phi) * (fit.centre[0] - vec[CX]) + math.cos(phi) * (fit.centre[1] - vec[CY]))
             if across > 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 0.5:
                 return f"centre moved {across:.1f} px across a bar from the 2-D fit's, beyond its walls"
+        size = math.hypot(fit.p[0], fit.p[1])
+        if size >= MIN_P_FOR_MOVE_PX:
+            along = ((fit.centre[0] - vec[CX]) * fit.p[0] + (fit.centre[1] - vec[CY]) * fit.p[1]) / size
+            if along < MIN_MOVE_ALONG_P * size:
+                return (f"centre moved {along:+.2f} px along p from the 2-D fit's (toward the top face: "
+                        f">= {MIN_MOVE_ALONG_P:g} |p| = {MIN_MOVE_ALONG_P * size:.2f})")
     sigma = centre_sigma(fit.cov[:2, :2])
     if not sigma <= params.max_relief_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
