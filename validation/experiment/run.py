@@ -94,8 +94,13 @@ def render_all(exp, out: Path, progress: bool = True) -> list[Path]:
     import sys
 
     plans = plan_views(exp)
-    return [render_view(exp, p, out / "views")
-            for p in tqdm(plans, desc="render", unit="view", disable=not progress, file=sys.stderr)]
+    counts: dict = {}
+    folders = [render_view(exp, p, out / "views", counts)
+               for p in tqdm(plans, desc="render", unit="view", disable=not progress, file=sys.stderr)]
+    if progress:
+        print(f"views: {counts.get('cached', 0)} from the cache, {counts.get('updated', 0)} from the cache with "
+              f"their noise model updated, {counts.get('rendered', 0)} rendered", file=sys.stderr)
+    return folders
 
 
 def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool = True) -> list[dict]:
@@ -108,10 +113,12 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
     name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "") + ".json"
     key = m.model_dump(exclude_none=True)
     path = out / "measure" / name
+    sensor = load_view(folders[0])[0].get("sensor") if folders else None  # the noise model (one for all views)
     if path.is_file():
         try:
             cached = json.loads(path.read_text())
-            if cached.get("measurement") == key and len(cached.get("views", [])) == len(folders):
+            if (cached.get("measurement") == key and cached.get("sensor") == sensor
+                    and len(cached.get("views", [])) == len(folders)):
                 return cached["views"]
         except (OSError, ValueError):
             pass
@@ -119,7 +126,7 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
     for folder in tqdm(folders, desc=f"refine r{repeat}", unit="view", disable=not progress, file=sys.stderr):
         meta, mean_e = load_view(folder)
         rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}")))
-    write_json_atomic(path, {"measurement": key, "views": rows})
+    write_json_atomic(path, {"measurement": key, "sensor": sensor, "views": rows})
     return rows
 
 

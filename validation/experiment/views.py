@@ -15,7 +15,9 @@ each polarizer, mosaic frame, float32) and ``view.json`` (camera, scene, ground 
 the configuration's key); a folder appears only complete (written under a temporary name
 and renamed), so a killed run resumes by rendering only the views that are missing.
 Sensor noise is drawn at measurement time from its own stream per (repeat, view), so
-repeats get new noise from the same renders.
+repeats get new noise from the same renders. A folder is reused when its ``render_key``
+(the scene without the sensor's noise-only fields and null options) matches: a change of
+the noise model (e.g. simgen's default black level) refreshes ``view.json``, not the render.
 
 Convention: pixels
     Centres and boxes in the per-angle frame of :mod:`moldsim.conventions`.
@@ -167,8 +169,37 @@ def _key(scene, seed: int, index: int) -> str:
     return h.hexdigest()
 
 
-def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
-    """Render one view into ``views_dir/NNNN`` unless a complete copy of it exists.
+#: Sensor fields applied only when the noise is drawn (``simgen.sensor.apply_dofp_sensor``,
+#: auto-exposure's full well), not in the expected electrons ``mean_e``: QE, exposure and
+#: the extinction ratio are in it, these are not.
+NOISE_ONLY_SENSOR_FIELDS = ("full_well_e", "read_noise_e", "dark_current_e_per_s", "gain_dn_per_e", "black_level_dn",
+                            "prnu_pct", "dsnu_e", "burst", "fixed_pattern_seed")
+
+
+def _drop_none(tree):
+    if isinstance(tree, dict):
+        return {k: _drop_none(v) for k, v in tree.items() if v is not None}
+    if isinstance(tree, list):
+        return [_drop_none(v) for v in tree]
+    return tree
+
+
+def render_key(scene_json: dict, seed: int, index: int) -> str:
+    """The key of what a view's render (``mean_e``) depends on: the scene (JSON form) without
+    the sensor's noise-only fields and without null values (a null optional field is its
+    default: an option added to the schema later, off by default, keeps old renders valid)."""
+    tree = copy.deepcopy(scene_json)
+    for k in NOISE_ONLY_SENSOR_FIELDS:
+        tree.get("sensor", {}).pop(k, None)
+    h = hashlib.sha256(json.dumps(_drop_none(tree), sort_keys=True).encode())
+    h.update(f"{seed}/{index}".encode())
+    return h.hexdigest()
+
+
+def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None) -> Path:
+    """Render one view into ``views_dir/NNNN`` unless a complete copy of it exists (a copy
+    whose render key matches but whose sensor noise model is older gets its ``view.json``
+    brought up to date). ``counts``: ``{"cached", "updated", "rendered": int}`` incremented.
 
     Raises
     ------
@@ -179,12 +210,23 @@ def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
     final = views_dir / f"{plan.index:04d}"
     if (final / "view.json").is_file() and (final / "mean_e.npy").is_file():
         try:
-            old = json.loads((final / "view.json").read_text()).get("key")
+            meta = json.loads((final / "view.json").read_text())
+            old = meta.get("key")
         except (OSError, ValueError):
-            old = None
+            meta, old = None, None
         if old == key:
+            _tally(counts, "cached")
             return final
         if old is not None:
+            scene_json = json.loads(scene.model_dump_json())
+            if (isinstance(meta.get("scene"), dict)
+                    and render_key(meta["scene"], exp.seed, plan.index) == render_key(scene_json, exp.seed, plan.index)):
+                # the same render; only the sensor's noise model (or a null option) differs:
+                # the measurement takes the noise model from view.json, so bring it up to date
+                meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
+                write_json_atomic(final / "view.json", meta)
+                _tally(counts, "updated")
+                return final
             raise MoldsimError(f"{final}: rendered from another configuration; use another --out (or delete it)")
         shutil.rmtree(final)  # an unreadable view.json: render it again
     from simgen import groundtruth, sensor as sensor_model
@@ -219,7 +261,13 @@ def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
     with published_folder(final) as tmp:
         np.save(tmp / "mean_e.npy", mean_e.astype(np.float32))
         write_json_atomic(tmp / "view.json", meta)
+    _tally(counts, "rendered")
     return final
+
+
+def _tally(counts: dict | None, what: str) -> None:
+    if counts is not None:
+        counts[what] = counts.get(what, 0) + 1
 
 
 def load_view(folder: Path) -> tuple[dict, np.ndarray]:
