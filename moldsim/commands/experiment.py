@@ -30,12 +30,16 @@ EXIT_NOT_TRIANGULATED = 3
 @click.option("--no-view", is_flag=True,
               help="Do not give the model refiner the view (its relief fit then estimates the projected height "
                    "vector p, px, from the image).")
+@click.option("--boxes", metavar="detector|truth", default=None,
+              help="Boxes refined: 'detector' (the shipped fast detector on each view's noisy capture; a marker it "
+                   "misses is an invalid view, listed) or 'truth' (the ground-truth boxes). Default: the file's "
+                   "measurement.boxes.")
 @click.option("--compare-refiners", is_flag=True,
               help="Also measure with model and hough on DoLP and S0 and tabulate their share (4x the refining).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a key of CONFIG (YAML value), e.g. views.per_marker=3; repeatable.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
-def command(config, out, repeats, perfect_centres, perfect_poses, method, image, no_view, compare_refiners,
+def command(config, out, repeats, perfect_centres, perfect_poses, method, image, no_view, boxes, compare_refiners,
             overrides, no_progress):
     """Render, measure and triangulate the markers of the experiment in CONFIG (YAML, see
     scenes/experiment_3d.yaml and docs/experiment.md); score the distances between marker
@@ -52,7 +56,13 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
     from validation.experiment.driver import run_experiment
     from validation.experiment.report import headline, write_report
 
+    from moldsim.errors import ConfigError
+
+    if boxes is not None and boxes not in ("detector", "truth"):
+        raise ConfigError(f"--boxes: {boxes!r} is not one of: detector, truth")
     sets = parse_overrides(overrides)
+    if boxes is not None:
+        sets["measurement.boxes"] = boxes
     if repeats is not None:
         sets["repeats"] = repeats
     if method is not None:
@@ -73,7 +83,8 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
         append_run_args(out, "experiment", {"config": str(config), "repeats": exp.repeats,
                                             "perfect_centres": perfect_centres, "perfect_poses": perfect_poses,
                                             "method": exp.measurement.method, "image": exp.measurement.image,
-                                            "view": exp.measurement.use_view, "compare_refiners": compare_refiners,
+                                            "view": exp.measurement.use_view, "boxes": exp.measurement.boxes,
+                                            "compare_refiners": compare_refiners,
                                             "set": list(overrides)})
     click.echo(headline(summary))
     click.echo(f"report: {out / 'report.html'}  (summary: {out / 'summary.json'})")

@@ -80,3 +80,50 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, setting, message):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and message in lines[0] and str(TINY) in lines[0], res.output
     assert not out.exists()
+
+
+def test_a_bad_boxes_value_is_one_line_and_status_2(tmp_path):
+    out = tmp_path / "r"
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--boxes", "guess"])
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--boxes: 'guess' is not one of: detector, truth" in lines[0], res.output
+    assert not out.exists()
+
+
+def _run_on_the_same_views(tiny_run, tmp_path, *args):
+    """The experiment again on a copy of the fixture's renders (measurements redone)."""
+    out = tmp_path / "again"
+    out.mkdir()
+    shutil.copytree(tiny_run[0] / "views", out / "views")
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress", *args])
+    assert res.exit_code in (0, 3), res.output
+    return out, res
+
+
+def test_truth_boxes_give_the_files_default_byte_for_byte(tiny_run, tmp_path):
+    out, _ = _run_on_the_same_views(tiny_run, tmp_path, "--boxes", "truth")
+    assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()
+
+
+def test_detector_boxes_run_end_to_end_and_are_recorded(tiny_run, tmp_path):
+    import hashlib
+
+    from detector.fast.pipeline import SHIPPED_WEIGHTS
+
+    out, res = _run_on_the_same_views(tiny_run, tmp_path, "--boxes", "detector")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["measurement"]["boxes"] == "detector" and s["markers"] == 3 and len(s["per_marker"]) == 3
+    d = s["detector"]
+    assert d["sha256"] == hashlib.sha256(SHIPPED_WEIGHTS.read_bytes()).hexdigest()
+    # the views tried are those the truth run measured (visible enough), every repeat
+    truth = [json.loads(p.read_text())["views"] for p in sorted((tiny_run[0] / "measure").glob("r*.json"))]
+    tried = sum(1 for rows in truth for r in rows if not r["reason"].startswith("marker not in view"))
+    assert d["views_tried"] == tried and d["views_found"] + len(d["missed"]) == tried
+    assert s["centres_2d"]["n"] <= d["views_found"]  # a fit needs a box
+    for m in d["missed"]:  # a missed view is an invalid observation with its reason, in the report
+        assert m["reason"].startswith("detector found no box at the marker")
+    page = (out / "report.html").read_text()
+    assert d["sha256"][:12] in page and all(html.escape(m["reason"]) in page for m in d["missed"])
+    assert json.loads((out / "run_args.json").read_text())[-1]["args"]["boxes"] == "detector"
+    assert (res.exit_code == 3) == bool(s["failures"])

@@ -91,7 +91,9 @@ class Robot(_Model):
 
 
 class Measurement(_Model):
-    boxes: Literal["truth"] = Field("truth", description="boxes to refine: the ground-truth boxes")
+    boxes: Literal["truth", "detector"] = Field(
+        "truth", description="boxes to refine: the ground truth's, or the shipped fast detector's on each view's "
+        "noisy capture (validation/experiment/boxes.py)")
     method: Literal["model", "hough"] = "model"
     image: Literal["dolp", "s0"] = "dolp"
     use_view: bool = Field(True, description="give the model refiner the view (its relief fit's p prior)")

@@ -93,6 +93,10 @@ def run_experiment(exp, out, perfect_centres: bool = False, perfect_poses: bool 
         "measurement": exp.measurement.model_dump(),
         "refiners": {},
     }
+    if exp.measurement.boxes == "detector":  # the truth's summary stays as it was (same bytes)
+        from validation.experiment.boxes import detector_record, load_detector, summarise
+
+        summary["detector"] = summarise(view_rows, detector_record(load_detector()))
     for method, image in compare:
         sub = exp.model_copy(update={"measurement": exp.measurement.model_copy(update={"method": method,
                                                                                        "image": image})})

@@ -73,6 +73,25 @@ def _ci(s, k) -> str:
     return f"{_f(s[k])} [{_f(lo)}, {_f(hi)}]"
 
 
+def _boxes_section(summary: dict) -> str:
+    """Which boxes were refined; with the detector, its recall on the views and the missed views."""
+    d = summary.get("detector")
+    if summary["measurement"].get("boxes", "truth") == "truth" or d is None:
+        return "<h2>Boxes</h2><p>Ground-truth boxes of the target marker (measurement.boxes: truth).</p>"
+    head = (f"<h2>Boxes</h2><p>The fast detector's ({html.escape(d['weights'])}, sha256 {d['sha256'][:12]}, score "
+            f"threshold {_f(d['score_threshold'])}) on each view's noisy capture; the target marker's box is the "
+            "cross box containing its projected centre (validation/experiment/boxes.py).</p>")
+    table = _table(["views tried", "target found", "recall", "box IoU vs truth: median / min",
+                    "detections matching no marker"],
+                   [[d["views_tried"], d["views_found"], _f(d["recall"]),
+                     f"{_f(d['box_iou_median'])} / {_f(d['box_iou_min'])}", d["false_positives"]]])
+    missed = ""
+    if d["missed"]:
+        missed = "<p>Missed views (invalid observations):</p>" + _table(
+            ["repeat", "view", "why"], [[m["repeat"], m["view"], m["reason"]] for m in d["missed"]])
+    return head + table + missed
+
+
 def write_report(summary: dict, folder: Path, command: str = "") -> Path:
     """Write ``summary.json``, ``histogram.png`` and ``report.html`` into ``folder``."""
     folder = Path(folder)
@@ -111,6 +130,7 @@ def write_report(summary: dict, folder: Path, command: str = "") -> Path:
           f"{' + view' if summary['measurement']['use_view'] else ''}",
           f"{c2['n']}/{c2['n_views']}", ", ".join(_f(v) for v in c2.get("bias_px", [])), _f(c2.get("rms_px")),
           _f(c2.get("median_px")), _f(c2.get("p95_px"))]]))
+    parts.append(_boxes_section(summary))
     if summary["refiners"]:
         rows = []
         for name, e in summary["refiners"].items():

@@ -110,7 +110,8 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
 
     m = exp.measurement
     name = f"r{repeat:02d}_{m.method}_{m.image}_{'view' if m.use_view else 'noview'}_f{m.frames}"
-    name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "") + ".json"
+    name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "")
+    name += ("_det" if m.boxes == "detector" else "") + ".json"
     key = m.model_dump(exclude_none=True)
     path = out / "measure" / name
     sensor = load_view(folders[0])[0].get("sensor") if folders else None  # the noise model (one for all views)
@@ -123,9 +124,15 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
         except (OSError, ValueError):
             pass
     rows = []
+    detector = None
+    if m.boxes == "detector":
+        from validation.experiment.boxes import load_detector
+
+        detector = load_detector()
     for folder in tqdm(folders, desc=f"refine r{repeat}", unit="view", disable=not progress, file=sys.stderr):
         meta, mean_e = load_view(folder)
-        rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}")))
+        rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}"),
+                                 detector))
     write_json_atomic(path, {"measurement": key, "sensor": sensor, "views": rows})
     return rows
 

@@ -291,16 +291,15 @@ def exposure_factor(mean_e: np.ndarray, full_well_e: float, fill: float | None, 
     return min(1.0, fill * full_well_e / level) if level > 0 else 1.0
 
 
-def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator,
-                exposure_fill: float | None = None) -> np.ndarray:
-    """One polarimetric image (per-angle frame) of a view: the sensor's noise drawn from
-    ``rng`` on ``frames`` frames, averaged, demosaicked as the detector does; saturated
-    superpixels are NaN. ``exposure_fill``: auto-exposure (:func:`exposure_factor`)."""
+def noisy_capture(meta: dict, mean_e: np.ndarray, frames: int, rng: np.random.Generator,
+                  exposure_fill: float | None = None):
+    """One noisy capture of a view (:class:`detector.capture.Capture`, black level
+    subtracted): the sensor's noise drawn from ``rng`` on ``frames`` frames, averaged.
+    ``exposure_fill``: auto-exposure (:func:`exposure_factor`)."""
     from detector.camera import camera_from_sample_meta
     from detector.capture import Capture
     from simgen import sensor as sensor_model
     from simgen.schema import Sensor
-    from validation.frames import SampleImages
 
     sensor = Sensor.model_validate(meta["sensor"])
     k = exposure_factor(mean_e, sensor.full_well_e, exposure_fill)
@@ -312,18 +311,36 @@ def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np
     camera = camera_from_sample_meta(meta, "view.json")
     mosaic = raw.astype(np.float64).mean(axis=0) - sensor.black_level_dn
     saturated = (raw >= (1 << bits) - 1).any(axis=0)
-    cap = Capture(mosaic, camera, frames, saturated, Path("view"))
+    return Capture(mosaic, camera, frames, saturated, Path("view"))
+
+
+def capture_image(cap, meta: dict, image: str) -> np.ndarray:
+    """One polarimetric image (per-angle frame) of a capture, demosaicked as the detector
+    does; saturated superpixels are NaN."""
+    from validation.frames import SampleImages
+
     s0, s1, s2 = cap.stokes("bilinear")
-    return SampleImages(s0, s1, s2, cap.saturated_per_angle(), frames, meta).image(image, saturated_as_nan=True)
+    return SampleImages(s0, s1, s2, cap.saturated_per_angle(), cap.n_frames, meta).image(image, saturated_as_nan=True)
 
 
-def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Generator) -> dict:
-    """Refine the target marker's centre in one noisy realisation of a view.
+def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator,
+                exposure_fill: float | None = None) -> np.ndarray:
+    """:func:`capture_image` of :func:`noisy_capture`."""
+    return capture_image(noisy_capture(meta, mean_e, frames, rng, exposure_fill), meta, image)
+
+
+def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Generator, detector=None) -> dict:
+    """Refine the target marker's centre in one noisy realisation of a view, in its
+    ground-truth box (``measurement.boxes: truth``) or in the box the fast detector found
+    on the same noisy capture (``detector``: :func:`validation.experiment.boxes.load_detector`,
+    needed then; matching in :mod:`validation.experiment.boxes`).
 
     Returns
     -------
     dict: ``valid`` (bool), ``reason`` (why not), ``xy`` (per-angle px), ``cov`` (2x2 px^2),
-    ``truth`` (the exact top-face centre, per-angle px), ``visible``.
+    ``truth`` (the exact top-face centre, per-angle px), ``visible``; with the detector
+    also ``detections``, ``false_positives``, ``box`` ([x, y, w, h] or None: a missed
+    view), ``box_score``, ``box_iou``.
     """
     from detector.refine import refine_cross, view_from_sample_meta
 
@@ -333,9 +350,20 @@ def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Gen
     if t["visible_fraction"] < measurement.min_visible or t["bbox"] is None:
         out["reason"] = f"marker not in view (visible fraction {t['visible_fraction']:.2f})"
         return out
-    img = noisy_image(meta, mean_e, measurement.image, measurement.frames, rng, measurement.exposure_fill)
-    x, y, w, h = t["bbox"]
+    cap = noisy_capture(meta, mean_e, measurement.frames, rng, measurement.exposure_fill)
     m = measurement.box_margin_px
+    x, y, w, h = t["bbox"]
+    if measurement.boxes == "detector":
+        from validation.experiment import boxes
+
+        dets = boxes.detect(detector, cap.mosaic, cap.layout, cap.camera.pixel_pitch_mm, boxes.GATED_SCORE_THRESHOLD)
+        chosen = boxes.match(dets, t["top"], m)
+        out.update(boxes.box_record(dets, chosen, meta))
+        if chosen is None:
+            out["reason"] = f"detector found no box at the marker ({len(dets)} detection(s) in the view)"
+            return out
+        x, y, w, h = chosen["bbox"]
+    img = capture_image(cap, meta, measurement.image)
     view = view_from_sample_meta(meta, "view.json") if measurement.use_view else None
     fit = refine_cross(img, (x - m, y - m, x + w + m, y + h + m), method=measurement.method, view=view)
     cov = np.asarray(fit.cov, dtype=np.float64) if fit.cov is not None else np.full((2, 2), np.nan)
