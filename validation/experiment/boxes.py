@@ -131,12 +131,14 @@ def match(dets: list[dict], target_xy, margin_px: float) -> dict | None:
     return best
 
 
-def box_record(dets: list[dict], chosen: dict | None, meta: dict) -> dict:
+def box_record(dets: list[dict], chosen: dict | None, meta: dict, recommended: float) -> dict:
     """Per view: detections, the chosen box, its IoU with the target's true box, and the
-    detections matching no marker of the view (IoU < 0.5 with every true box)."""
+    detections scoring at least the weights' ``recommended`` threshold that match no
+    marker of the view (IoU < 0.5 with every true box: false positives as the detector's
+    own evaluation counts them; below it the decoder's weak peaks are not detections)."""
     truths = [t["bbox"] for t in meta["markers"] if t.get("bbox") is not None]
     target = meta["markers"][0].get("bbox")
-    fp = sum(1 for d in dets if all(iou(d["bbox"], t) < 0.5 for t in truths))
+    fp = sum(1 for d in dets if d["score"] >= recommended and all(iou(d["bbox"], t) < 0.5 for t in truths))
     return {"detections": len(dets), "false_positives": fp,
             "box": None if chosen is None else [float(c) for c in chosen["bbox"]],
             "box_score": None if chosen is None else float(chosen["score"]),
@@ -149,10 +151,12 @@ def summarise(rows_by_repeat: list[list[dict]], record: dict) -> dict:
     tried = [(r, row) for r, rows in enumerate(rows_by_repeat) for row in rows if "detections" in row]
     found = [row for _, row in tried if row["box"] is not None]
     ious = np.array([row["box_iou"] for row in found if row["box_iou"] is not None])
+    strong = [row for row in found if row["box_score"] >= record["weights_recommended_threshold"]]
     return {**record, "views_tried": len(tried), "views_found": len(found),
             "recall": len(found) / len(tried) if tried else math.nan,
+            "recall_at_recommended_threshold": len(strong) / len(tried) if tried else math.nan,
             "box_iou_median": float(np.median(ious)) if len(ious) else math.nan,
             "box_iou_min": float(ious.min()) if len(ious) else math.nan,
-            "false_positives": int(sum(row["false_positives"] for _, row in tried)),
+            "false_positives_at_recommended_threshold": int(sum(row["false_positives"] for _, row in tried)),
             "missed": [{"repeat": r, "view": row["view"], "reason": row["reason"]}
                        for r, row in tried if row["box"] is None]}

@@ -81,10 +81,12 @@ def _boxes_section(summary: dict) -> str:
     head = (f"<h2>Boxes</h2><p>The fast detector's ({html.escape(d['weights'])}, sha256 {d['sha256'][:12]}, score "
             f"threshold {_f(d['score_threshold'])}) on each view's noisy capture; the target marker's box is the "
             "cross box containing its projected centre (validation/experiment/boxes.py).</p>")
-    table = _table(["views tried", "target found", "recall", "box IoU vs truth: median / min",
-                    "detections matching no marker"],
-                   [[d["views_tried"], d["views_found"], _f(d["recall"]),
-                     f"{_f(d['box_iou_median'])} / {_f(d['box_iou_min'])}", d["false_positives"]]])
+    table = _table(["views tried", "target found", "recall", f"recall at {_f(d['weights_recommended_threshold'])}",
+                    "box IoU vs truth: median / min",
+                    f"detections >= {_f(d['weights_recommended_threshold'])} matching no marker"],
+                   [[d["views_tried"], d["views_found"], _f(d["recall"]), _f(d["recall_at_recommended_threshold"]),
+                     f"{_f(d['box_iou_median'])} / {_f(d['box_iou_min'])}",
+                     d["false_positives_at_recommended_threshold"]]])
     missed = ""
     if d["missed"]:
         missed = "<p>Missed views (invalid observations):</p>" + _table(
