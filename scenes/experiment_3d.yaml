@@ -43,7 +43,7 @@ robot:
   tracker: {position_sigma_mm: 0.045, rotation_sigma_deg: 0.01}
   eye_hand_error: {position_sigma_mm: 0.03, rotation_sigma_deg: 0.005}
 measurement:
-  boxes: truth          # or detector (--boxes): the fast detector; truth kept as the default, see docs/experiment.md "Boxes"
+  boxes: detector       # the shipped fast detector, position-gated (docs/experiment.md "Boxes"); truth: the ground-truth boxes
   method: model
   image: dolp
   use_view: true
