@@ -94,8 +94,13 @@ def render_all(exp, out: Path, progress: bool = True) -> list[Path]:
     import sys
 
     plans = plan_views(exp)
-    return [render_view(exp, p, out / "views")
-            for p in tqdm(plans, desc="render", unit="view", disable=not progress, file=sys.stderr)]
+    counts: dict = {}
+    folders = [render_view(exp, p, out / "views", counts)
+               for p in tqdm(plans, desc="render", unit="view", disable=not progress, file=sys.stderr)]
+    if progress:
+        print(f"views: {counts.get('cached', 0)} from the cache, {counts.get('updated', 0)} from the cache with "
+              f"their noise model updated, {counts.get('rendered', 0)} rendered", file=sys.stderr)
+    return folders
 
 
 def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool = True) -> list[dict]:
@@ -105,21 +110,30 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
 
     m = exp.measurement
     name = f"r{repeat:02d}_{m.method}_{m.image}_{'view' if m.use_view else 'noview'}_f{m.frames}"
-    name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "") + ".json"
+    name += (f"_e{m.exposure_fill:g}" if m.exposure_fill is not None else "")
+    name += ("_det" if m.boxes == "detector" else "") + ".json"
     key = m.model_dump(exclude_none=True)
     path = out / "measure" / name
+    sensor = load_view(folders[0])[0].get("sensor") if folders else None  # the noise model (one for all views)
     if path.is_file():
         try:
             cached = json.loads(path.read_text())
-            if cached.get("measurement") == key and len(cached.get("views", [])) == len(folders):
+            if (cached.get("measurement") == key and cached.get("sensor") == sensor
+                    and len(cached.get("views", [])) == len(folders)):
                 return cached["views"]
         except (OSError, ValueError):
             pass
     rows = []
+    detector = None
+    if m.boxes == "detector":
+        from validation.experiment.boxes import load_detector
+
+        detector = load_detector()
     for folder in tqdm(folders, desc=f"refine r{repeat}", unit="view", disable=not progress, file=sys.stderr):
         meta, mean_e = load_view(folder)
-        rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}")))
-    write_json_atomic(path, {"measurement": key, "views": rows})
+        rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}"),
+                                 detector))
+    write_json_atomic(path, {"measurement": key, "sensor": sensor, "views": rows})
     return rows
 
 

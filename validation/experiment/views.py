@@ -15,7 +15,9 @@ each polarizer, mosaic frame, float32) and ``view.json`` (camera, scene, ground 
 the configuration's key); a folder appears only complete (written under a temporary name
 and renamed), so a killed run resumes by rendering only the views that are missing.
 Sensor noise is drawn at measurement time from its own stream per (repeat, view), so
-repeats get new noise from the same renders.
+repeats get new noise from the same renders. A folder is reused when its ``render_key``
+(the scene without the sensor's noise-only fields and null options) matches: a change of
+the noise model (e.g. simgen's default black level) refreshes ``view.json``, not the render.
 
 Convention: pixels
     Centres and boxes in the per-angle frame of :mod:`moldsim.conventions`.
@@ -167,8 +169,37 @@ def _key(scene, seed: int, index: int) -> str:
     return h.hexdigest()
 
 
-def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
-    """Render one view into ``views_dir/NNNN`` unless a complete copy of it exists.
+#: Sensor fields applied only when the noise is drawn (``simgen.sensor.apply_dofp_sensor``,
+#: auto-exposure's full well), not in the expected electrons ``mean_e``: QE, exposure and
+#: the extinction ratio are in it, these are not.
+NOISE_ONLY_SENSOR_FIELDS = ("full_well_e", "read_noise_e", "dark_current_e_per_s", "gain_dn_per_e", "black_level_dn",
+                            "prnu_pct", "dsnu_e", "burst", "fixed_pattern_seed")
+
+
+def _drop_none(tree):
+    if isinstance(tree, dict):
+        return {k: _drop_none(v) for k, v in tree.items() if v is not None}
+    if isinstance(tree, list):
+        return [_drop_none(v) for v in tree]
+    return tree
+
+
+def render_key(scene_json: dict, seed: int, index: int) -> str:
+    """The key of what a view's render (``mean_e``) depends on: the scene (JSON form) without
+    the sensor's noise-only fields and without null values (a null optional field is its
+    default: an option added to the schema later, off by default, keeps old renders valid)."""
+    tree = copy.deepcopy(scene_json)
+    for k in NOISE_ONLY_SENSOR_FIELDS:
+        tree.get("sensor", {}).pop(k, None)
+    h = hashlib.sha256(json.dumps(_drop_none(tree), sort_keys=True).encode())
+    h.update(f"{seed}/{index}".encode())
+    return h.hexdigest()
+
+
+def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None) -> Path:
+    """Render one view into ``views_dir/NNNN`` unless a complete copy of it exists (a copy
+    whose render key matches but whose sensor noise model is older gets its ``view.json``
+    brought up to date). ``counts``: ``{"cached", "updated", "rendered": int}`` incremented.
 
     Raises
     ------
@@ -179,12 +210,23 @@ def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
     final = views_dir / f"{plan.index:04d}"
     if (final / "view.json").is_file() and (final / "mean_e.npy").is_file():
         try:
-            old = json.loads((final / "view.json").read_text()).get("key")
+            meta = json.loads((final / "view.json").read_text())
+            old = meta.get("key")
         except (OSError, ValueError):
-            old = None
+            meta, old = None, None
         if old == key:
+            _tally(counts, "cached")
             return final
         if old is not None:
+            scene_json = json.loads(scene.model_dump_json())
+            if (isinstance(meta.get("scene"), dict)
+                    and render_key(meta["scene"], exp.seed, plan.index) == render_key(scene_json, exp.seed, plan.index)):
+                # the same render; only the sensor's noise model (or a null option) differs:
+                # the measurement takes the noise model from view.json, so bring it up to date
+                meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
+                write_json_atomic(final / "view.json", meta)
+                _tally(counts, "updated")
+                return final
             raise MoldsimError(f"{final}: rendered from another configuration; use another --out (or delete it)")
         shutil.rmtree(final)  # an unreadable view.json: render it again
     from simgen import groundtruth, sensor as sensor_model
@@ -219,7 +261,13 @@ def render_view(exp, plan: ViewPlan, views_dir: Path) -> Path:
     with published_folder(final) as tmp:
         np.save(tmp / "mean_e.npy", mean_e.astype(np.float32))
         write_json_atomic(tmp / "view.json", meta)
+    _tally(counts, "rendered")
     return final
+
+
+def _tally(counts: dict | None, what: str) -> None:
+    if counts is not None:
+        counts[what] = counts.get(what, 0) + 1
 
 
 def load_view(folder: Path) -> tuple[dict, np.ndarray]:
@@ -243,16 +291,15 @@ def exposure_factor(mean_e: np.ndarray, full_well_e: float, fill: float | None, 
     return min(1.0, fill * full_well_e / level) if level > 0 else 1.0
 
 
-def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator,
-                exposure_fill: float | None = None) -> np.ndarray:
-    """One polarimetric image (per-angle frame) of a view: the sensor's noise drawn from
-    ``rng`` on ``frames`` frames, averaged, demosaicked as the detector does; saturated
-    superpixels are NaN. ``exposure_fill``: auto-exposure (:func:`exposure_factor`)."""
+def noisy_capture(meta: dict, mean_e: np.ndarray, frames: int, rng: np.random.Generator,
+                  exposure_fill: float | None = None):
+    """One noisy capture of a view (:class:`detector.capture.Capture`, black level
+    subtracted): the sensor's noise drawn from ``rng`` on ``frames`` frames, averaged.
+    ``exposure_fill``: auto-exposure (:func:`exposure_factor`)."""
     from detector.camera import camera_from_sample_meta
     from detector.capture import Capture
     from simgen import sensor as sensor_model
     from simgen.schema import Sensor
-    from validation.frames import SampleImages
 
     sensor = Sensor.model_validate(meta["sensor"])
     k = exposure_factor(mean_e, sensor.full_well_e, exposure_fill)
@@ -264,18 +311,36 @@ def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np
     camera = camera_from_sample_meta(meta, "view.json")
     mosaic = raw.astype(np.float64).mean(axis=0) - sensor.black_level_dn
     saturated = (raw >= (1 << bits) - 1).any(axis=0)
-    cap = Capture(mosaic, camera, frames, saturated, Path("view"))
+    return Capture(mosaic, camera, frames, saturated, Path("view"))
+
+
+def capture_image(cap, meta: dict, image: str) -> np.ndarray:
+    """One polarimetric image (per-angle frame) of a capture, demosaicked as the detector
+    does; saturated superpixels are NaN."""
+    from validation.frames import SampleImages
+
     s0, s1, s2 = cap.stokes("bilinear")
-    return SampleImages(s0, s1, s2, cap.saturated_per_angle(), frames, meta).image(image, saturated_as_nan=True)
+    return SampleImages(s0, s1, s2, cap.saturated_per_angle(), cap.n_frames, meta).image(image, saturated_as_nan=True)
 
 
-def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Generator) -> dict:
-    """Refine the target marker's centre in one noisy realisation of a view.
+def noisy_image(meta: dict, mean_e: np.ndarray, image: str, frames: int, rng: np.random.Generator,
+                exposure_fill: float | None = None) -> np.ndarray:
+    """:func:`capture_image` of :func:`noisy_capture`."""
+    return capture_image(noisy_capture(meta, mean_e, frames, rng, exposure_fill), meta, image)
+
+
+def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Generator, detector=None) -> dict:
+    """Refine the target marker's centre in one noisy realisation of a view, in its
+    ground-truth box (``measurement.boxes: truth``) or in the box the fast detector found
+    on the same noisy capture (``detector``: :func:`validation.experiment.boxes.load_detector`,
+    needed then; matching in :mod:`validation.experiment.boxes`).
 
     Returns
     -------
     dict: ``valid`` (bool), ``reason`` (why not), ``xy`` (per-angle px), ``cov`` (2x2 px^2),
-    ``truth`` (the exact top-face centre, per-angle px), ``visible``.
+    ``truth`` (the exact top-face centre, per-angle px), ``visible``; with the detector
+    also ``detections``, ``false_positives``, ``box`` ([x, y, w, h] or None: a missed
+    view), ``box_score``, ``box_iou``.
     """
     from detector.refine import refine_cross, view_from_sample_meta
 
@@ -285,9 +350,20 @@ def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Gen
     if t["visible_fraction"] < measurement.min_visible or t["bbox"] is None:
         out["reason"] = f"marker not in view (visible fraction {t['visible_fraction']:.2f})"
         return out
-    img = noisy_image(meta, mean_e, measurement.image, measurement.frames, rng, measurement.exposure_fill)
-    x, y, w, h = t["bbox"]
+    cap = noisy_capture(meta, mean_e, measurement.frames, rng, measurement.exposure_fill)
     m = measurement.box_margin_px
+    x, y, w, h = t["bbox"]
+    if measurement.boxes == "detector":
+        from validation.experiment import boxes
+
+        dets = boxes.detect(detector, cap.mosaic, cap.layout, cap.camera.pixel_pitch_mm, boxes.GATED_SCORE_THRESHOLD)
+        chosen = boxes.match(dets, t["top"], m)
+        out.update(boxes.box_record(dets, chosen, meta, detector.score_threshold))
+        if chosen is None:
+            out["reason"] = f"detector found no box at the marker ({len(dets)} detection(s) in the view)"
+            return out
+        x, y, w, h = chosen["bbox"]
+    img = capture_image(cap, meta, measurement.image)
     view = view_from_sample_meta(meta, "view.json") if measurement.use_view else None
     fit = refine_cross(img, (x - m, y - m, x + w + m, y + h + m), method=measurement.method, view=view)
     cov = np.asarray(fit.cov, dtype=np.float64) if fit.cov is not None else np.full((2, 2), np.nan)
