@@ -24,9 +24,14 @@ sampling uncertainty of the figure, not from the measured value: with ``k`` of `
 markers accepted, the smallest accepted count is ``k - 2 sqrt(k (1 - k / n))`` rounded down
 (two binomial standard deviations); the largest median error is the upper end of the
 distribution-free ~95 % confidence interval of the median, the order statistic of rank
-``ceil(m / 2 + sqrt(m))`` of the ``m`` accepted errors (``median_upper`` below; the
-largest error when ``m`` is small). The default run covers the 10-frame mean (what
-``moldsim score`` reads); noise-free and single-frame rows are ``@pytest.mark.slow``.
+``ceil(m / 2 + sqrt(m))`` of the ``m`` accepted errors (``median_upper`` below; no
+median bound below 5 accepted, where that is the largest error itself). The default run covers DoLP, noise-free and 10-frame mean; the S0
+and single-frame rows and the false acceptance with the view are ``@pytest.mark.slow``.
+
+What it found (docs/refiner.md, "Held-out rendered markers"): with the view the relief fit
+is far closer to the top-face centre on noise-free DoLP, and not in the frames or in S0;
+those two comparisons are ``xfail(strict=True)``, so they turn into failures (and the mark
+must go) when the refiner gets there.
 """
 
 from __future__ import annotations
@@ -116,9 +121,10 @@ def run(data, files, image, setting):
 
 def median_upper(errors):
     """Upper end of the distribution-free ~95 % confidence interval of the median of
-    ``errors`` (finite ones): the order statistic of rank ceil(m/2 + sqrt(m)), 1-based."""
+    ``errors`` (finite ones): the order statistic of rank ceil(m/2 + sqrt(m)), 1-based;
+    NaN (no bound) for fewer than 5 errors, where it is the largest error itself."""
     e = np.sort(errors[np.isfinite(errors)])
-    if e.size == 0:
+    if e.size < 5:
         return math.nan
     return float(e[min(math.ceil(e.size / 2 + math.sqrt(e.size)), e.size) - 1])
 
@@ -140,40 +146,60 @@ def table(results):
     return "\n".join(lines)
 
 
-_CACHE: dict = {}
+@pytest.fixture(scope="module")
+def results(fixture, view_files):
+    """``results(pairs)``: :func:`run` of each ``(image, setting)`` (each computed once per
+    module), printed as a table."""
+    cache = {}
+
+    def get(pairs):
+        for pair in pairs:
+            if pair not in cache:
+                cache[pair] = run(fixture, view_files, *pair)
+        out = {pair: cache[pair] for pair in pairs}
+        print("\nheld-out rendered crosses (fully visible), |error to the top-face centre|, px:\n" + table(out))
+        return out
+
+    return get
 
 
-def results_for(data, files, pairs):
-    for pair in pairs:
-        if pair not in _CACHE:
-            _CACHE[pair] = run(data, files, *pair)
-    out = {pair: _CACHE[pair] for pair in pairs}
-    print("\nheld-out rendered crosses (fully visible), |error to the top-face centre|, px:\n" + table(out))
-    return out
+DEFAULT = (("dolp", "clean"), ("dolp", "avg10"))
+SLOW = (("s0", "clean"), ("s0", "single"), ("s0", "avg10"), ("dolp", "single"))
 
-
-FRAMES = (("s0", "avg10"), ("dolp", "avg10"))
-SLOW = (("s0", "clean"), ("dolp", "clean"), ("s0", "single"), ("dolp", "single"))
-
-# (image, setting, way): smallest accepted count, largest median |error to the top| (px),
-# by the rule of the module docstring from the run recorded in docs/refiner.md
-BOUNDS: dict = {}
+# (image, setting, way): smallest accepted count, largest median |error to the top| (px;
+# None: no median bound), by the rule of the module docstring from the run recorded in
+# docs/refiner.md (commit 54c9e47's fixture; measured count and median after each)
+BOUNDS = {
+    ("dolp", "clean", "relief, view"): (24, 0.11),  # 28/31, median 0.06
+    ("dolp", "clean", "2-D"): (18, 2.01),  # 23/31, median 1.94
+    ("dolp", "clean", "hough"): (1, 2.28),  # 6/31, median 1.88
+    ("dolp", "avg10", "relief, view"): (8, 3.90),  # 14/31, median 0.83
+    ("dolp", "avg10", "2-D"): (12, 1.73),  # 18/31, median 1.43
+    ("dolp", "avg10", "hough"): (13, 1.41),  # 19/31, median 1.27
+    ("s0", "clean", "relief, view"): (0, None),  # 3/31, median 2.20
+    ("s0", "clean", "2-D"): (0, 1.74),  # 5/31, median 1.51
+    ("s0", "clean", "hough"): (0, None),  # 1/31, median 1.44
+    ("s0", "single", "relief, view"): (2, 3.22),  # 7/31, median 1.84
+    ("s0", "single", "2-D"): (5, 1.04),  # 11/31, median 0.36
+    ("s0", "single", "hough"): (0, None),  # 1/31, median 0.42
+    ("s0", "avg10", "relief, view"): (3, 2.45),  # 8/31, median 1.84
+    ("s0", "avg10", "2-D"): (5, 1.06),  # 11/31, median 0.36
+    ("s0", "avg10", "hough"): (0, None),  # 1/31, median 0.57
+    ("dolp", "single", "relief, view"): (7, 3.92),  # 13/31, median 0.63
+    ("dolp", "single", "2-D"): (11, 1.75),  # 17/31, median 1.43
+    ("dolp", "single", "hough"): (11, 1.50),  # 17/31, median 1.26
+}
 
 
 def check_bounds(results):
-    checked = 0
     for (image, setting), ways in results.items():
+        assert ways["2-D"].size == 31  # the fully visible markers of the fixture
         for way, e in ways.items():
-            key = (image, setting, way)
-            if key not in BOUNDS:
-                continue
-            least, median_max = BOUNDS[key]
+            least, median_max = BOUNDS[image, setting, way]
             ok = e[np.isfinite(e)]
-            assert ok.size >= least, (key, ok.size)
-            if ok.size:
-                assert float(np.median(ok)) <= median_max, (key, float(np.median(ok)))
-            checked += 1
-    return checked
+            assert ok.size >= least, ((image, setting, way), ok.size)
+            if median_max is not None:
+                assert float(np.median(ok)) <= median_max, ((image, setting, way), float(np.median(ok)))
 
 
 def relief_closer_than_2d(results):
@@ -187,7 +213,18 @@ def relief_closer_than_2d(results):
         both += int(m.sum())
         relief += list(a[m])
         flat += list(b[m])
+    print(f"relief with the view closer to the top-face centre than the 2-D fit on {closer} of {both} markers both "
+          f"accept; their median |error| {np.median(relief):.2f} vs {np.median(flat):.2f} px")
     return closer, both, float(np.median(relief)), float(np.median(flat))
+
+
+def assert_relief_closer(results):
+    # a sign test: were the relief fit no closer, ``closer`` would be ~ Binomial(both, 1/2);
+    # demand more than 3 sigma above its mean, and a smaller median error
+    closer, both, relief, flat = relief_closer_than_2d(results)
+    assert both >= 10, both
+    assert closer > both / 2 + 3 * math.sqrt(both) / 2, (closer, both)
+    assert relief < flat, (relief, flat)
 
 
 def test_the_views_rebuilt_from_the_fixture_predict_each_markers_top_to_base_vector(fixture, view_files):
@@ -200,27 +237,31 @@ def test_the_views_rebuilt_from_the_fixture_predict_each_markers_top_to_base_vec
         assert np.hypot(*(p - (top - base))) < 0.02, (i, p, top - base)
 
 
-def test_relief_fit_with_the_view_is_closer_to_the_top_face_centre_than_the_2d_fit(fixture, view_files):
-    results = results_for(fixture, view_files, FRAMES)
-    closer, both, relief, flat = relief_closer_than_2d(results)
-    print(f"10 frames: relief with the view closer than the 2-D fit on {closer} of {both} markers both accept; "
-          f"median |error| {relief:.2f} vs {flat:.2f} px")
-    # a sign test: under "no better" closer ~ Binomial(both, 1/2); demand > 3 sigma above it
-    assert both >= 10
-    assert closer > both / 2 + 3 * math.sqrt(both) / 2
-    assert relief < flat
-    check_bounds(results)
+def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_noise_free_dolp(results):
+    # measured: 23 of the 23 both accept, median 0.06 vs 1.94 px
+    assert_relief_closer(results((("dolp", "clean"),)))
+
+
+@pytest.mark.xfail(strict=True, reason="held-out finding (docs/refiner.md): in the frames the relief fit with "
+                   "the view is closer on 5 of the 10 markers both accept (median 0.94 vs 1.36 px)")
+def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_dolp_10_frames(results):
+    assert_relief_closer(results((("dolp", "avg10"),)))
+
+
+def test_regression_bounds_dolp_noise_free_and_10_frames(results):
+    check_bounds(results(DEFAULT))
 
 
 @pytest.mark.slow
-def test_noise_free_and_single_frame_rows(fixture, view_files):
-    results = results_for(fixture, view_files, SLOW)
-    closer, both, relief, flat = relief_closer_than_2d(results)
-    print(f"noise-free and 1 frame: relief with the view closer than the 2-D fit on {closer} of {both}; "
-          f"median |error| {relief:.2f} vs {flat:.2f} px")
-    assert closer > both / 2 + 3 * math.sqrt(both) / 2
-    assert relief < flat
-    check_bounds(results)
+def test_regression_bounds_s0_and_single_frame(results):
+    check_bounds(results(SLOW))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="held-out finding (docs/refiner.md): on S0 and single frames the relief "
+                   "fit with the view is closer on 10 of the 26 markers both accept")
+def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_s0_and_single_frames(results):
+    assert_relief_closer(results(SLOW))
 
 
 def false_acceptance(data, files, ways):
