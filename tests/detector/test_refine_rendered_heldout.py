@@ -19,7 +19,9 @@ cross) and ``hough``. The table printed (``pytest -s``) gives per image and way 
 accepted, the median, the largest and the RMS |error to the top-face centre| (px; the RMS
 is the development table's figure in docs/refiner.md).
 
-Bounds (``BOUNDS``) are regression bounds set from one measured run with a margin from the
+Bounds (``BOUNDS``) are regression bounds set from one measured run (the relief rows re-measured
+once after the move-along-p and box-centre rules of 287f60c and b293f3e, which were chosen
+on development renders, not here) with a margin from the
 sampling uncertainty of the figure, not from the measured value: with ``k`` of ``n``
 markers accepted, the smallest accepted count is ``k - 2 sqrt(k (1 - k / n))`` rounded down
 (two binomial standard deviations); the largest median error is the upper end of the
@@ -173,19 +175,19 @@ BOUNDS = {
     ("dolp", "clean", "relief, view"): (24, 0.11),  # 28/31, median 0.06
     ("dolp", "clean", "2-D"): (18, 2.01),  # 23/31, median 1.94
     ("dolp", "clean", "hough"): (1, 2.28),  # 6/31, median 1.88
-    ("dolp", "avg10", "relief, view"): (8, 3.90),  # 14/31, median 0.83
+    ("dolp", "avg10", "relief, view"): (4, 1.28),  # 10/31, median 0.35 (at 842a009: 14/31, 0.83)
     ("dolp", "avg10", "2-D"): (12, 1.73),  # 18/31, median 1.43
     ("dolp", "avg10", "hough"): (13, 1.41),  # 19/31, median 1.27
-    ("s0", "clean", "relief, view"): (0, None),  # 3/31, median 2.20
+    ("s0", "clean", "relief, view"): (0, None),  # 0/31 (at 842a009: 3/31, median 2.20)
     ("s0", "clean", "2-D"): (0, 1.74),  # 5/31, median 1.51
     ("s0", "clean", "hough"): (0, None),  # 1/31, median 1.44
-    ("s0", "single", "relief, view"): (2, 3.22),  # 7/31, median 1.84
+    ("s0", "single", "relief, view"): (0, None),  # 3/31, median 1.09 (at 842a009: 7/31, 1.84)
     ("s0", "single", "2-D"): (5, 1.04),  # 11/31, median 0.36
     ("s0", "single", "hough"): (0, None),  # 1/31, median 0.42
-    ("s0", "avg10", "relief, view"): (3, 2.45),  # 8/31, median 1.84
+    ("s0", "avg10", "relief, view"): (0, None),  # 2/31, median 1.15 (at 842a009: 8/31, 1.84)
     ("s0", "avg10", "2-D"): (5, 1.06),  # 11/31, median 0.36
     ("s0", "avg10", "hough"): (0, None),  # 1/31, median 0.57
-    ("dolp", "single", "relief, view"): (7, 3.92),  # 13/31, median 0.63
+    ("dolp", "single", "relief, view"): (4, 3.75),  # 10/31, median 0.33 (at 842a009: 13/31, 0.63)
     ("dolp", "single", "2-D"): (11, 1.75),  # 17/31, median 1.43
     ("dolp", "single", "hough"): (11, 1.50),  # 17/31, median 1.26
 }
