@@ -14,7 +14,9 @@ measured side by side mean anything):
     ``(a - b)^2 / 2`` has one degree of freedom: its median reads ~0.45x the variance
     (0.67x in the noise ratio) and its p90 ~2.7x (1.6x); with N renders the per-pixel
     estimate has N - 1 degrees of freedom (N = 8: median 0.91x, p90 1.7x in variance);
-    the summed ratios (sqrt of summed variances) are unbiased for any N.
+    the summed ratios (sqrt of summed variances) are unbiased for any N. Each frame is
+    measured alone and with the markers' windows rendered again at ``render.marker_spp``
+    (``--set render.marker_spp=null``: frame only), with the time the windows add.
 
 Usage: ``python benchmarks/bench_pipeline.py [SCENARIO] [--samples N] [--set KEY=VALUE ...]``
 """
@@ -83,52 +85,78 @@ def main():
         print(f"(a) pipeline / bare render: {ratio:.3f}  (pipeline {np.mean(tp):.2f} s/sample, "
               f"bare load+render {np.mean(tb):.2f} s/sample, {args.samples} samples; goal <= 1.10)")
 
-    # (b) Monte Carlo noise vs shot noise at nominal exposure.
-    from simgen.render import load_scene, render_stokes
+    # (b) Monte Carlo noise vs shot noise at nominal exposure, without and with the markers'
+    # windows rendered again at render.marker_spp (the same frames: "before" is the frame alone).
+    from simgen.groundtruth import RayCaster, marker_truths
+    from simgen.render import load_scene, marker_windows, merge_windows, render_stokes, render_stokes_windows
 
     scene = sc.sample(1, seed)
     inst = build_instance(scene, sample_rng(seed, 1, "layout"))
-    ms = load_scene(scene_to_mitsuba(inst, variant == JIT_VARIANT))
+    d = scene_to_mitsuba(inst, variant == JIT_VARIANT)
+    ms = load_scene(d)
     cam = inst.camera
-    means, seconds = [], []
+    truths = marker_truths(inst, RayCaster(ms))
+    marker_spp = scene.render.marker_spp
+    windows = marker_windows([t.bbox for t in truths], cam.width, cam.height, scene.render.marker_margin_px)
+
+    def mosaic(st):
+        e = sm.irradiance_stokes_electrons(st, cam, scene.sensor, scene.camera.lens.diffraction)
+        return sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio).astype(np.float32)
+
+    before, after, t_frame, t_windows = [], [], [], []
     for s in range(11, 11 + max(args.noise_renders, 2)):
         t0 = time.perf_counter()
         st = render_stokes(ms, scene.render.spp, s, variant).stokes
-        seconds.append(time.perf_counter() - t0)
-        e = sm.irradiance_stokes_electrons(st, cam, scene.sensor, scene.camera.lens.diffraction)
-        means.append(sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio).astype(np.float32))
-    stack = np.stack(means)
+        t_frame.append(time.perf_counter() - t0)
+        before.append(mosaic(st))
+        if marker_spp is not None and windows:
+            t0 = time.perf_counter()
+            crops = render_stokes_windows(ms, d["sensor"], windows, marker_spp, [1000 * s + k for k in range(len(windows))],
+                                          variant)
+            t_windows.append(time.perf_counter() - t0)
+            after.append(mosaic(merge_windows(st, windows, crops)))
     # Marker regions: the mosaic pixels inside the markers' boxes (per-angle boxes x 2).
-    from simgen.groundtruth import RayCaster, marker_truths
-
-    on_marker = np.zeros(stack.shape[1:], dtype=bool)
-    for t in marker_truths(inst, RayCaster(ms)):
+    on_marker = np.zeros(before[0].shape, dtype=bool)
+    for t in truths:
         if t.bbox is not None:
             x, y, w, h = t.bbox
             on_marker[max(int(2 * y), 0):int(2 * (y + h)) + 2, max(int(2 * x), 0):int(2 * (x + w)) + 2] = True
+    n = len(before)
+    area = sum(w * h for _, _, w, h in windows) / (cam.width * cam.height)
+    print(f"(b) MC noise / shot noise at {scene.sensor.exposure_ms:g} ms, {scene.render.sampler} sampler, {n} renders "
+          f"(goal <= 0.3); frame {scene.render.spp} spp: {np.median(t_frame):.1f} s (median)")
+    _noise_report(f"frame alone, {scene.render.spp} spp", np.stack(before), on_marker, scene.sensor.full_well_e,
+                  pair=True)
+    if after:
+        _noise_report(f"with {len(windows)} marker windows ({area:.2%} of the frame, margin "
+                      f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp", np.stack(after), on_marker,
+                      scene.sensor.full_well_e)
+        print(f"    time: frame + windows / frame alone = {(sum(t_frame) + sum(t_windows)) / sum(t_frame):.3f} "
+              f"(windows {np.median(t_windows):.1f} s median per frame)")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _noise_report(label, stack, on_marker, full_well_e, pair=False):
+    """Print the per-pixel MC noise / shot noise of ``stack`` (N, H, W) of expected electrons."""
     mean = stack.mean(axis=0, dtype=np.float64)
     mc_var = stack.var(axis=0, ddof=1, dtype=np.float64)  # unbiased: the MC variance of one render
     pair_var = (stack[0].astype(np.float64) - stack[1]) ** 2 / 2  # the old one-pair estimate, for comparison
-    del stack
     shot_var = np.maximum(mean, 1e-9)
-    ok = (mean > 10) & (mean < scene.sensor.full_well_e)  # exposed, not saturated
+    ok = (mean > 10) & (mean < full_well_e)  # exposed, not saturated
     ratio_px = np.sqrt(mc_var[ok] / shot_var[ok])
     power = float(np.sqrt(mc_var[ok].sum() / shot_var[ok].sum()))
-    n = len(means)
-    print(f"(b) MC noise / shot noise at {scene.sensor.exposure_ms:g} ms, {scene.render.spp} spp, "
-          f"{scene.render.sampler} sampler, {n} renders ({np.median(seconds):.1f} s each), {ok.sum()} exposed "
-          f"pixels (goal <= 0.3):\n"
+    print(f"  {label}: {ok.sum()} exposed pixels\n"
           f"    per pixel: median {np.median(ratio_px):.3f}, p90 {np.percentile(ratio_px, 90):.3f}, "
-          f"share of pixels above 0.3: {np.mean(ratio_px > 0.3):.1%}\n"
-          f"    whole image (sqrt of summed variances): {power:.3f}")
+          f"share of pixels above 0.3: {np.mean(ratio_px > 0.3):.1%}; whole image (sqrt of summed variances): "
+          f"{power:.3f}")
     m = ok & on_marker
     if m.any():
         rm = np.sqrt(mc_var[m] / shot_var[m])
-        rp = np.sqrt(pair_var[m] / shot_var[m])
         print(f"    in the markers' boxes ({m.sum()} px): median {np.median(rm):.3f}, p90 {np.percentile(rm, 90):.3f}, "
-              f"above 0.3: {np.mean(rm > 0.3):.1%}, summed {np.sqrt(mc_var[m].sum() / shot_var[m].sum()):.3f}\n"
-              f"    (one pair, (a - b)^2 / 2, same boxes: median {np.median(rp):.3f}, p90 {np.percentile(rp, 90):.3f})")
-    shutil.rmtree(tmp, ignore_errors=True)
+              f"above 0.3: {np.mean(rm > 0.3):.1%}, summed {np.sqrt(mc_var[m].sum() / shot_var[m].sum()):.3f}")
+        if pair:
+            rp = np.sqrt(pair_var[m] / shot_var[m])
+            print(f"    (one pair, (a - b)^2 / 2, same boxes: median {np.median(rp):.3f}, p90 {np.percentile(rp, 90):.3f})")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,8 @@
     (``mueller.rotate_stokes_basis`` onto ``cross(d, up)``), so the convention is
     Mitsuba's (see :mod:`moldsim.conventions`).
 
-Convention: pixels — Mitsuba's film coordinate ``p`` in ``[0, W)`` maps to our ``x = p - 0.5``.
+Convention: pixels — Mitsuba's film coordinate ``p`` in ``[0, W)`` maps to our ``x = p - 0.5``;
+with a film crop, ``p`` counts from the full film's origin (the crop's offset added).
 """
 
 from __future__ import annotations
@@ -108,8 +109,15 @@ def register() -> None:
             self.aperture = g("aperture_radius")
             self.focus = g("focus_distance", 1.0)
             self.response = _Response(props)
-            size = self.film().size()
+            film = self.film()
+            size, crop, offset = film.size(), film.crop_size(), film.crop_offset()
             self.width, self.height = int(size[0]), int(size[1])
+            # A film crop (hdrfilm's crop_offset_x/y, crop_width/height) renders only a
+            # window of the sensor: Mitsuba then passes position samples in [0, 1)^2 over
+            # the *crop* (SamplingIntegrator::render_sample), so they map back to the full
+            # sensor's pixels here; every pixel of the window sees the full sensor's rays.
+            self.crop_w, self.crop_h = int(crop[0]), int(crop[1])
+            self.crop_x, self.crop_y = int(offset[0]), int(offset[1])
             self.m_needs_sample_3 = self.aperture > 0
 
         def _undistort(self, xd, yd):
@@ -126,8 +134,8 @@ def register() -> None:
         def sample_ray(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
             u = mi.sample_shifted(wavelength_sample)  # 4 stratified samples
             wavelengths = mi.UnpolarizedSpectrum(*(self.response.sample(u[j]) for j in range(4)))
-            px = position_sample.x * self.width - 0.5  # our pixel convention
-            py = position_sample.y * self.height - 0.5
+            px = self.crop_x + position_sample.x * self.crop_w - 0.5  # full-sensor px, our convention
+            py = self.crop_y + position_sample.y * self.crop_h - 0.5
             x, y = self._undistort((px - self.cx) / self.fx, (py - self.cy) / self.fy)
             d = mi.Vector3f(x, y, 1.0)  # camera frame, OpenCV axes
             o = mi.Point3f(0.0, 0.0, 0.0)

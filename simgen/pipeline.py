@@ -19,7 +19,8 @@ from moldsim.provenance import package_versions, write_json_atomic
 from simgen import groundtruth, io, sensor as sensor_model
 from simgen.instance import SceneInstance, build_instance
 from simgen.mitsuba_scene import scene_to_mitsuba
-from simgen.render import JIT_VARIANT, load_scene, render_stokes, select_variant
+from simgen.render import (JIT_VARIANT, load_scene, marker_windows, merge_windows, render_stokes,
+                           render_stokes_windows, select_variant)
 from simgen.scenario import Scenario, sample_rng
 from simgen.schema import Scene
 
@@ -63,6 +64,25 @@ def sample_memory_bytes(scene: Scene) -> int:
     return int(1.25 * (MEMORY_FIXED_BYTES + per_px * w * h))
 
 
+def render_marker_refined(mi_scene, sensor_dict: dict, scene: Scene, boxes, seed: int, index: int,
+                          variant: str) -> np.ndarray:
+    """The sample's (4, H, W) Stokes render: the whole frame at ``render.spp`` (stream
+    "render"), and, unless ``render.marker_spp`` is null, the windows round the markers'
+    ``boxes`` (per-angle xywh; :func:`simgen.render.marker_windows`) rendered again at
+    ``render.marker_spp`` (stream "marker-render", one seed per window) and pasted in."""
+    render_seed = int(sample_rng(seed, index, "render").integers(0, 2**31 - 1))
+    stokes = render_stokes(mi_scene, scene.render.spp, render_seed, variant).stokes
+    if scene.render.marker_spp is None:
+        return stokes
+    h, w = stokes.shape[1:]
+    windows = marker_windows(boxes, w, h, scene.render.marker_margin_px)
+    if not windows:
+        return stokes
+    seeds = sample_rng(seed, index, "marker-render").integers(0, 2**31 - 1, size=len(windows))
+    crops = render_stokes_windows(mi_scene, sensor_dict, windows, scene.render.marker_spp, seeds, variant)
+    return merge_windows(stokes, windows, crops)
+
+
 def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     """Render and annotate sample ``index`` of ``scenario`` with scenario seed ``seed``."""
     t0 = time.perf_counter()
@@ -70,13 +90,17 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     inst = build_instance(scene, sample_rng(seed, index, "layout"))
     variant = select_variant(scene.render.variant)
     t1 = time.perf_counter()
-    mi_scene = load_scene(scene_to_mitsuba(inst, use_python_plugins=(variant == JIT_VARIANT)))
+    scene_dict = scene_to_mitsuba(inst, use_python_plugins=(variant == JIT_VARIANT))
+    mi_scene = load_scene(scene_dict)
     t2 = time.perf_counter()
-    render_seed = int(sample_rng(seed, index, "render").integers(0, 2**31 - 1))
-    r = render_stokes(mi_scene, scene.render.spp, render_seed, variant)
+    caster = groundtruth.RayCaster(mi_scene)
+    truths = groundtruth.marker_truths(inst, caster)  # ray casts only: independent of the render
     t3 = time.perf_counter()
+    stokes = render_marker_refined(mi_scene, scene_dict["sensor"], scene, [t.bbox for t in truths],
+                                   seed, index, variant)
+    t4 = time.perf_counter()
     cam = inst.camera
-    stokes_e = sensor_model.irradiance_stokes_electrons(r.stokes, cam, scene.sensor, scene.camera.lens.diffraction)
+    stokes_e = sensor_model.irradiance_stokes_electrons(stokes, cam, scene.sensor, scene.camera.lens.diffraction)
     # float32: the compact layout stores this array and regenerates the burst from it, so the
     # noise is drawn from exactly what is stored (float32's 6e-8 is far below any noise).
     mean_e = sensor_model.polarizer_mosaic(stokes_e, cam.mosaic_layout, scene.sensor.extinction_ratio)
@@ -85,12 +109,11 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
                                             frames=scene.sensor.burst)
     K = sensor_model.system_gain(scene.sensor, cam.bit_depth)
     stokes_dn = (sensor_model.per_angle_stokes(stokes_e) * K).astype(np.float32)
-    t4 = time.perf_counter()
-    caster = groundtruth.RayCaster(mi_scene)
-    truths = groundtruth.marker_truths(inst, caster)
-    labels = groundtruth.instance_mask(inst, caster, truths)
     t5 = time.perf_counter()
-    timings = {"scene_s": t1 - t0, "load_s": t2 - t1, "render_s": t3 - t2, "sensor_s": t4 - t3, "truth_s": t5 - t4}
+    labels = groundtruth.instance_mask(inst, caster, truths)
+    t6 = time.perf_counter()
+    timings = {"scene_s": t1 - t0, "load_s": t2 - t1, "render_s": t4 - t3, "sensor_s": t5 - t4,
+               "truth_s": (t3 - t2) + (t6 - t5)}
     return SampleResult(index=index, seed=seed, scene=scene, instance=inst, frames=frames, mean_e=mean_e, stokes_dn=stokes_dn,
                         labels=labels, truths=truths, variant=variant, timings=timings)
 
@@ -146,7 +169,8 @@ def sample_meta(res: SampleResult, scenario: Scenario) -> dict:
         "stokes_exr": "noise-free S0, S1, S2 in DN (black level removed, before the polarizer, "
                       "ideal polarizer pixel = (S0 + S1 cos 2t + S2 sin 2t) / 2), per-angle frame",
         # no timings here: meta.json is reproducible byte for byte (they go to run_args.json)
-        "render": {"variant": res.variant, "spp": scene.render.spp, "max_depth": scene.render.max_depth},
+        "render": {"variant": res.variant, "spp": scene.render.spp, "max_depth": scene.render.max_depth,
+                   "marker_spp": scene.render.marker_spp, "marker_margin_px": scene.render.marker_margin_px},
         "versions": package_versions(),
     }
 

@@ -141,6 +141,12 @@ def render_stokes(scene, spp: int, seed: int, variant: str) -> StokesRender:
 
     t0 = time.perf_counter()
     img = np.asarray(mi.render(scene, spp=spp, seed=int(seed) & 0x7FFFFFFF), dtype=np.float32)
+    return StokesRender(stokes=_stokes_channels(img, variant), variant=variant,
+                        seconds=time.perf_counter() - t0, spp=spp)
+
+
+def _stokes_channels(img: np.ndarray, variant: str) -> np.ndarray:
+    """(4, H, W) S0..S3 of a developed film (H, W, channels); see :func:`render_stokes`."""
     if variant == JIT_VARIANT:
         stokes = img[..., 3:7]
     else:
@@ -152,5 +158,80 @@ def render_stokes(scene, spp: int, seed: int, variant: str) -> StokesRender:
         wl, r = camera_response()
         y = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32) * np.float32(np.trapezoid(r, wl))
         stokes = np.stack([img[..., 3 + 3 * k: 6 + 3 * k] @ y for k in range(4)], axis=-1)
-    return StokesRender(stokes=np.ascontiguousarray(np.moveaxis(stokes, -1, 0)), variant=variant,
-                        seconds=time.perf_counter() - t0, spp=spp)
+    return np.ascontiguousarray(np.moveaxis(stokes, -1, 0))
+
+
+def marker_windows(boxes, width: int, height: int, margin_px: float) -> list[tuple[int, int, int, int]]:
+    """The windows of the sensor to render again round the markers' boxes.
+
+    Parameters
+    ----------
+    boxes : iterable of per-angle ``(x, y, w, h)`` boxes (COCO xywh, per-angle pixels,
+        :attr:`simgen.groundtruth.MarkerTruth.bbox`); None entries are skipped.
+    width, height : the sensor's size in mosaic pixels (even).
+    margin_px : per-angle pixels added on every side of each box.
+
+    Returns
+    -------
+    list of ``(x0, y0, w, h)`` in mosaic pixels: every mosaic pixel the grown box touches,
+    origin and size even (whole 2x2 superpixels), clipped to the sensor; empty ones dropped.
+
+    Convention: per-angle pixel ``i`` is centred at mosaic ``2 i + 0.5`` (see
+    :mod:`moldsim.conventions`), so a per-angle edge ``e`` is the mosaic edge ``2 e + 0.5``;
+    mosaic pixel ``k`` spans ``[k - 0.5, k + 0.5)``.
+    """
+    out = []
+    for b in boxes:
+        if b is None:
+            continue
+        x, y, w, h = (float(v) for v in b)
+        e0 = np.array([x - margin_px, y - margin_px]) * 2 + 0.5  # mosaic edges
+        e1 = np.array([x + w + margin_px, y + h + margin_px]) * 2 + 0.5
+        k0 = np.floor(e0 + 0.5).astype(int) // 2 * 2  # first pixel, even
+        k1 = -(-np.ceil(e1 + 0.5).astype(int) // 2) * 2  # one past the last, even
+        k0 = np.maximum(k0, 0)
+        k1 = np.minimum(k1, [width, height])
+        if (k1 > k0).all():
+            out.append((int(k0[0]), int(k0[1]), int(k1[0] - k0[0]), int(k1[1] - k0[1])))
+    return out
+
+
+def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, variant: str) -> list[np.ndarray]:
+    """Render windows of the sensor with Mitsuba's film crop, on the loaded ``scene``.
+
+    Parameters
+    ----------
+    scene : the loaded scene (:func:`load_scene`).
+    sensor_dict : the scene dict's ``"sensor"`` entry (its film is the full sensor).
+    windows : ``(x0, y0, w, h)`` in mosaic pixels (:func:`marker_windows`).
+    spp : samples per pixel of the windows.
+    seeds : one render seed per window.
+    variant : the variant returned by :func:`select_variant`.
+
+    Returns
+    -------
+    list of (4, h, w) float32 Stokes images, each an independent estimate of the full
+    render's pixels ``[y0:y0+h, x0:x0+w]`` (the camera maps a crop's pixels to the full
+    sensor's rays; the box filter keeps every sample in its own pixel, so the crop's
+    edge pixels have the same expectation as the full frame's).
+    """
+    import mitsuba as mi
+
+    out = []
+    for (x0, y0, w, h), seed in zip(windows, seeds):
+        d = dict(sensor_dict)
+        d["film"] = {**sensor_dict["film"], "crop_offset_x": int(x0), "crop_offset_y": int(y0),
+                     "crop_width": int(w), "crop_height": int(h)}
+        sensor = mi.load_dict(d)
+        img = np.asarray(mi.render(scene, sensor=sensor, spp=spp, seed=int(seed) & 0x7FFFFFFF), dtype=np.float32)
+        out.append(_stokes_channels(img, variant))
+    return out
+
+
+def merge_windows(stokes: np.ndarray, windows, crops) -> np.ndarray:
+    """``stokes`` (C, H, W) with each window's pixels replaced by its crop (C, h, w), in
+    order (a later window wins where two overlap). Returns a new array."""
+    out = stokes.copy()
+    for (x0, y0, w, h), c in zip(windows, crops):
+        out[:, y0:y0 + h, x0:x0 + w] = c
+    return out

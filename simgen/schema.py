@@ -284,6 +284,13 @@ class Render(_Model):
     sampler: Literal["multijitter", "ldsampler", "orthogonal", "stratified", "independent"] = Field(
         "multijitter", description="Mitsuba sampler; stratified ones spread the ring's LEDs evenly over the "
         "samples of a pixel (one emitter is picked per light sample)")
+    marker_spp: int | None = Field(256, ge=1, le=65536, description=(
+        "samples per pixel of a second render of the markers' neighbourhoods (each marker's box grown by "
+        "marker_margin_px, rendered with the film's crop window and pasted into the spp frame; the same "
+        "rays per pixel, so no seam, see docs/rendering.md); it brings the render noise there below the "
+        "sensor's shot noise at a fraction of the cost of a whole frame at that spp; null = off"))
+    marker_margin_px: float = Field(4.0, ge=0, le=1000, description=(
+        "per-angle pixels added on every side of each marker's ground-truth box for the marker_spp render"))
 
 
 class Scene(_Model):
