@@ -16,7 +16,10 @@ measured side by side mean anything):
     estimate has N - 1 degrees of freedom (N = 8: median 0.91x, p90 1.7x in variance);
     the summed ratios (sqrt of summed variances) are unbiased for any N. Each frame is
     measured alone and with the markers' windows rendered again at ``render.marker_spp``
-    (``--set render.marker_spp=null``: frame only), with the time the windows add.
+    (``--set render.marker_spp=null``: frame only), with the time the windows add;
+    ``--boxes-only`` takes the frame's box pixels from windows rendered at ``render.spp``
+    (the same rays and statistics; see tests/simgen/test_render_crops.py) and renders the
+    whole frame only to time it.
 
 Usage: ``python benchmarks/bench_pipeline.py [SCENARIO] [--samples N] [--set KEY=VALUE ...]``
 """
@@ -39,6 +42,9 @@ def main():
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--noise-only", action="store_true", help="skip (a), measure (b) only")
     ap.add_argument("--noise-renders", type=int, default=8, help="independent renders for (b) (>= 2)")
+    ap.add_argument("--boxes-only", action="store_true", help="(b) in the markers' boxes only: the frame's box pixels "
+                    "from windows rendered at render.spp (cheap), the whole frame rendered only --frame-timings times")
+    ap.add_argument("--frame-timings", type=int, default=2, help="whole frames timed with --boxes-only")
     args = ap.parse_args()
 
     import mitsuba as mi
@@ -103,18 +109,31 @@ def main():
         e = sm.irradiance_stokes_electrons(st, cam, scene.sensor, scene.camera.lens.diffraction)
         return sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio).astype(np.float32)
 
+    render_stokes(ms, 1, 0, variant)  # warm-up: the kernels' JIT compilation stays out of the timings
+    render_stokes_windows(ms, d["sensor"], windows, 1, [0] * len(windows), variant)
     before, after, t_frame, t_windows = [], [], [], []
-    for s in range(11, 11 + max(args.noise_renders, 2)):
-        t0 = time.perf_counter()
-        st = render_stokes(ms, scene.render.spp, s, variant).stokes
-        t_frame.append(time.perf_counter() - t0)
-        before.append(mosaic(st))
+    zero = np.zeros((4, cam.height, cam.width), np.float32)
+    n_renders = max(args.noise_renders, 2)
+    # with --boxes-only, the frames timed are spread over the run (load drift hits both alike)
+    timed = set(np.linspace(0, n_renders - 1, max(args.frame_timings, 1)).round().astype(int).tolist())
+    for k, s in enumerate(range(11, 11 + n_renders)):
+        st = zero
+        if not args.boxes_only or k in timed:
+            t0 = time.perf_counter()
+            st = render_stokes(ms, scene.render.spp, s, variant).stokes
+            t_frame.append(time.perf_counter() - t0)
+        if args.boxes_only:  # the frame's box pixels: the windows at render.spp (same rays, same statistics)
+            lo = render_stokes_windows(ms, d["sensor"], windows, scene.render.spp,
+                                       [1000 * s + 500 + j for j in range(len(windows))], variant)
+            before.append(mosaic(merge_windows(zero, windows, lo)))
+        else:
+            before.append(mosaic(st))
         if marker_spp is not None and windows:
             t0 = time.perf_counter()
-            crops = render_stokes_windows(ms, d["sensor"], windows, marker_spp, [1000 * s + k for k in range(len(windows))],
+            crops = render_stokes_windows(ms, d["sensor"], windows, marker_spp, [1000 * s + j for j in range(len(windows))],
                                           variant)
             t_windows.append(time.perf_counter() - t0)
-            after.append(mosaic(merge_windows(st, windows, crops)))
+            after.append(mosaic(merge_windows(zero if args.boxes_only else st, windows, crops)))
     # Marker regions: the mosaic pixels inside the markers' boxes (per-angle boxes x 2).
     on_marker = np.zeros(before[0].shape, dtype=bool)
     for t in truths:
@@ -125,18 +144,22 @@ def main():
     area = sum(w * h for _, _, w, h in windows) / (cam.width * cam.height)
     print(f"(b) MC noise / shot noise at {scene.sensor.exposure_ms:g} ms, {scene.render.sampler} sampler, {n} renders "
           f"(goal <= 0.3); frame {scene.render.spp} spp: {np.median(t_frame):.1f} s (median)")
+    if args.boxes_only:
+        print(f"  --boxes-only: the box pixels from the windows alone ({n} at {scene.render.spp} spp = the frame's, "
+              f"{n} at {marker_spp} spp); {len(t_frame)} whole frames timed")
     _noise_report(f"frame alone, {scene.render.spp} spp", np.stack(before), on_marker, scene.sensor.full_well_e,
-                  pair=True)
+                  pair=True, whole=not args.boxes_only)
     if after:
         _noise_report(f"with {len(windows)} marker windows ({area:.2%} of the frame, margin "
                       f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp", np.stack(after), on_marker,
-                      scene.sensor.full_well_e)
-        print(f"    time: frame + windows / frame alone = {(sum(t_frame) + sum(t_windows)) / sum(t_frame):.3f} "
-              f"(windows {np.median(t_windows):.1f} s median per frame)")
+                      scene.sensor.full_well_e, whole=not args.boxes_only)
+        tf, tw = np.mean(t_frame), np.mean(t_windows)
+        print(f"    time: frame + windows / frame alone = {(tf + tw) / tf:.3f} (frame {tf:.1f} s, windows {tw:.1f} s, "
+              f"means over {len(t_frame)} and {len(t_windows)} renders)")
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _noise_report(label, stack, on_marker, full_well_e, pair=False):
+def _noise_report(label, stack, on_marker, full_well_e, pair=False, whole=True):
     """Print the per-pixel MC noise / shot noise of ``stack`` (N, H, W) of expected electrons."""
     mean = stack.mean(axis=0, dtype=np.float64)
     mc_var = stack.var(axis=0, ddof=1, dtype=np.float64)  # unbiased: the MC variance of one render
@@ -145,10 +168,11 @@ def _noise_report(label, stack, on_marker, full_well_e, pair=False):
     ok = (mean > 10) & (mean < full_well_e)  # exposed, not saturated
     ratio_px = np.sqrt(mc_var[ok] / shot_var[ok])
     power = float(np.sqrt(mc_var[ok].sum() / shot_var[ok].sum()))
-    print(f"  {label}: {ok.sum()} exposed pixels\n"
-          f"    per pixel: median {np.median(ratio_px):.3f}, p90 {np.percentile(ratio_px, 90):.3f}, "
-          f"share of pixels above 0.3: {np.mean(ratio_px > 0.3):.1%}; whole image (sqrt of summed variances): "
-          f"{power:.3f}")
+    print(f"  {label}:")
+    if whole:
+        print(f"    {ok.sum()} exposed pixels: median {np.median(ratio_px):.3f}, p90 {np.percentile(ratio_px, 90):.3f}, "
+              f"share of pixels above 0.3: {np.mean(ratio_px > 0.3):.1%}; whole image (sqrt of summed variances): "
+              f"{power:.3f}")
     m = ok & on_marker
     if m.any():
         rm = np.sqrt(mc_var[m] / shot_var[m])

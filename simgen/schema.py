@@ -284,13 +284,24 @@ class Render(_Model):
     sampler: Literal["multijitter", "ldsampler", "orthogonal", "stratified", "independent"] = Field(
         "multijitter", description="Mitsuba sampler; stratified ones spread the ring's LEDs evenly over the "
         "samples of a pixel (one emitter is picked per light sample)")
-    marker_spp: int | None = Field(256, ge=1, le=65536, description=(
+    marker_spp: int | None = Field(1024, ge=1, le=65536, description=(
         "samples per pixel of a second render of the markers' neighbourhoods (each marker's box grown by "
         "marker_margin_px, rendered with the film's crop window and pasted into the spp frame; the same "
         "rays per pixel, so no seam, see docs/rendering.md); it brings the render noise there below the "
-        "sensor's shot noise at a fraction of the cost of a whole frame at that spp; null = off"))
+        "sensor's shot noise at a fraction of the cost of a whole frame at that spp; a power of 4 with the "
+        "multijitter sampler; null = off"))
     marker_margin_px: float = Field(4.0, ge=0, le=1000, description=(
         "per-angle pixels added on every side of each marker's ground-truth box for the marker_spp render"))
+
+    @model_validator(mode="after")
+    def _check_marker_spp(self):
+        # Mitsuba's multijitter sampler rounds a count that is not a square up (32 -> 35), and
+        # measured here windows at 36 spp were noisier than at 16 (64 and 256 behave): powers of 4.
+        m = self.marker_spp
+        if m is not None and self.sampler == "multijitter" and (m & (m - 1) or m.bit_length() % 2 == 0):
+            raise ValueError(f"render.marker_spp: {m} with the multijitter sampler must be a power of 4 "
+                             "(4, 16, 64, 256, 1024, 4096, ...)")
+        return self
 
 
 class Scene(_Model):

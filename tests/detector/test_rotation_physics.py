@@ -30,7 +30,7 @@ SCENE = {
     "pose": {"distance_mm": 320},
     # 48 LEDs: every roll tested maps the ring onto itself, so lighting rolls with the camera.
     "lighting": {"ring": {"led_count": 48, "power_w": 0.01, "beam_angle_deg": 40}},
-    "render": {"resolution_scale": 0.25, "spp": 16},
+    "render": {"resolution_scale": 0.25, "spp": 16, "marker_spp": None},  # as measured (README)
 }
 
 

@@ -19,12 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.render
-
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = "scenes/default.yaml"
 SCALE = 0.125  # 512 x 376 px: the default scene, small enough for a few renders in seconds
-SPP = 8
+SPP = 4  # a power of 4 (multijitter; see render.marker_spp)
 # A matte panel under a uniform sky: little Monte Carlo noise beside the markers' edges, so
 # that a window pasted one pixel off stands out (the glossy panel's fireflies would hide it).
 LOW_NOISE = {"panel.reference_albedo": 0.5, "lighting.ring.enabled": False,
@@ -41,6 +39,18 @@ def test_marker_windows_known_boxes():
     # clipped to the sensor; a None box (marker out of view) has no window
     assert marker_windows([None, (-0.5, 28.0, 2.0, 3.0)], 64, 60, 2.0) == [(0, 52, 8, 8)]
     assert marker_windows([(40.0, 40.0, 2.0, 2.0)], 64, 64, 0.0) == []  # off the sensor
+
+
+def test_marker_spp_is_a_power_of_4_with_multijitter():
+    from pydantic import ValidationError
+
+    from simgen.schema import Render
+
+    assert Render(marker_spp=1024).marker_spp == 1024 and Render(marker_spp=None).marker_spp is None
+    for bad in (32, 36, 512):  # 32 -> Mitsuba's 35; 36 measured noisier than 16
+        with pytest.raises(ValidationError, match="power of 4"):
+            Render(marker_spp=bad)
+    assert Render(marker_spp=36, sampler="independent").marker_spp == 36
 
 
 def test_merge_windows_pastes_in_place():

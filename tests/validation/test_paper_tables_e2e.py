@@ -21,7 +21,7 @@ def tiny_dataset(tmp_path_factory, renderer):
 
     out = tmp_path_factory.mktemp("tiny") / "ds"
     sc = load_scenario(REPO / "scenes" / "default.yaml", {
-        "render.resolution_scale": 0.0625, "render.spp": 2, "markers.random.count": 2, "sensor.burst": 3,
+        "render.resolution_scale": 0.0625, "render.spp": 2, "render.marker_spp": 4, "markers.random.count": 2, "sensor.burst": 3,
         "markers.random.region_mm": [120, 90], "pose.tilt_deg": 0})
     generate_dataset(sc, count=2, seed=5, out=out, progress=False)
     return out

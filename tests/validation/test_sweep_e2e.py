@@ -20,6 +20,7 @@ base: {REPO / 'scenes' / 'default.yaml'}
 set:
   render.resolution_scale: 0.0625
   render.spp: 2
+  render.marker_spp: 4
   markers.random.count: 2
   markers.random.region_mm: [120, 90]
   pose.tilt_deg: 0
