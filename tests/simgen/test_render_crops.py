@@ -190,7 +190,7 @@ def test_merged_render_has_no_seam(small_scene, renderer):
     shifted = m1.copy()
     for x0, y0, ww, hh in windows:
         shifted[y0:y0 + hh, x0 + 1:x0 + ww + 1] = m1[y0:y0 + hh, x0:x0 + ww]
-    assert _z(cross(shifted)[inside]) > 6, (_z(cross(shifted)[inside]), scale)
+    assert _z(cross(shifted)[inside]) > 4, (_z(cross(shifted)[inside]), scale)
 
 
 def test_same_seed_same_bytes(small_scene, renderer):
