@@ -39,7 +39,7 @@ Bilinear demosaicing for the frames: the superpixel split puts the four polarize
 superpixel ±0.5 mosaic px apart, which on the weave's sharp S0 edges reads as false DoLP.
 
 **The held-out set** (``--set heldout``: ``tests/data/rendered_crosses_heldout.npz``, read
-by ``tests/detector/test_refine_rendered_heldout.py``; nothing is tuned on it). Fixed
+by ``tests/detector/refine/test_rendered_heldout.py``; nothing is tuned on it). Fixed
 datasets, ``HELDOUT`` below (``--seeds``/``--count`` are ignored)::
 
     .venv/bin/python scripts/make_refiner_fixture.py --set heldout --work /tmp/heldout

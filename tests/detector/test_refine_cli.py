@@ -59,7 +59,7 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
     that camera and panel: ``moldsim refine`` with the view (its default) gives exactly the
     fit of ``refine_cross`` with the sample's view, and lands at least 5x closer to the
     top-face centre than with ``--no-view``, whose 2-D cross sits on the visible wall
-    (> 1 px away). The relief fit's own accuracy is tested in test_refine_relief.py."""
+    (> 1 px away). The relief fit's own accuracy is tested in refine/test_relief.py."""
     from detector.refine.view import MarkerDims, MarkerView
     from detector.synthetic import draw_relief_cross
 

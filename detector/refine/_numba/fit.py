@@ -11,7 +11,7 @@ Jacobian and normal equations in one pass over the band pixels per evaluation), 
 coarse start after the image gradients, one the arm figures. The arithmetic is the numpy
 path's, step by step (same formulas, band and reach tests, binning, thresholds and
 convergence rules), so the two agree to rounding
-(``tests/detector/test_refine_speedpath.py`` checks 1e-9); only the order of some sums
+(``tests/detector/refine/test_backend.py`` checks 1e-9); only the order of some sums
 (as BLAS reorders them) and the Gaussian tails beyond 9 sigma (below 1e-17) differ.
 
 ``cache=True``: the compiled code is stored beside this file (``__pycache__``), or in

@@ -9,7 +9,7 @@ blur widths away skip the transcendental functions (:func:`detector.refine._numb
 and the Jacobian's two sums over pixels (``dM_k c`` and ``dM_k^T r``) are accumulated on
 the way, so the (P, 20, n) derivative array is never stored. The arithmetic is the numpy
 path's (same edges, same products, in the same order up to the grouping of the edges'
-offsets); ``tests/detector/test_refine_relief.py`` checks the two agree to 1e-9.
+offsets); ``tests/detector/refine/test_relief.py`` checks the two agree to 1e-9.
 
 Every edge of a bar is an argument ``z = sign * u + offset`` of the normal CDF, ``u`` the
 pixel's coordinate along (``t``) or across (``d``) the bar, ``offset`` pixel-independent:

@@ -271,7 +271,7 @@ def _clean_render_errors(tmp_path):
 @pytest.mark.slow
 def test_false_acceptance_with_a_view_on_500_non_marker_crops(real_capture_crops):
     """With a view the relief fit also rescues 2-D rejections, so it is a new way to accept
-    a non-marker: on the 300 synthetic and 200 real-capture crops of test_refine_model.py,
+    a non-marker: on the 300 synthetic and 200 real-capture crops of refine/test_model.py,
     at most 1 % accepted (measured 1 of 500; without the relief fit's 0.1 px sigma test,
     1 + 5 of 500: these crops chose that threshold). ~10-20 min: the rescue tries several
     starts per crop."""

@@ -20,7 +20,7 @@ What these crops hold, and what it means for the figures:
   part across it (``perp``).
 
 Measured (this checkout; ``OMP_NUM_THREADS=1 .venv/bin/pytest -s
-tests/detector/test_refine_rendered.py`` prints the table), accepted of the 41 fully
+tests/detector/refine/test_rendered.py`` prints the table), accepted of the 41 fully
 visible markers, RMS error to the top-face centre / to the base centre / across the
 top -> base direction, px; "before" is the refiners of commit c9646a5 on the same crops:
 
@@ -49,7 +49,7 @@ import pytest
 
 from detector.refine import HoughParams, ModelParams, refine_cross
 
-FIXTURE = Path(__file__).resolve().parents[1] / "data" / "rendered_crosses.npz"
+FIXTURE = Path(__file__).resolve().parents[2] / "data" / "rendered_crosses.npz"
 SETTINGS = ("clean", "single", "avg10")
 LABELS = {"clean": "noise-free", "single": "1 frame", "avg10": "10 frames"}
 

@@ -2,7 +2,7 @@
 made by ``scripts/make_refiner_fixture.py --set heldout``): nothing was tuned on them.
 
 The development set (``rendered_crosses.npz``, default scene, seeds 5 and 17) chose the
-texture-tolerant thresholds and is tested in ``test_refine_rendered.py``; this set is other
+texture-tolerant thresholds and is tested in ``refine/test_rendered.py``; this set is other
 seeds and other scenes: the default scene on a curved panel (radius 1200 mm, seed 101), the
 default scene with the weave at 40 degrees (seed 202), and ``scenes/paper.yaml`` at half
 resolution (seed 303); 4, 3 and 3 samples, 10-frame bursts. Per marker the crop holds S0 and
@@ -46,7 +46,7 @@ import pytest
 
 from detector.refine import ModelParams, refine_cross, view_for_capture
 
-FIXTURE = Path(__file__).resolve().parents[1] / "data" / "rendered_crosses_heldout.npz"
+FIXTURE = Path(__file__).resolve().parents[2] / "data" / "rendered_crosses_heldout.npz"
 LABELS = {"clean": "noise-free", "single": "1 frame", "avg10": "10 frames"}
 WAYS = ("relief, view", "2-D", "hough")
 
@@ -245,7 +245,8 @@ def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_noise_free_dolp(r
 
 
 @pytest.mark.xfail(strict=True, reason="held-out finding (docs/refiner.md): in the frames the relief fit with "
-                   "the view is closer on 5 of the 10 markers both accept (median 0.94 vs 1.36 px)")
+                   "the view is closer on 5 of the 6 markers both accept (median 0.19 vs 1.25 px; at "
+                   "842a009: 5 of 10, 0.94 vs 1.36)")
 def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_dolp_10_frames(results):
     assert_relief_closer(results((("dolp", "avg10"),)))
 
@@ -261,7 +262,8 @@ def test_regression_bounds_s0_and_single_frame(results):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="held-out finding (docs/refiner.md): on S0 and single frames the relief "
-                   "fit with the view is closer on 10 of the 26 markers both accept")
+                   "fit with the view is closer on 9 of the 10 markers both accept (median 0.80 vs 1.37 px; "
+                   "at 842a009: 10 of 26)")
 def test_relief_fit_with_the_view_is_closer_than_the_2d_fit_on_s0_and_single_frames(results):
     assert_relief_closer(results(SLOW))
 
