@@ -94,3 +94,25 @@ def test_auto_exposure_keeps_a_bright_window_below_full_well(rng):
     img = noisy_image(meta, mean_e, "s0", 1, rng, exposure_fill=0.8)
     assert not np.isnan(img).any()
     assert exposure_factor(mean_e / 100, sensor.full_well_e, 0.8) == 1.0  # never longer than the scene's
+
+
+def test_views_render_whole_and_keep_the_render_key_of_views_made_before_marker_windows():
+    """A view is already a window of the sensor and is rendered whole at render.spp: its
+    scene has no markers' windows (render.marker_spp null), so its render key -- what a
+    cached view is reused by -- is the key of the same scene written before the
+    render.marker_spp / marker_margin_px fields existed; windows on would change it."""
+    import json
+
+    from validation.experiment.views import render_key
+
+    exp = load_experiment(SHIPPED)
+    plan = plan_views(exp)[0]
+    scene = json.loads(view_scene(exp, plan).model_dump_json())
+    assert scene["render"]["marker_spp"] is None
+    older = json.loads(json.dumps(scene))
+    for k in ("marker_spp", "marker_margin_px"):
+        older["render"].pop(k)
+    assert render_key(scene, exp.seed, plan.index) == render_key(older, exp.seed, plan.index)
+    windows = json.loads(json.dumps(scene))
+    windows["render"]["marker_spp"] = 256
+    assert render_key(windows, exp.seed, plan.index) != render_key(older, exp.seed, plan.index)

@@ -110,6 +110,9 @@ def view_scene(exp, plan: ViewPlan, source: str = "experiment"):
          "rotation_deg": exp.part.markers[j].rotation_deg} for j in plan.local_markers]
     tree["pose"] = copy.deepcopy(plan.pose)
     tree["pose"]["look_at_mm"] = list(plan.pose["look_at_mm"])
+    # a view is rendered whole at render.spp (it is already a window of the sensor): no
+    # markers' windows at render.marker_spp
+    tree.setdefault("render", {})["marker_spp"] = None
     full = _validate(tree, source, note=f" (view {plan.index})")
     if exp.crop_px is None:
         return full
@@ -191,6 +194,8 @@ def render_key(scene_json: dict, seed: int, index: int) -> str:
     tree = copy.deepcopy(scene_json)
     for k in NOISE_ONLY_SENSOR_FIELDS:
         tree.get("sensor", {}).pop(k, None)
+    if tree.get("render", {}).get("marker_spp") is None:  # no markers' windows: their margin means nothing
+        tree.get("render", {}).pop("marker_margin_px", None)
     h = hashlib.sha256(json.dumps(_drop_none(tree), sort_keys=True).encode())
     h.update(f"{seed}/{index}".encode())
     return h.hexdigest()
