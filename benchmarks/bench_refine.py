@@ -79,7 +79,7 @@ def main() -> None:
     from detector.crlb import cross_crlb
     from detector.refine import ModelParams, refine_cross
     from detector.refine.model import kernels
-    from detector.synthetic import random_cross_case
+    from detector.testing.synthetic import random_cross_case
 
     load_before = os.getloadavg()
     print(warm_up_kernels())
@@ -195,7 +195,7 @@ def relief(args) -> None:
     from detector.refine import ModelParams, model, refine_cross
     from detector.refine.relief import fit_relief, relief_kernel
     from detector.refine.view import LocalView, MarkerDims
-    from detector.synthetic import draw_relief_cross
+    from detector.testing.synthetic import draw_relief_cross
 
     print(warm_up_kernels())
     rng = np.random.default_rng(args.seed)

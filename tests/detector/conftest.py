@@ -117,7 +117,7 @@ def tiny_dataset(tmp_path, rng):
 def real_capture_crops(real_captures):
     """``crops(rng, count)``: random 40-80 px crops of the real DoFP captures (one polarizer
     channel, or the 2x2 superpixel mean, alternately); the test skips without captures."""
-    from detector.synthetic import random_crops
+    from detector.testing.synthetic import random_crops
 
     files = sorted(real_captures.glob("*.png"))
 

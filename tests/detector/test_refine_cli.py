@@ -7,7 +7,7 @@ import sys
 import cv2
 import numpy as np
 
-from detector.synthetic import draw_cross
+from detector.testing.synthetic import draw_cross
 
 
 def _sample_folder(tmp_path, centre, rng):
@@ -61,7 +61,7 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
     top-face centre than with ``--no-view``, whose 2-D cross sits on the visible wall
     (> 1 px away). The relief fit's own accuracy is tested in refine/test_relief.py."""
     from detector.refine.view import MarkerDims, MarkerView
-    from detector.synthetic import draw_relief_cross
+    from detector.testing.synthetic import draw_relief_cross
 
     f_px, distance, cx, cy = 1811.6, 550.0, -400.0, -300.0  # the crop is a corner of a frame: p ~ (1.3, 1.0) px
     dims = MarkerDims()

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from detector.synthetic import draw_cross
+from detector.testing.synthetic import draw_cross
 from moldsim.conventions import SONY_MOSAIC_LAYOUT, polarizer_angle_map
 
 W, H = 160, 120  # per-angle px

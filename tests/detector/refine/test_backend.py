@@ -12,7 +12,7 @@ import pytest
 from detector.refine import ModelParams, backend, cross, model, refine_cross, solve
 from detector.refine.common import crop_box
 from detector.refine.start import binned_crop, grids
-from detector.synthetic import NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry, random_negative_crop
+from detector.testing.synthetic import NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry, random_negative_crop
 
 SIZE = 64
 TOLERANCE = 1e-9

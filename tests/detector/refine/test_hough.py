@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from detector.refine import HoughParams, refine_cross
-from detector.synthetic import (NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry,
+from detector.testing.synthetic import (NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry,
                                 random_negative_crop)
 
 SIZE = 64

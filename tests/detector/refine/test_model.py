@@ -10,7 +10,7 @@ import pytest
 from detector.crlb import cross_crlb
 from detector.refine import ModelParams, refine_cross, refine_crosses
 from detector.refine.model import evaluate
-from detector.synthetic import (NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry,
+from detector.testing.synthetic import (NEGATIVE_KINDS, add_noise, draw_cross, random_cross_geometry,
                                 random_negative_crop)
 
 SIZE = 64

@@ -2,7 +2,7 @@
 
 Analytic cases: a pinhole camera looking straight down at a flat panel, whose projected
 height vector and bar widths follow from similar triangles; relief crosses drawn by
-``detector.synthetic.draw_relief_cross`` (polygons of the top face and the walls
+``detector.testing.synthetic.draw_relief_cross`` (polygons of the top face and the walls
 rasterised and blurred, no code shared with the model), whose top-face centre is known
 exactly. The slow test renders the clean scene of ``scenes/checks/relief_clean.yaml``.
 """
@@ -19,7 +19,7 @@ import pytest
 
 from detector.refine import ModelParams, refine_cross
 from detector.refine.view import LocalView, MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
-from detector.synthetic import draw_relief_cross
+from detector.testing.synthetic import draw_relief_cross
 from moldsim.errors import ConfigError
 
 F_PX, DISTANCE, CX, CY = 1811.6, 550.0, 511.5, 374.5
@@ -275,7 +275,7 @@ def test_false_acceptance_with_a_view_on_500_non_marker_crops(real_capture_crops
     at most 1 % accepted (measured 1 of 500; without the relief fit's 0.1 px sigma test,
     1 + 5 of 500: these crops chose that threshold). ~10-20 min: the rescue tries several
     starts per crop."""
-    from detector.synthetic import NEGATIVE_KINDS, random_negative_crop
+    from detector.testing.synthetic import NEGATIVE_KINDS, random_negative_crop
 
     rng = np.random.default_rng(20251)
     view = LocalView((1.0, -0.6), K_SCALE)
@@ -412,7 +412,7 @@ def test_a_flat_marker_in_a_view_keeps_the_2d_fit(rng):
     seen with the CAD's 1.5 mm height does get the relief fit."""
     from dataclasses import replace
 
-    from detector.synthetic import draw_cross
+    from detector.testing.synthetic import draw_cross
 
     flat = _down_view(replace(DIMS, height_mm=0.001))
     for _ in range(3):

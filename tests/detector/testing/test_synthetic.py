@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detector.synthetic import (NEGATIVE_KINDS, add_noise, cross_outline_segments, direction, draw_corner, draw_cross,
+from detector.testing.synthetic import (NEGATIVE_KINDS, add_noise, cross_outline_segments, direction, draw_corner, draw_cross,
                                 draw_edge, draw_line, draw_texture, random_crops, random_negative_crop)
 
 
