@@ -115,23 +115,29 @@ def test_relief_fit_with_the_view_finds_the_top_face_centre_where_the_2d_fit_lan
         np.testing.assert_allclose(fit.base_centre, (fit.x - p[0], fit.y - p[1]), atol=1e-12)
 
 
-def test_a_relief_the_2d_cross_rejects_is_kept_with_the_view():
+def _crosses_the_2d_fit_rejects():
     """Relief crosses (walls at 6-20 noise sigmas, blur 0.5 px), every third with a bright
-    wall on one bar and a dark one on the other (a tilted view under a ring light): where
-    the 2-D fit rejects them (reduced chi^2: a wall beside the top face is not a bar; or
-    its axes collapse), the relief fit with the view, judged on its own, keeps every one,
-    on the top face: within a quarter of its width of the top-face centre, where the 2-D
-    cross sits on the wall, more than half a width away."""
-    rng = np.random.default_rng(3)  # a draw with several 2-D rejections among 16
-    rescued = 0
+    wall on one bar and a dark one on the other (a tilted view under a ring light), that
+    the 2-D fit rejects: ``(kwargs, box, p, image)`` each (seeded: a draw with several
+    2-D rejections among 16)."""
+    rng = np.random.default_rng(3)
     for k in range(16):
         kwargs, box, p = _relief_case(rng)
         kwargs["blur_sigma"] = 0.5
         if k % 3 == 0:
             kwargs["wall_levels"] = np.array([1.0, 0.8, -0.9, -0.7])
         image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.05, kwargs["shape"])
-        if refine_cross(image, box, params=ModelParams(relief="off")).accepted:
-            continue
+        if not refine_cross(image, box, params=ModelParams(relief="off")).accepted:
+            yield kwargs, box, p, image
+
+
+def test_a_relief_the_2d_cross_rejects_is_kept_with_the_view():
+    """Where the 2-D fit rejects a relief cross (reduced chi^2: a wall beside the top face
+    is not a bar; or its axes collapse), the relief fit with the view, judged on its own,
+    keeps every one, on the top face: within a quarter of its width of the top-face
+    centre, where the 2-D cross sits on the wall, more than half a width away."""
+    rescued = 0
+    for kwargs, box, p, image in _crosses_the_2d_fit_rejects():
         fit = refine_cross(image, box, view=LocalView(tuple(p), K_SCALE))
         assert fit.accepted and fit.quality["relief_rescued"] == 1.0, fit.reason
         assert math.hypot(fit.x - kwargs["centre"][0], fit.y - kwargs["centre"][1]) <= kwargs["bar_width"] / 4
@@ -148,17 +154,9 @@ def test_a_rescued_fit_far_from_its_box_centre_is_refused():
     extent, the rule does not apply and they are kept."""
     from detector.refine.model import RESCUE_BOX_FRACTION
 
-    rng = np.random.default_rng(3)  # the draw of the test above
     panel_noise = np.random.default_rng(4)
     refused = kept = 0
-    for k in range(16):
-        kwargs, box, p = _relief_case(rng)
-        kwargs["blur_sigma"] = 0.5
-        if k % 3 == 0:
-            kwargs["wall_levels"] = np.array([1.0, 0.8, -0.9, -0.7])
-        image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.05, kwargs["shape"])
-        if refine_cross(image, box, params=ModelParams(relief="off")).accepted:
-            continue
+    for kwargs, box, p, image in _crosses_the_2d_fit_rejects():
         shift = 0.3 * (box[3] - box[1])
         moved = (box[0], box[1] + shift, box[2], box[3] + shift)
         for extra, counted in ((30, "refused"), (0, "kept")):  # rows below the moved box: 0 = it meets the border
