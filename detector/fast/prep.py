@@ -181,8 +181,10 @@ def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level:
         from detector.demosaic import bilinear
 
         per = {a: img.astype(np.float32) for a, img in bilinear(sub, layout).items()}
-    else:
+    elif demosaic == "superpixel":
         per = {rows[r][c]: sub[r::2, c::2].astype(np.float32) for r in (0, 1) for c in (0, 1)}
+    else:
+        raise ValueError(f"crop_image: demosaic must be 'superpixel' or 'bilinear', got {demosaic!r}")
     s0, dolp = stokes_dolp(per[0], per[45], per[90], per[135], black_level)
     if name == "dolp":
         return dolp, (x0, y0)
