@@ -61,13 +61,17 @@ def errors_and_bounds(cases, rng, cnr, poisson):
     return np.array(errors), np.array(bounds), rejected
 
 
+def rms_against_bound(errors, bounds):
+    """Per axis: the RMS error, the RMS bound, and the RMS of each error in units of its own
+    crop's bound (less noisy, as the crops' bounds differ)."""
+    return (np.sqrt((errors**2).mean(axis=0)), np.sqrt(bounds.mean(axis=0)),
+            np.sqrt((errors**2 / bounds).mean(axis=0)))
+
+
 @pytest.mark.parametrize("poisson", [False, True], ids=["gaussian", "poisson"])
 def test_rms_error_is_within_1_5_crlb_at_cnr_20(unit_crosses, rng, poisson):
     errors, bounds, rejected = errors_and_bounds(unit_crosses[:100], rng, 20.0, poisson)
-    rms = np.sqrt((errors**2).mean(axis=0))
-    bound = np.sqrt(bounds.mean(axis=0))
-    # the same in units of each crop's own bound: less noisy, as the crops' bounds differ
-    normalised = np.sqrt((errors**2 / bounds).mean(axis=0))
+    rms, bound, normalised = rms_against_bound(errors, bounds)
     print(f"model, CNR 20, {'Poisson' if poisson else 'Gaussian'}: RMS {rms} px, CRLB {bound} px, "
           f"ratio {rms / bound}, RMS of error / own CRLB {normalised}, rejected {rejected}/100")
     assert rejected <= 2
@@ -218,8 +222,7 @@ def test_wall_line_crosses_at_cnr_20_are_within_1_5_crlb(unit_wall_lines, rng):
     RMS of ~95 draws has a ~7 % sampling error); a few at sigma ~0.1 px are rejected by
     the information test (measured 5/100)."""
     errors, bounds, rejected = wall_line_errors(unit_wall_lines, rng, 20.0)
-    rms, bound = np.sqrt((errors**2).mean(axis=0)), np.sqrt(bounds.mean(axis=0))
-    normalised = np.sqrt((errors**2 / bounds).mean(axis=0))
+    rms, bound, normalised = rms_against_bound(errors, bounds)
     print(f"double_edge, CNR 20: RMS {rms} px, CRLB {bound} px, ratio {rms / bound}, own {normalised}, "
           f"rejected {rejected}/100")
     assert rejected <= 10
