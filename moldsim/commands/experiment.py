@@ -28,7 +28,7 @@ EXIT_NOT_TRIANGULATED = 3
 @options.method(default=None, note="Default: the file's measurement.method.")
 @options.image(choices=("dolp", "s0"), default=None, note="Here dolp or s0; default: the file's measurement.image.")
 @options.view(default=None, note="Default: the file's measurement.use_view.")
-@click.option("--boxes", metavar="detector|truth", default=None,
+@click.option("--box-source", "boxes", metavar="detector|truth", default=None,
               help="Boxes refined: 'detector' (the shipped fast detector on each view's noisy capture; a marker it "
                    "misses is an invalid view, listed) or 'truth' (the ground-truth boxes). Default: the file's "
                    "measurement.boxes.")
@@ -56,7 +56,7 @@ def command(config, out, repeats, perfect_centres, perfect_poses, method, image,
     from moldsim.errors import ConfigError
 
     if boxes is not None and boxes not in ("detector", "truth"):
-        raise ConfigError(f"--boxes: {boxes!r} is not one of: detector, truth")
+        raise ConfigError(f"--box-source: {boxes!r} is not one of: detector, truth")
     sets = parse_overrides(overrides)
     if boxes is not None:
         sets["measurement.boxes"] = boxes

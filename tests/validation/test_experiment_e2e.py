@@ -84,10 +84,10 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, setting, message):
 
 def test_a_bad_boxes_value_is_one_line_and_status_2(tmp_path):
     out = tmp_path / "r"
-    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--boxes", "guess"])
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--box-source", "guess"])
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "--boxes: 'guess' is not one of: detector, truth" in lines[0], res.output
+    assert len(lines) == 1 and "--box-source: 'guess' is not one of: detector, truth" in lines[0], res.output
     assert not out.exists()
 
 
@@ -102,7 +102,7 @@ def _run_on_the_same_views(tiny_run, tmp_path, *args):
 
 
 def test_truth_boxes_give_the_files_default_byte_for_byte(tiny_run, tmp_path):
-    out, _ = _run_on_the_same_views(tiny_run, tmp_path, "--boxes", "truth")
+    out, _ = _run_on_the_same_views(tiny_run, tmp_path, "--box-source", "truth")
     assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()
 
 
@@ -111,7 +111,7 @@ def test_detector_boxes_run_end_to_end_and_are_recorded(tiny_run, tmp_path):
 
     from detector.fast.pipeline import SHIPPED_WEIGHTS
 
-    out, res = _run_on_the_same_views(tiny_run, tmp_path, "--boxes", "detector")
+    out, res = _run_on_the_same_views(tiny_run, tmp_path, "--box-source", "detector")
     s = json.loads((out / "summary.json").read_text())
     assert s["measurement"]["boxes"] == "detector" and s["markers"] == 3 and len(s["per_marker"]) == 3
     d = s["detector"]
