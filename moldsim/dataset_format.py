@@ -4,7 +4,7 @@ names, and a validating reader of a sample folder.
 ``simgen`` writes through these names, ``detector`` and ``validation`` read through them;
 nothing else spells them out. Pure Python (json, pathlib): importable anywhere.
 
-Layout (``moldsim generate``; README.md, "Dataset format")::
+Layout (``moldsim generate``; docs/dataset-format.md)::
 
     DATASET/manifest.json      format DATASET_FORMAT, scenario, seed, count, versions, samples
             annotations.json   COCO (per-angle px, integer = pixel centre), info.version = DATASET_FORMAT
@@ -95,13 +95,14 @@ def check_format(value, path: str | Path, field: str = "format", expected: str =
     raise DatasetFormatError(f"{path}: {field}: expected {expected!r}, got {value!r}")
 
 
-def read_json(path: str | Path, what: str = "JSON"):
-    """Parsed JSON of ``path``; one-line :class:`DatasetFormatError` naming it otherwise."""
+def read_json(path: str | Path, what: str = "JSON", hint: str = ""):
+    """Parsed JSON of ``path``; one-line :class:`DatasetFormatError` naming it otherwise
+    (``hint`` is appended when the file is missing)."""
     path = Path(path)
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise DatasetFormatError(f"{path}: missing") from None
+        raise DatasetFormatError(f"{path}: missing{hint}") from None
     except OSError as exc:
         raise DatasetFormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -120,12 +121,18 @@ def read_index(root: str | Path) -> tuple[dict, dict]:
     if not isinstance(manifest, dict):
         raise DatasetFormatError(f"{root / MANIFEST}: expected a JSON object, got {type(manifest).__name__}")
     check_format(manifest.get("format"), root / MANIFEST)
+    check_coco(coco, root / ANNOTATIONS)
+    return manifest, coco
+
+
+def check_coco(coco, path: str | Path) -> None:
+    """Refuse anything but a COCO object with "images", "annotations" and "categories"
+    lists, in one line naming ``path`` and the field."""
     if not isinstance(coco, dict):
-        raise DatasetFormatError(f"{root / ANNOTATIONS}: expected a COCO object, got {type(coco).__name__}")
+        raise DatasetFormatError(f"{path}: expected a COCO object, got {type(coco).__name__}")
     for key in ("images", "annotations", "categories"):
         if not isinstance(coco.get(key), list):
-            raise DatasetFormatError(f"{root / ANNOTATIONS}: {key}: missing list")
-    return manifest, coco
+            raise DatasetFormatError(f"{path}: {key}: missing list")
 
 
 def check_dataset_version(root: str | Path) -> None:

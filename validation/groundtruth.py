@@ -11,7 +11,6 @@ Convention: pixels
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -29,12 +28,8 @@ def load_annotations(dataset: str | Path) -> dict:
     if path.is_dir():
         dataset_format.check_dataset_version(path)
         path = path / dataset_format.ANNOTATIONS
-    coco = _read_json(path, "COCO JSON", f" (a moldsim dataset folder holds {dataset_format.ANNOTATIONS})")
-    if not isinstance(coco, dict):
-        raise MoldsimError(f"{path}: expected a COCO object, got a JSON {type(coco).__name__}")
-    for key in ("images", "annotations", "categories"):
-        if not isinstance(coco.get(key), list):
-            raise MoldsimError(f"{path}: {key}: missing or not a list")
+    coco = dataset_format.read_json(path, "COCO JSON", f" (a moldsim dataset folder holds {dataset_format.ANNOTATIONS})")
+    dataset_format.check_coco(coco, path)
     for key in ("images", "categories"):
         for k, item in enumerate(coco[key]):
             if not (isinstance(item, dict) and _is_int(item.get("id"))):
@@ -72,20 +67,10 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _read_json(path: Path, what: str, hint: str = ""):
-    """Parse a JSON file; one-line :class:`MoldsimError` naming it when missing or malformed."""
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise MoldsimError(f"{path}: not found{hint}") from None
-    except (OSError, ValueError) as exc:  # ValueError: not JSON, or not UTF-8 text
-        raise MoldsimError(f"{path}: cannot read {what} ({exc})") from None
-
-
 def load_detections(path: str | Path) -> list[dict]:
     """A COCO results list, checked field by field (see :func:`check_detections`)."""
     path = Path(path)
-    dets = _read_json(path, "JSON")
+    dets = dataset_format.read_json(path, "JSON")
     return check_detections(dets, str(path))
 
 
