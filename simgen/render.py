@@ -127,7 +127,7 @@ def load_scene(scene_dict: dict):
     return mi.load_dict(scene_dict, optimize=False)
 
 
-def render_stokes(scene, spp: int, seed: int, variant: str) -> StokesRender:
+def render_stokes(scene, spp: int, seed: int, variant: str, sensor=None) -> StokesRender:
     """Render a loaded scene (see :func:`load_scene`).
 
     Parameters
@@ -136,17 +136,14 @@ def render_stokes(scene, spp: int, seed: int, variant: str) -> StokesRender:
     spp : samples per pixel.
     seed : render seed (the same seed gives bit-identical images on any thread count).
     variant : the variant returned by :func:`select_variant`.
+    sensor : another loaded sensor to render the scene with (e.g. a film crop,
+        :func:`render_stokes_windows`); default the scene's own.
     """
     import mitsuba as mi
 
     t0 = time.perf_counter()
-    img = np.asarray(mi.render(scene, spp=spp, seed=int(seed) & 0x7FFFFFFF), dtype=np.float32)
-    return StokesRender(stokes=_stokes_channels(img, variant), variant=variant,
-                        seconds=time.perf_counter() - t0, spp=spp)
-
-
-def _stokes_channels(img: np.ndarray, variant: str) -> np.ndarray:
-    """(4, H, W) S0..S3 of a developed film (H, W, channels); see :func:`render_stokes`."""
+    kwargs = {} if sensor is None else {"sensor": sensor}
+    img = np.asarray(mi.render(scene, spp=spp, seed=int(seed) & 0x7FFFFFFF, **kwargs), dtype=np.float32)
     if variant == JIT_VARIANT:
         stokes = img[..., 3:7]
     else:
@@ -158,7 +155,8 @@ def _stokes_channels(img: np.ndarray, variant: str) -> np.ndarray:
         wl, r = camera_response()
         y = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32) * np.float32(np.trapezoid(r, wl))
         stokes = np.stack([img[..., 3 + 3 * k: 6 + 3 * k] @ y for k in range(4)], axis=-1)
-    return np.ascontiguousarray(np.moveaxis(stokes, -1, 0))
+    return StokesRender(stokes=np.ascontiguousarray(np.moveaxis(stokes, -1, 0)), variant=variant,
+                        seconds=time.perf_counter() - t0, spp=spp)
 
 
 def marker_windows(boxes, width: int, height: int, margin_px: float) -> list[tuple[int, int, int, int]]:
@@ -222,9 +220,7 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
         d = dict(sensor_dict)
         d["film"] = {**sensor_dict["film"], "crop_offset_x": int(x0), "crop_offset_y": int(y0),
                      "crop_width": int(w), "crop_height": int(h)}
-        sensor = mi.load_dict(d)
-        img = np.asarray(mi.render(scene, sensor=sensor, spp=spp, seed=int(seed) & 0x7FFFFFFF), dtype=np.float32)
-        out.append(_stokes_channels(img, variant))
+        out.append(render_stokes(scene, spp, seed, variant, sensor=mi.load_dict(d)).stokes)
     return out
 
 
