@@ -48,6 +48,8 @@ import numpy as np
 import pytest
 
 from detector.refine import HoughParams, ModelParams, refine_cross
+from detector.testing.rendered_crosses import crop_pixels
+from detector.testing.rendered_crosses import fully_visible
 
 FIXTURE = Path(__file__).resolve().parents[2] / "data" / "rendered_crosses.npz"
 SETTINGS = ("clean", "single", "avg10")
@@ -62,16 +64,6 @@ def fixture():
         return {k: data[k] for k in data.files}
 
 
-def crop_image(data, image, setting, i):
-    """The crop as the refiner gets it: float64, saturated pixels NaN (frames)."""
-    pixels = data[f"{image}_{setting}"][i].astype(np.float64)
-    if setting != "clean":
-        pixels = np.where(data[f"sat_{setting}"][i], np.nan, pixels)
-    return pixels
-
-
-def fully_visible(data):
-    return np.flatnonzero(data["visible_fraction"] >= 0.99)
 
 
 def run(data, method, image, setting, params=None):
@@ -80,7 +72,7 @@ def run(data, method, image, setting, params=None):
     errors, directions, offsets, base_errors = [], [], [], []
     markers = fully_visible(data)
     for i in markers:
-        fit = refine_cross(crop_image(data, image, setting, i), tuple(data["box"][i]), method=method, params=params)
+        fit = refine_cross(crop_pixels(data, image, setting, i), tuple(data["box"][i]), method=method, params=params)
         if not fit.accepted:
             continue
         top, base = data["top"][i], data["base"][i]
@@ -183,10 +175,10 @@ def test_saturated_pixels_as_nan_are_tolerated_up_to_a_quarter_of_the_crop(fixtu
     data = fixture
     saturated = np.array([data["sat_avg10"][i].mean() for i in range(len(data["seed"]))])
     some = int(np.flatnonzero((saturated > 0.03) & (saturated < 0.2))[0])
-    fit = refine_cross(crop_image(data, "dolp", "avg10", some), tuple(data["box"][some]))
+    fit = refine_cross(crop_pixels(data, "dolp", "avg10", some), tuple(data["box"][some]))
     assert fit.reason != "too many non-finite pixels"
     most = int(np.flatnonzero(saturated > 0.8)[0])
-    fit = refine_cross(crop_image(data, "s0", "avg10", most), tuple(data["box"][most]))
+    fit = refine_cross(crop_pixels(data, "s0", "avg10", most), tuple(data["box"][most]))
     assert not fit.accepted and fit.reason == "too many non-finite pixels"
 
 
@@ -199,7 +191,7 @@ def test_numba_and_numpy_backends_agree_on_rendered_crosses(fixture):
     compared = 0
     for image, setting in (("dolp", "clean"), ("dolp", "avg10"), ("s0", "avg10")):
         for i in range(0, 42, 6):
-            pixels, box = crop_image(fixture, image, setting, i), tuple(fixture["box"][i])
+            pixels, box = crop_pixels(fixture, image, setting, i), tuple(fixture["box"][i])
             a, b = refine_cross(pixels, box, params=fast), refine_cross(pixels, box, params=reference)
             assert (a.accepted, a.reason, a.profile) == (b.accepted, b.reason, b.profile)
             if b.accepted:

@@ -45,6 +45,8 @@ import numpy as np
 import pytest
 
 from detector.refine import ModelParams, refine_cross, view_for_capture
+from detector.testing.rendered_crosses import crop_pixels
+from detector.testing.rendered_crosses import fully_visible
 
 FIXTURE = Path(__file__).resolve().parents[2] / "data" / "rendered_crosses_heldout.npz"
 LABELS = {"clean": "noise-free", "single": "1 frame", "avg10": "10 frames"}
@@ -79,23 +81,10 @@ def crop_view(data, files, i, prefix=""):
     return view_for_capture(path, view_file=path, crop_origin=(2 * x0, 2 * y0))
 
 
-def crop_image(data, image, setting, i, prefix=""):
-    """The crop as the refiner gets it: float64, saturated pixels NaN (frames)."""
-    pixels = data[f"{prefix}{image}_{setting}"][i].astype(np.float64)
-    if setting != "clean":
-        pixels = np.where(data[f"{prefix}sat_{setting}"][i], np.nan, pixels)
-    if prefix:
-        size = int(data[f"{prefix}size"][i])
-        pixels = pixels[:size, :size]
-    return pixels
-
-
-def fully_visible(data):
-    return np.flatnonzero(data["visible_fraction"] >= 0.99)
 
 
 def fit(data, files, way, image, setting, i, prefix=""):
-    pixels = crop_image(data, image, setting, i, prefix)
+    pixels = crop_pixels(data, image, setting, i, prefix)
     if prefix:
         box = (0, 0, pixels.shape[1] - 1, pixels.shape[0] - 1)
     else:
