@@ -4,7 +4,8 @@
 ``model.pt`` (the weights of the best validation mAP50, with the score threshold chosen on
 validation, see :func:`choose_threshold`), ``history.json`` and ``provenance.json``.
 
-Data: every finished sample of the dataset is read once (:func:`load_items`) into its
+Data: every finished sample of the dataset(s) is read once (:func:`load_items`; several
+datasets, e.g. renders at two resolution scales, through :func:`load_datasets`) into its
 network input (:func:`detector.fast.prep.network_input`, the same function inference runs)
 and its boxes on the input grid; the images are split train/val by
 :func:`detector.dataset.split_image_ids` (``split_fractions``, default 85/15/0: the
@@ -38,7 +39,7 @@ from moldsim.errors import ConfigError
 class FastTrainConfig:
     """Arguments of a fast-detector training run (px of the network input grid)."""
 
-    dataset: str
+    dataset: str | tuple  # one dataset folder, or several (their images pooled, then split)
     out: str
     steps: int = 3000
     batch_size: int = 16
@@ -118,6 +119,37 @@ def load_items(root, image_ids=None):
         items.append(Item(int(im["id"]), stack, s0_scale(stokes_dolp(*stack)[0]),
                           np.array(boxes, np.float64).reshape(-1, 4), np.array(labels, np.int64), f, noise))
     return items, (coco, [c["name"] for c in cats], [int(c["id"]) for c in cats])
+
+
+#: image ids of the k-th pooled dataset are offset by k times this (moldsim's ids are the
+#: sample index, far below it)
+POOLED_ID_STRIDE = 1_000_000
+
+
+def load_datasets(roots):
+    """:func:`load_items` of each dataset in ``roots`` (a folder or a sequence of them), pooled:
+    the k-th dataset's image and annotation ids offset by ``k * POOLED_ID_STRIDE`` in its
+    items and in one merged COCO dict. The datasets must share their categories."""
+    roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
+    items, images, annotations, first = [], [], [], None
+    for k, root in enumerate(roots):
+        its, (coco, names, cat_ids) = load_items(root)
+        if first is None:
+            first = (coco, names, cat_ids)
+        elif (names, cat_ids) != (first[1], first[2]):
+            raise ConfigError(f"{root}: categories {list(zip(cat_ids, names))} differ from "
+                              f"{roots[0]}'s {list(zip(first[2], first[1]))}")
+        off = k * POOLED_ID_STRIDE
+        if any(int(im["id"]) >= POOLED_ID_STRIDE for im in coco["images"]):
+            raise ConfigError(f"{root}: image ids must be below {POOLED_ID_STRIDE} to be pooled")
+        items += [it._replace(image_id=it.image_id + off) for it in its]
+        images += [{**im, "id": int(im["id"]) + off} for im in coco["images"]]
+        annotations += [{**a, "id": int(a["id"]) + off, "image_id": int(a["image_id"]) + off}
+                        for a in coco["annotations"]]
+    if len(roots) == 1:
+        return items, first
+    merged = {**first[0], "images": images, "annotations": annotations}
+    return items, (merged, first[1], first[2])
 
 
 def targets(boxes, labels, shape, num_classes: int):
@@ -253,7 +285,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    items, (coco, class_names, category_ids) = load_items(cfg.dataset)
+    items, (coco, class_names, category_ids) = load_datasets(cfg.dataset)
     if not items:
         raise ConfigError(f"{cfg.dataset}: no finished samples")
     split = split_image_ids([it.image_id for it in items], cfg.split_fractions, cfg.split_seed)

@@ -8,7 +8,7 @@ from moldsim.commands import options
 
 
 @click.command("train-fast")
-@click.argument("dataset", type=click.Path(exists=True, file_okay=False))
+@click.argument("datasets", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Run folder: run_args.json, model.pt (best validation mAP50, with the recommended score threshold), "
                    "history.json, threshold_sweep.json, provenance.json.")
@@ -34,9 +34,10 @@ from moldsim.commands import options
               help="Start from these fast-detector weights (continue a run; the schedule starts afresh).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
 @options.no_progress()
-def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed,
+def command(datasets, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed,
             distractors, init, threads, no_progress):
-    """Train the fast CenterNet-style detector on DATASET (train/val split of its images).
+    """Train the fast CenterNet-style detector on DATASETS (one or more dataset folders, e.g.
+    renders at two resolution scales: their images are pooled, then split train/val).
 
     The shipped weights (assets/detector/fast_centrenet.pt) came from this command; their
     provenance.json gives the exact call, dataset and commit.
@@ -54,21 +55,25 @@ def command(dataset, out_dir, steps, batch_size, crop, lr, width, val_fraction, 
     if crop % 16:
         raise ConfigError(f"--crop: must be a multiple of 16, got {crop}")
     check_out_folder(out_dir)
-    cfg = FastTrainConfig(dataset=str(dataset), out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop,
-                          lr=lr, width=width, seed=seed, split_seed=split_seed,
+    dataset_arg = str(datasets[0]) if len(datasets) == 1 else tuple(map(str, datasets))
+    cfg = FastTrainConfig(dataset=dataset_arg, out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop, lr=lr,
+                          width=width, seed=seed, split_seed=split_seed,
                           split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init,
                           distractors=distractors,
                           threads=threads, progress=not no_progress)
     result = train_fast(cfg)
     commit = git_commit()
-    manifest = read_json(Path(dataset) / MANIFEST)
-    scenario = manifest.get("scenario")
-    scenario = scenario if isinstance(scenario, dict) else {"source": scenario, "name": scenario}
+    described = []
+    for dataset in datasets:
+        manifest = read_json(Path(dataset) / MANIFEST)
+        scenario = manifest.get("scenario")
+        scenario = scenario if isinstance(scenario, dict) else {"source": scenario, "name": scenario}
+        described.append({"path": str(dataset), "scenario": scenario.get("source"),
+                          "scenario_name": scenario.get("name"), "seed": manifest.get("seed"),
+                          "samples_done": sum(s.get("status") == "done" for s in manifest.get("samples", []))})
     prov = {"command": "moldsim train-fast " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train-fast"] else None,
             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-            "dataset": {"path": str(dataset), "scenario": scenario.get("source"),
-                        "scenario_name": scenario.get("name"), "seed": manifest.get("seed"),
-                        "samples_done": sum(s.get("status") == "done" for s in manifest.get("samples", []))},
+            "dataset": described[0] if len(described) == 1 else described,
             "commit": commit, "seconds": round(result["seconds"], 1), "best_val_map50": result["best_val_map50"],
             "score_threshold": result["score_threshold"],
             "val_at_threshold": {k: v for k, v in result["val_at_threshold"].items() if k != "missed_complete"},

@@ -114,6 +114,12 @@ def tiny_dataset(tmp_path, rng):
 
 
 @pytest.fixture
+def make_tiny(tmp_path, rng):
+    """``make_tiny(name, n_images)``: another tiny dataset under ``tmp_path / name``."""
+    return lambda name, n_images=8: make_tiny_dataset(tmp_path / name, rng, n_images=n_images)
+
+
+@pytest.fixture
 def real_capture_crops(real_captures):
     """``crops(rng, count)``: random 40-80 px crops of the real DoFP captures (one polarizer
     channel, or the 2x2 superpixel mean, alternately); the test skips without captures."""
