@@ -70,8 +70,9 @@ class ExecutorConfig:
     flight; on a cluster pass as many as it can run); ``address``: a Ray cluster to join
     (``ray://head:10001`` or ``auto``), None = start a local instance for this command
     and stop it after; ``max_retries``: Ray retries of a task whose worker process died;
-    ``max_calls``: tasks per worker process before it is replaced (Ray's ``max_calls``,
-    the local pool's ``max_tasks_per_child``; 0 = never; default :data:`MAX_CALLS`);
+    ``max_calls``: tasks per worker process before it is replaced (Ray's ``max_calls``;
+    locally a fresh pool every ``workers * max_calls`` tasks; 0 = never; default
+    :data:`MAX_CALLS`);
     ``ray_init``: extra ``ray.init`` keyword arguments."""
 
     kind: str = "local"
@@ -145,12 +146,25 @@ def run_tasks(fn: Callable, jobs: Iterable[tuple[object, tuple]], cfg: ExecutorC
 
 
 def _run_local(fn, jobs, cfg: ExecutorConfig, resources: Resources):
+    """The jobs on local worker processes, each process recycled after about
+    ``cfg.max_calls`` tasks.
+
+    Recycling is done here, by a fresh pool for every ``workers * max_calls`` jobs, not by
+    ``ProcessPoolExecutor(max_tasks_per_child=...)``: on CPython 3.11 to 3.15.0b3 a pool
+    whose worker exits at that limit can stop scheduling the queued tasks for good
+    (python/cpython#115634; here ``moldsim generate --workers 2`` hung after sample 200 of
+    300). The cost is one task's time at each pool's end, where a worker may idle."""
+    per_pool = cfg.workers * cfg.max_calls if cfg.max_calls else len(jobs)
+    for start in range(0, len(jobs), per_pool):
+        yield from _run_pool(fn, jobs[start:start + per_pool], cfg, resources)
+
+
+def _run_pool(fn, jobs, cfg: ExecutorConfig, resources: Resources):
     from concurrent.futures.process import BrokenProcessPool
 
     cpus = resources.cpus
     pool = ProcessPoolExecutor(max_workers=cfg.workers, mp_context=get_context("spawn"),
-                               initializer=_local_worker_init, initargs=(cpus,),
-                               max_tasks_per_child=cfg.max_calls or None)
+                               initializer=_local_worker_init, initargs=(cpus,))
     futures = {pool.submit(_call, fn, cpus, args): key for key, args in jobs}
     try:
         pending = set(futures)

@@ -48,8 +48,28 @@ def test_local_serial_and_pool_return_every_result_once():
 
 
 def test_local_workers_are_replaced_after_max_calls():
-    pids = dict(run_tasks(pid, [(k, (k,)) for k in range(4)], ExecutorConfig(workers=2, max_calls=1)))
-    assert len(set(pids.values())) == 4 and os.getpid() not in pids.values()
+    # a fresh pool for every workers * max_calls = 2 jobs: no process outlives its pool
+    pids = dict(run_tasks(pid, [(k, (k,)) for k in range(6)], ExecutorConfig(workers=2, max_calls=1)))
+    pools = [{pids[k] for k in (2 * j, 2 * j + 1)} for j in range(3)]
+    assert not (pools[0] & pools[1] or pools[1] & pools[2] or pools[0] & pools[2])
+    assert os.getpid() not in pids.values()
+
+
+def test_a_pool_past_its_workers_max_calls_finishes_every_task():
+    """python/cpython#115634: ProcessPoolExecutor(max_tasks_per_child=2) with a backlog hangs
+    once a worker exits at its limit (here: 2 workers, 2 calls each, 11 jobs). Run in a
+    child process with a timeout, so that a hang fails the test instead of stalling it."""
+    import subprocess
+    import sys
+
+    code = ("from moldsim.executor import ExecutorConfig, run_tasks\n"
+            "import operator\n"
+            "out = dict(run_tasks(operator.neg, [(k, (k,)) for k in range(11)], ExecutorConfig(workers=2, max_calls=2)))\n"
+            "assert out == {k: -k for k in range(11)}, out\n"
+            "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[2])
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
 
 
 def test_a_dead_local_worker_is_a_task_failed():
