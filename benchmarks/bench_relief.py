@@ -16,11 +16,15 @@ its 10-frame burst (``raw.png`` + ``burst/``, read as ``moldsim score`` reads it
 ground-truth boxes, with ``method="model"`` three ways (``relief="off"``: the 2-D cross;
 ``view=``: the relief fit with the sample's view; ``relief="image"``: the relief fit with
 p estimated from the image); it prints, per render, image and way, the markers accepted,
-the median and the largest distance to the top-face centre, and the mean time per marker.
+the median and the largest distance to the top-face centre, the mean time per marker, and,
+for the fit from the image alone, the median and largest |p - p_view| of its accepted
+markers (the estimated projected height vector against the view's at the true top-face
+centre; issue 10's goal: <= 0.3 px).
 
 Usage: ``python benchmarks/bench_relief.py [--work DIR] [--set development|held-out]
-[--no-image-only]`` (``--work`` keeps and reuses the renders; ~1 min of rendering each on
-2 cores).
+[--no-image-only] [--render KEY=VALUE ...]`` (``--work`` keeps and reuses the renders; ~1 min
+of rendering each on 2 cores; ``--render render.marker_spp=4096`` renders the markers'
+windows at 4096 spp, into folders of their own).
 """
 
 from __future__ import annotations
@@ -45,8 +49,10 @@ SETS = {
 }
 
 
-def render(work: Path, scene: Path, name: str, extra: list[str]) -> Path:
-    out = work / f"{scene.stem}-{name}"
+def render(work: Path, scene: Path, name: str, extra: list[str], overrides: list[str] = ()) -> Path:
+    tag = "".join(f"-{o.split('.')[-1].replace('=', '')}" for o in overrides)  # e.g. -marker_spp4096
+    out = work / f"{scene.stem}-{name}{tag}"
+    extra = [*extra, *(a for o in overrides for a in ("--set", o))]
     if not (out / "samples" / "000000" / "meta.json").exists():
         subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", str(scene), "--count", "1", "--seed", "0",
                         "--out", str(out), "--no-progress", *extra], check=True, cwd=REPO)
@@ -73,17 +79,21 @@ def measure(sample: Path, image_only: bool = True) -> list[tuple]:
     rows = []
     for label, img in images:
         for way, kwargs in ways.items():
-            errors, times = [], []
+            errors, times, p_errors = [], [], []
             for m in meta["markers"]:
                 x, y, w, h = m["bbox"]
                 t0 = time.perf_counter()
                 fit = refine_cross(img, (x, y, x + w, y + h), **kwargs)
                 times.append(time.perf_counter() - t0)
                 errors.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan)
+                if fit.accepted and way == "relief, image":
+                    p_view = view.height_vector(*m["top"])
+                    p_errors.append(math.hypot(fit.height_vector[0] - p_view[0], fit.height_vector[1] - p_view[1]))
             e = np.array(errors)
             ok = e[np.isfinite(e)]
             rows.append((label, way, ok.size, e.size, np.median(ok) if ok.size else math.nan,
-                         ok.max() if ok.size else math.nan, 1e3 * np.mean(times)))
+                         ok.max() if ok.size else math.nan, 1e3 * np.mean(times),
+                         (np.median(p_errors), np.max(p_errors)) if p_errors else (math.nan, math.nan)))
     return rows
 
 
@@ -92,25 +102,29 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None, help="folder for the renders (kept; default: temporary)")
     ap.add_argument("--set", dest="sets", action="append", choices=sorted(SETS), default=None,
                     help="which set of renders (repeatable; default: both)")
+    ap.add_argument("--render", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scenario override for every render (moldsim generate --set), e.g. render.marker_spp=4096")
     ap.add_argument("--no-image-only", dest="image_only", action="store_false",
                     help="skip the relief fit from the image alone (the slowest way)")
     args = ap.parse_args()
     tmp = None if args.work else tempfile.TemporaryDirectory()
     work = args.work or Path(tmp.name)
     work.mkdir(parents=True, exist_ok=True)
-    print("| set | render | image | refiner | accepted | median px | max px | ms per marker |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| set | render | image | refiner | accepted | median px | max px | ms per marker "
+          "| |p - p_view| median / max px |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     warm = False
     for set_name in args.sets or list(SETS):
         scene, views = SETS[set_name]
         for view_name, extra in views.items():
-            sample = render(work, scene, view_name, extra)
+            sample = render(work, scene, view_name, extra, args.overrides)
             if not warm:  # numba kernels, imports
                 measure(sample, image_only=False)
                 warm = True
-            for image, way, n_ok, n, median, largest, ms in measure(sample, args.image_only):
+            for image, way, n_ok, n, median, largest, ms, (p_median, p_max) in measure(sample, args.image_only):
+                p_cell = f"{p_median:.2f} / {p_max:.2f}" if math.isfinite(p_median) else "-"
                 print(f"| {set_name} | {view_name} | {image} | {way} | {n_ok}/{n} | {median:.2f} | {largest:.2f} "
-                      f"| {ms:.0f} |", flush=True)
+                      f"| {ms:.0f} | {p_cell} |", flush=True)
     if tmp:
         tmp.cleanup()
 
