@@ -128,6 +128,21 @@ def _call(fn: Callable, cpus: int, args: tuple):
     return fn(*args)
 
 
+def _call_here(fn: Callable, cpus: int, args: tuple):
+    """A task in this process, with its thread budget (``--task-cpus``) for its duration."""
+    keys = ("MOLDSIM_RENDER_THREADS", "MOLDSIM_SENSOR_THREADS")
+    saved = {k: os.environ.get(k) for k in keys}
+    _set_threads(cpus)
+    try:
+        return fn(*args)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_tasks(fn: Callable, jobs: Iterable[tuple[object, tuple]], cfg: ExecutorConfig,
               resources: Resources = Resources()) -> Iterator[tuple[object, object]]:
     """Run ``fn(*args)`` for every ``(key, args)`` of ``jobs``; yield ``(key, result)`` as
@@ -140,7 +155,7 @@ def run_tasks(fn: Callable, jobs: Iterable[tuple[object, tuple]], cfg: ExecutorC
         yield from _run_ray(fn, jobs, cfg, resources)
     elif cfg.workers <= 1 or len(jobs) == 1:
         for key, args in jobs:  # in this process: no start-up cost, and a debugger sees it
-            yield key, fn(*args)
+            yield key, _call_here(fn, resources.cpus, args)
     else:
         yield from _run_local(fn, jobs, cfg, resources)
 

@@ -41,8 +41,10 @@ def raise_and_count(folder: str, x: int) -> int:
 
 def test_local_serial_and_pool_return_every_result_once():
     jobs = [(k, (k,)) for k in range(5)]
-    serial = dict(run_tasks(square_and_threads, jobs, ExecutorConfig(workers=1)))
-    assert {k: v[0] for k, v in serial.items()} == {k: k * k for k in range(5)}
+    before = os.environ.get("MOLDSIM_RENDER_THREADS")
+    serial = dict(run_tasks(square_and_threads, jobs, ExecutorConfig(workers=1), Resources(cpus=1)))
+    assert serial == {k: (k * k, "1") for k in range(5)}  # --task-cpus holds in this process too
+    assert os.environ.get("MOLDSIM_RENDER_THREADS") == before  # and only while a task runs
     pool = dict(run_tasks(square_and_threads, jobs, ExecutorConfig(workers=2), Resources(cpus=3)))
     assert pool == {k: (k * k, "3") for k in range(5)}  # each worker got its thread budget
 
