@@ -1,10 +1,12 @@
-# Held-out set of the fast detector (docs/fast_detector.md): a seed (1299) no decision used,
+# Held-out set of the fast detector (docs/fast_detector.md): a seed (1399) no decision used,
 # and variations: tilt up to 30 deg, a dimmer ring (0.008-0.02 W per LED, vs 0.01-0.05 in
 # training), 300-1500 mm. Generated once, scored once with the threshold chosen on validation.
+# Seed 1299 held out the first weights (2026-12-17) and was looked at then (the decision to
+# train on more data followed it), so the second weights are scored on 1399.
 # Units: mm, degrees, ms.
 name: fast_heldout
-description: Held-out set of the fast detector, seed 1299, dimmer ring (0.008-0.02 W), 300-1500 mm, tilt 0-30 deg.
-seed: 1299
+description: Held-out set of the fast detector, seed 1399, dimmer ring (0.008-0.02 W), 300-1500 mm, tilt 0-30 deg.
+seed: 1399
 panel:
   size_mm: [400, 300]
   thickness_mm: 3

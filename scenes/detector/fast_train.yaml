@@ -3,7 +3,8 @@
 # x0.3-1.7, some ambient light, crosses and dots), rendered at a quarter of the sensor's pixel
 # count (1024x750 mosaic, per-angle 512x375 = the detector's input grid) at 8 spp.
 # Seeds: train/val use scenario seed 1200 (split 85/15 by the trainer); the held-out set
-# (fast_heldout.yaml) uses seed 1299, which no decision looked at.
+# (fast_heldout.yaml) uses seed 1399, which no decision looked at (1299 held out the first
+# weights). Renders at half the pixel count (--set render.resolution_scale=0.5) use seed 1201.
 # Units: mm, degrees, ms.
 name: fast_train
 description: Crosses and dots, 300-1500 mm, tilt 0-30 deg, ring power 0.01-0.05 W, quarter pixel count, 8 spp.

@@ -237,6 +237,39 @@ def test_relief_fit_on_the_clean_render_meets_the_issue_goal(renderer, tmp_path)
         assert np.median(kept) <= 0.1 and np.max(kept) <= 0.3
 
 
+@pytest.mark.slow
+@pytest.mark.render
+@pytest.mark.xfail(reason="issue 10's goal (p from the image alone within 0.3 px of the view's) not reached: "
+                          "bench_relief.py on 4096-spp-window renders, noise-free S0, median |p - p_view| 0.35 px "
+                          "development straight, 0.46 / 0.80 px held-out (docs/refiner.md)", strict=True)
+def test_height_vector_from_the_image_alone_agrees_with_the_view(renderer, tmp_path):
+    """The relief fit with p free (``relief="image"``) on the clean render's noise-free S0:
+    its p against the view's at the true top-face centre, median over the accepted
+    markers (at least 5 of 7), within issue 10's 0.3 px."""
+    sample, meta = _clean_render(tmp_path)
+    from simgen.io import read_exr
+
+    stokes = read_exr(sample / "stokes.exr")
+    s0 = stokes["S0"].astype(np.float64)
+    view = view_from_sample_meta(meta)
+    gaps = []
+    for m in meta["markers"]:
+        x, y, w, h = m["bbox"]
+        fit = refine_cross(s0, (x, y, x + w, y + h), params=ModelParams(relief="image"))
+        if fit.accepted:
+            gaps.append(float(np.hypot(*(np.asarray(fit.height_vector) - view.height_vector(*m["top"])))))
+    assert len(gaps) >= 5 and np.median(gaps) <= 0.3, gaps
+
+
+def _clean_render(tmp_path):
+    """The clean scene rendered once (no burst): its sample folder and parsed meta.json."""
+    out = tmp_path / "clean"
+    subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", "scenes/checks/relief_clean.yaml", "--count",
+                    "1", "--seed", "0", "--out", str(out), "--set", "sensor.burst=1", "--no-progress"], check=True)
+    sample = out / "samples" / "000000"
+    return sample, json.loads((sample / "meta.json").read_text())
+
+
 def _clean_render_errors(tmp_path):
     """Per marker of the clean render, the distance to the top-face centre of the relief
     fit with the view and of the 2-D fit (NaN where rejected), S0 and DoLP."""
@@ -244,11 +277,7 @@ def _clean_render_errors(tmp_path):
 
     from detector.polarimetry import image_by_name
 
-    out = tmp_path / "clean"
-    subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", "scenes/checks/relief_clean.yaml", "--count",
-                    "1", "--seed", "0", "--out", str(out), "--set", "sensor.burst=1", "--no-progress"], check=True)
-    sample = out / "samples" / "000000"
-    meta = json.loads((sample / "meta.json").read_text())
+    sample, meta = _clean_render(tmp_path)
     stokes = read_exr(sample / "stokes.exr")
     s0, s1, s2 = (stokes[k].astype(np.float64) for k in ("S0", "S1", "S2"))
     view = view_from_sample_meta(meta)
