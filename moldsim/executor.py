@@ -108,9 +108,13 @@ def check_executor(cfg: ExecutorConfig) -> None:
             raise MoldsimError("--executor ray: Ray is not installed; pip install -e '.[ray]'") from None
 
 
+#: the environment variables that carry a task's thread budget (simgen.render, simgen.sensor)
+THREAD_ENV = ("MOLDSIM_RENDER_THREADS", "MOLDSIM_SENSOR_THREADS")
+
+
 def _set_threads(cpus: int) -> None:
-    os.environ["MOLDSIM_RENDER_THREADS"] = str(cpus)
-    os.environ["MOLDSIM_SENSOR_THREADS"] = str(cpus)
+    for key in THREAD_ENV:
+        os.environ[key] = str(cpus)
 
 
 def _local_worker_init(cpus: int) -> None:
@@ -130,8 +134,7 @@ def _call(fn: Callable, cpus: int, args: tuple):
 
 def _call_here(fn: Callable, cpus: int, args: tuple):
     """A task in this process, with its thread budget (``--task-cpus``) for its duration."""
-    keys = ("MOLDSIM_RENDER_THREADS", "MOLDSIM_SENSOR_THREADS")
-    saved = {k: os.environ.get(k) for k in keys}
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
     _set_threads(cpus)
     try:
         return fn(*args)
