@@ -131,6 +131,8 @@ def load_datasets(roots):
     the k-th dataset's image and annotation ids offset by ``k * POOLED_ID_STRIDE`` in its
     items and in one merged COCO dict. The datasets must share their categories."""
     roots = [roots] if isinstance(roots, (str, Path)) else list(roots)
+    if len(roots) == 1:
+        return load_items(roots[0])
     items, images, annotations, first = [], [], [], None
     for k, root in enumerate(roots):
         its, (coco, names, cat_ids) = load_items(root)
@@ -139,17 +141,14 @@ def load_datasets(roots):
         elif (names, cat_ids) != (first[1], first[2]):
             raise ConfigError(f"{root}: categories {list(zip(cat_ids, names))} differ from "
                               f"{roots[0]}'s {list(zip(first[2], first[1]))}")
-        off = k * POOLED_ID_STRIDE
         if any(int(im["id"]) >= POOLED_ID_STRIDE for im in coco["images"]):
             raise ConfigError(f"{root}: image ids must be below {POOLED_ID_STRIDE} to be pooled")
+        off = k * POOLED_ID_STRIDE
         items += [it._replace(image_id=it.image_id + off) for it in its]
         images += [{**im, "id": int(im["id"]) + off} for im in coco["images"]]
         annotations += [{**a, "id": int(a["id"]) + off, "image_id": int(a["image_id"]) + off}
                         for a in coco["annotations"]]
-    if len(roots) == 1:
-        return items, first
-    merged = {**first[0], "images": images, "annotations": annotations}
-    return items, (merged, first[1], first[2])
+    return items, ({**first[0], "images": images, "annotations": annotations}, first[1], first[2])
 
 
 def targets(boxes, labels, shape, num_classes: int):
@@ -287,7 +286,8 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     t_start = time.perf_counter()
     items, (coco, class_names, category_ids) = load_datasets(cfg.dataset)
     if not items:
-        raise ConfigError(f"{cfg.dataset}: no finished samples")
+        names = cfg.dataset if isinstance(cfg.dataset, str) else ", ".join(cfg.dataset)
+        raise ConfigError(f"{names}: no finished samples")
     split = split_image_ids([it.image_id for it in items], cfg.split_fractions, cfg.split_seed)
     train_items = [it for it in items if it.image_id in set(split["train"])]
     val_items = [it for it in items if it.image_id in set(split["val"])]
