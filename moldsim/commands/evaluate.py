@@ -18,9 +18,12 @@ from moldsim.commands import options
               help="Result JSON (default: evaluate-<split>.json next to MODEL); the arguments go to OUT with the "
                    "suffix .run_args.json.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
+              help="Fast detector only: the recall and false positives per image at this score threshold (0-1) "
+                   "instead of at the model's recommended one; mAP50 does not depend on it.")
 @options.tta()
 @options.no_progress()
-def command(model_path, dataset, split, out_path, batch_size, tta, no_progress):
+def command(model_path, dataset, split, out_path, batch_size, score_threshold, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -34,7 +37,11 @@ def command(model_path, dataset, split, out_path, batch_size, tta, no_progress):
             from moldsim.errors import ConfigError
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
-        return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress)
+        return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold)
+    if score_threshold is not None:
+        from moldsim.errors import ConfigError
+
+        raise ConfigError("--score-threshold: only for a fast detector (Faster R-CNN's mAP50 uses every box)")
     split = split or "test"
 
     from detector.dataset import MoldsimDetectionDataset
@@ -63,7 +70,7 @@ def command(model_path, dataset, split, out_path, batch_size, tta, no_progress):
                                  "batch_size": batch_size, "tta": tta}, folder=False)
 
 
-def _evaluate_fast(model_path, dataset, split, out_path, progress):
+def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None):
     import json
     from pathlib import Path
 
@@ -73,7 +80,7 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress):
     from moldsim import __version__
     from moldsim.provenance import record_run
 
-    det = FastDetector(model_path)
+    det = FastDetector(model_path, score_threshold)
     ids = None
     if split != "all":
         targs = det.meta.get("train_args", {})
@@ -92,5 +99,5 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress):
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "moldsim_version": __version__, **result}, indent=2))
-    record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out)},
-               folder=False, fast=True)
+    record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
+                                 "score_threshold": score_threshold}, folder=False, fast=True)

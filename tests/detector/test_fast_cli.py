@@ -34,6 +34,16 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
                                     "--width", "8", "--init", str(run / "model.pt"), "--no-progress"])
     assert res.exit_code == 2 and "model.pt" in res.output and "width" in res.output
 
+    for threshold in ("0.01", "1"):  # the operating point at a threshold of one's own, not the model's
+        ev = tmp_path / f"eval{threshold}.json"
+        res = CliRunner().invoke(main, ["evaluate", str(run / "model.pt"), str(tiny_dataset), "--out", str(ev),
+                                        "--score-threshold", threshold, "--no-progress"])
+        assert res.exit_code == 0, res.output
+        point = json.loads(ev.read_text())["at_threshold"]
+        assert point["threshold"] == float(threshold)
+        if threshold == "1":  # no score reaches 1: nothing matched, nothing false
+            assert point["recall_all"] == 0.0 and point["false_positives"] == 0
+
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
     res = CliRunner().invoke(main, ["detect", str(sample), "--model", str(run / "model.pt"), "--out", str(out),
