@@ -233,8 +233,11 @@ def test_the_shipped_fast_detector_reports_no_markers_on_the_real_captures():
     from detector.fast.pipeline import SHIPPED_WEIGHTS, FastDetector
 
     det = FastDetector(SHIPPED_WEIGHTS, threads=1)  # the shipped weights and their recommended threshold
-    found = {name: det.detect_capture(read_capture(_path(name), _camera()), refine=False) for name in NAMES}
-    print("\n" + ", ".join(f"{n}: {len(d)}" for n, d in found.items()) + f" (threshold {det.score_threshold:.2f})")
+    scored = {name: det.detect_capture(read_capture(_path(name), _camera()), refine=False, score_threshold=0.01)
+              for name in NAMES}  # every peak, to print how close the highest came
+    found = {n: [x for x in d if x["score"] >= det.score_threshold] for n, d in scored.items()}
+    print("\n" + ", ".join(f"{n}: {len(d)} (highest score {max((x['score'] for x in scored[n]), default=0):.2f})"
+                           for n, d in found.items()) + f" (threshold {det.score_threshold:.2f})")
     assert all(len(d) == 0 for d in found.values()), {n: [round(x["score"], 3) for x in d] for n, d in found.items()}
 
 
