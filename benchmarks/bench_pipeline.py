@@ -94,6 +94,7 @@ def main():
     # (b) Monte Carlo noise vs shot noise at nominal exposure, without and with the markers'
     # windows rendered again at render.marker_spp (the same frames: "before" is the frame alone).
     from simgen.groundtruth import RayCaster, marker_truths
+    from simgen.mitsuba_scene import window_integrator
     from simgen.render import load_scene, marker_windows, merge_windows, render_stokes, render_stokes_windows
 
     scene = sc.sample(1, seed)
@@ -110,7 +111,9 @@ def main():
         return sm.polarizer_mosaic(e, cam.mosaic_layout, scene.sensor.extinction_ratio).astype(np.float32)
 
     render_stokes(ms, 1, 0, variant)  # warm-up: the kernels' JIT compilation stays out of the timings
+    ours = window_integrator(d, scene.render)  # the windows' integrator (None: the frame's)
     render_stokes_windows(ms, d["sensor"], windows, 1, [0] * len(windows), variant)
+    render_stokes_windows(ms, d["sensor"], windows, 1, [0] * len(windows), variant, ours)
     before, after, t_frame, t_windows = [], [], [], []
     zero = np.zeros((4, cam.height, cam.width), np.float32)
     n_renders = max(args.noise_renders, 2)
@@ -131,7 +134,7 @@ def main():
         if marker_spp is not None and windows:
             t0 = time.perf_counter()
             crops = render_stokes_windows(ms, d["sensor"], windows, marker_spp, [1000 * s + j for j in range(len(windows))],
-                                          variant)
+                                          variant, ours)
             t_windows.append(time.perf_counter() - t0)
             after.append(mosaic(merge_windows(zero if args.boxes_only else st, windows, crops)))
     # Marker regions: the mosaic pixels inside the markers' boxes (per-angle boxes x 2).
@@ -150,8 +153,11 @@ def main():
     _noise_report(f"frame alone, {scene.render.spp} spp", np.stack(before), on_marker, scene.sensor.full_well_e,
                   pair=True, whole=not args.boxes_only)
     if after:
+        how = ("the frame's integrator" if ours is None else
+               f"every light sampled at the first {ours['inner']['all_lights_depth']} vertices, "
+               f"{ours['inner']['first_vertex_splits']} BSDF sample(s) from the first")
         _noise_report(f"with {len(windows)} marker windows ({area:.2%} of the frame, margin "
-                      f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp", np.stack(after), on_marker,
+                      f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp, {how}", np.stack(after), on_marker,
                       scene.sensor.full_well_e, whole=not args.boxes_only)
         tf, tw = np.mean(t_frame), np.mean(t_windows)
         print(f"    time: frame + windows / frame alone = {(tf + tw) / tf:.3f} (frame {tf:.1f} s, windows {tw:.1f} s, "

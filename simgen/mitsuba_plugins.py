@@ -185,4 +185,7 @@ def register() -> None:
 
     mi.register_sensor("moldsim_camera", lambda props: MoldsimCamera(props))
     mi.register_integrator("moldsim_stokes", lambda props: MoldsimStokes(props))
+    from simgen.mitsuba_path import register_path
+
+    register_path(mi, dr)
     _REGISTERED.add(variant)

@@ -152,3 +152,24 @@ def scene_to_mitsuba(inst: SceneInstance, use_python_plugins: bool = True) -> di
         out[f"overhead_{k:02d}"] = {"type": "rectangle", "to_world": _transform(M),
                                     "emitter": {"type": "area", "radiance": _spectrum(o.spectrum, radiance)}}
     return out
+
+
+def window_integrator(scene_dict: dict, render) -> dict | None:
+    """The integrator dict for the markers' ``marker_spp`` windows, or None to render them
+    with the scene's own (``render.marker_light_sampling: one``, or a scene dict built
+    without the Python plugins, whose stock ``stokes`` integrator cannot wrap
+    ``moldsim_path``).
+
+    ``render`` is the scene's :class:`simgen.schema.Render`. The windows keep the frame's
+    ``moldsim_stokes`` (its camera response) round ``moldsim_path``
+    (:mod:`simgen.mitsuba_path`: every light sampled at the first ``all_lights_depth``
+    vertices), with the frame's ``max_depth``: the same expectation as the frame's
+    ``path``, less noise where the LEDs glint.
+    """
+    integrator = scene_dict["integrator"]
+    if render.marker_light_sampling != "all" or integrator.get("type") != "moldsim_stokes":
+        return None
+    inner = {"type": "moldsim_path", "max_depth": render.max_depth,
+             "all_lights_depth": min(render.all_lights_depth, render.max_depth),
+             "first_vertex_splits": render.first_vertex_splits}
+    return {**integrator, "inner": inner}

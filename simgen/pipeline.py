@@ -20,7 +20,7 @@ from moldsim.fsio import published_folder
 from moldsim.provenance import package_versions, write_json_atomic
 from simgen import groundtruth, io, sensor as sensor_model
 from simgen.instance import SceneInstance, build_instance
-from simgen.mitsuba_scene import scene_to_mitsuba
+from simgen.mitsuba_scene import scene_to_mitsuba, window_integrator
 from simgen.render import (JIT_VARIANT, load_scene, marker_windows, merge_windows, render_stokes,
                            render_stokes_windows, select_variant)
 from simgen.scenario import Scenario, sample_rng
@@ -62,12 +62,13 @@ def sample_memory_bytes(scene: Scene) -> int:
     return int(1.25 * (MEMORY_FIXED_BYTES + per_px * w * h))
 
 
-def render_marker_refined(mi_scene, sensor_dict: dict, scene: Scene, boxes, seed: int, index: int,
+def render_marker_refined(mi_scene, scene_dict: dict, scene: Scene, boxes, seed: int, index: int,
                           variant: str) -> np.ndarray:
     """The sample's (4, H, W) Stokes render: the whole frame at ``render.spp`` (stream
     "render"), and, unless ``render.marker_spp`` is null, the windows round the markers'
     ``boxes`` (per-angle xywh; :func:`simgen.render.marker_windows`) rendered again at
-    ``render.marker_spp`` (stream "marker-render", one seed per window) and pasted in."""
+    ``render.marker_spp`` (stream "marker-render", one seed per window) with
+    :func:`simgen.mitsuba_scene.window_integrator` and pasted in."""
     render_seed = int(sample_rng(seed, index, "render").integers(0, 2**31 - 1))
     stokes = render_stokes(mi_scene, scene.render.spp, render_seed, variant).stokes
     if scene.render.marker_spp is None:
@@ -77,7 +78,8 @@ def render_marker_refined(mi_scene, sensor_dict: dict, scene: Scene, boxes, seed
     if not windows:
         return stokes
     seeds = sample_rng(seed, index, "marker-render").integers(0, 2**31 - 1, size=len(windows))
-    crops = render_stokes_windows(mi_scene, sensor_dict, windows, scene.render.marker_spp, seeds, variant)
+    crops = render_stokes_windows(mi_scene, scene_dict["sensor"], windows, scene.render.marker_spp, seeds, variant,
+                                  window_integrator(scene_dict, scene.render))
     return merge_windows(stokes, windows, crops)
 
 
@@ -94,7 +96,7 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     caster = groundtruth.RayCaster(mi_scene)
     truths = groundtruth.marker_truths(inst, caster)  # ray casts only: independent of the render
     t3 = time.perf_counter()
-    stokes = render_marker_refined(mi_scene, scene_dict["sensor"], scene, [t.bbox for t in truths],
+    stokes = render_marker_refined(mi_scene, scene_dict, scene, [t.bbox for t in truths],
                                    seed, index, variant)
     t4 = time.perf_counter()
     cam = inst.camera

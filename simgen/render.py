@@ -127,7 +127,7 @@ def load_scene(scene_dict: dict):
     return mi.load_dict(scene_dict, optimize=False)
 
 
-def render_stokes(scene, spp: int, seed: int, variant: str, sensor=None) -> StokesRender:
+def render_stokes(scene, spp: int, seed: int, variant: str, sensor=None, integrator=None) -> StokesRender:
     """Render a loaded scene (see :func:`load_scene`).
 
     Parameters
@@ -138,11 +138,15 @@ def render_stokes(scene, spp: int, seed: int, variant: str, sensor=None) -> Stok
     variant : the variant returned by :func:`select_variant`.
     sensor : another loaded sensor to render the scene with (e.g. a film crop,
         :func:`render_stokes_windows`); default the scene's own.
+    integrator : another loaded integrator (its output channels those of the scene's own);
+        default the scene's own.
     """
     import mitsuba as mi
 
     t0 = time.perf_counter()
     kwargs = {} if sensor is None else {"sensor": sensor}
+    if integrator is not None:
+        kwargs["integrator"] = integrator
     img = np.asarray(mi.render(scene, spp=spp, seed=int(seed) & 0x7FFFFFFF, **kwargs), dtype=np.float32)
     if variant == JIT_VARIANT:
         stokes = img[..., 3:7]
@@ -194,7 +198,8 @@ def marker_windows(boxes, width: int, height: int, margin_px: float) -> list[tup
     return out
 
 
-def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, variant: str) -> list[np.ndarray]:
+def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, variant: str,
+                          integrator_dict: dict | None = None) -> list[np.ndarray]:
     """Render windows of the sensor with Mitsuba's film crop, on the loaded ``scene``.
 
     Parameters
@@ -205,6 +210,8 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
     spp : samples per pixel of the windows.
     seeds : one render seed per window.
     variant : the variant returned by :func:`select_variant`.
+    integrator_dict : the windows' integrator
+        (:func:`simgen.mitsuba_scene.window_integrator`), or None for the scene's own.
 
     Returns
     -------
@@ -216,11 +223,12 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
     import mitsuba as mi
 
     out = []
+    integrator = None if integrator_dict is None else mi.load_dict(integrator_dict)
     for (x0, y0, w, h), seed in zip(windows, seeds):
         d = dict(sensor_dict)
         d["film"] = {**sensor_dict["film"], "crop_offset_x": int(x0), "crop_offset_y": int(y0),
                      "crop_width": int(w), "crop_height": int(h)}
-        out.append(render_stokes(scene, spp, seed, variant, sensor=mi.load_dict(d)).stokes)
+        out.append(render_stokes(scene, spp, seed, variant, sensor=mi.load_dict(d), integrator=integrator).stokes)
     return out
 
 

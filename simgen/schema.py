@@ -292,6 +292,18 @@ class Render(_Model):
         "multijitter sampler; null = off"))
     marker_margin_px: float = Field(4.0, ge=0, le=1000, description=(
         "per-angle pixels added on every side of each marker's ground-truth box for the marker_spp render"))
+    marker_light_sampling: Literal["all", "one"] = Field("all", description=(
+        "next-event estimation of the marker_spp windows: all = every light (each LED of the ring, the "
+        "ambient) sampled at each of the first all_lights_depth surfaces a camera ray meets (moldsim_path, "
+        "JIT variant only); one = one light picked per sample, as Mitsuba's path (and the frame at spp); the "
+        "same expectation, see docs/rendering.md"))
+    all_lights_depth: int = Field(1, ge=1, le=16, description=(
+        "with marker_light_sampling: all, how many vertices of a path (1 = the surface the camera sees) "
+        "sample every light; deeper ones pick one"))
+    first_vertex_splits: int = Field(1, ge=1, le=16, description=(
+        "with marker_light_sampling: all, how many BSDF samples continue each path from the surface the "
+        "camera sees (each weighted 1/n): more samples of the indirect light there at ~n times its cost "
+        "(measured: not a clear gain, docs/rendering.md)"))
 
     @model_validator(mode="after")
     def _check_marker_spp(self):

@@ -166,7 +166,7 @@ def test_merged_render_has_no_seam(small_scene, renderer):
     from simgen.render import marker_windows, render_stokes
 
     scene, d, ms, boxes = small_scene
-    m1, m2 = (render_marker_refined(ms, d["sensor"], scene, boxes, 0, i, renderer)[0].astype(np.float64)
+    m1, m2 = (render_marker_refined(ms, d, scene, boxes, 0, i, renderer)[0].astype(np.float64)
               for i in (1, 2))
     f1, f2 = (render_stokes(ms, SPP, s, renderer).stokes[0].astype(np.float64) for s in (11, 12))
     h, w = f1.shape
@@ -197,6 +197,6 @@ def test_same_seed_same_bytes(small_scene, renderer):
     from simgen.pipeline import render_marker_refined
 
     scene, d, ms, boxes = small_scene
-    a, b, c = (render_marker_refined(ms, d["sensor"], scene, boxes, seed, 1, renderer) for seed in (5, 5, 6))
+    a, b, c = (render_marker_refined(ms, d, scene, boxes, seed, 1, renderer) for seed in (5, 5, 6))
     assert a.tobytes() == b.tobytes()
     assert a.tobytes() != c.tobytes()

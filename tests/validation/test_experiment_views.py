@@ -100,7 +100,8 @@ def test_views_render_whole_and_keep_the_render_key_of_views_made_before_marker_
     """A view is already a window of the sensor and is rendered whole at render.spp: its
     scene has no markers' windows (render.marker_spp null), so its render key -- what a
     cached view is reused by -- is the key of the same scene written before the
-    render.marker_spp / marker_margin_px fields existed; windows on would change it."""
+    render.marker_spp / marker_margin_px fields (and the windows' light-sampling fields)
+    existed; windows on would change it."""
     import json
 
     from validation.experiment.views import render_key
@@ -110,7 +111,7 @@ def test_views_render_whole_and_keep_the_render_key_of_views_made_before_marker_
     scene = json.loads(view_scene(exp, plan).model_dump_json())
     assert scene["render"]["marker_spp"] is None
     older = json.loads(json.dumps(scene))
-    for k in ("marker_spp", "marker_margin_px"):
+    for k in ("marker_spp", "marker_margin_px", "marker_light_sampling", "all_lights_depth", "first_vertex_splits"):
         older["render"].pop(k)
     assert render_key(scene, exp.seed, plan.index) == render_key(older, exp.seed, plan.index)
     windows = json.loads(json.dumps(scene))

@@ -187,6 +187,10 @@ def _drop_none(tree):
     return tree
 
 
+#: render fields that only the markers' windows use (meaningless with ``marker_spp`` null)
+WINDOW_ONLY_RENDER_FIELDS = ("marker_margin_px", "marker_light_sampling", "all_lights_depth", "first_vertex_splits")
+
+
 def render_key(scene_json: dict, seed: int, index: int) -> str:
     """The key of what a view's render (``mean_e``) depends on: the scene (JSON form) without
     the sensor's noise-only fields and without null values (a null optional field is its
@@ -194,8 +198,9 @@ def render_key(scene_json: dict, seed: int, index: int) -> str:
     tree = copy.deepcopy(scene_json)
     for k in NOISE_ONLY_SENSOR_FIELDS:
         tree.get("sensor", {}).pop(k, None)
-    if tree.get("render", {}).get("marker_spp") is None:  # no markers' windows: their margin means nothing
-        tree.get("render", {}).pop("marker_margin_px", None)
+    if tree.get("render", {}).get("marker_spp") is None:  # no markers' windows: their settings mean nothing
+        for k in WINDOW_ONLY_RENDER_FIELDS:
+            tree.get("render", {}).pop(k, None)
     h = hashlib.sha256(json.dumps(_drop_none(tree), sort_keys=True).encode())
     h.update(f"{seed}/{index}".encode())
     return h.hexdigest()
