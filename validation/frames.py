@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from moldsim import conventions  # noqa: F401  (the frame convention cited above)
 from moldsim import dataset_format
@@ -132,7 +133,9 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
     Returns
     -------
     ``{image_type: [sigma per box]}`` of a single frame (image units); NaN for a box with
-    no pixel; empty dict when the sample has one frame.
+    no pixel, or with none that is unsaturated in every frame (saturated pixels, and their
+    neighbours, which the demosaic mixes with them, are left out: they read the same in
+    every frame); empty dict when the sample has one frame.
     """
     from detector.camera import camera_from_sample_meta
     from detector.capture import Capture, read_capture
@@ -146,9 +149,11 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
     meta_path = sample_dir / dataset_format.META
     camera = camera_from_sample_meta(json.loads(meta_path.read_text()), str(meta_path))
     sums: dict = {}
+    clipped: dict = {}  # per box, the pixels saturated in any frame (or next to one: the demosaic spreads it)
     for path in files:
         frame = read_capture(path, camera)
         s0, s1, s2 = Capture(frame.mosaic, camera, 1, frame.saturated, path).stokes(demosaic)
+        saturated = ndimage.binary_dilation(frame.saturated_per_angle(), np.ones((3, 3), bool))
         for name in image_types:
             img = image_by_name(s0, s1, s2, name)
             for k, box in enumerate(boxes):
@@ -158,9 +163,14 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
                 acc = sums.setdefault((name, k), [0.0, 0.0])
                 acc[0] = acc[0] + crop.pixels
                 acc[1] = acc[1] + crop.pixels ** 2
+                h, w = crop.pixels.shape
+                sat = saturated[crop.y0:crop.y0 + h, crop.x0:crop.x0 + w]
+                clipped[k] = clipped.get(k, False) | sat
     n = len(files)
     out = {name: [np.nan] * len(boxes) for name in image_types}
     for (name, k), (s, ss) in sums.items():
         var = np.clip((ss - s * s / n) / (n - 1), 0.0, None)
-        out[name][k] = float(np.median(np.sqrt(var)))
+        keep = ~clipped[k]
+        if keep.any():  # a saturated pixel reads the same in every frame: no noise to see
+            out[name][k] = float(np.median(np.sqrt(var[keep])))
     return out

@@ -22,7 +22,7 @@ def tiny_dataset(tmp_path_factory, renderer):
     out = tmp_path_factory.mktemp("tiny") / "ds"
     sc = load_scenario(REPO / "scenes" / "default.yaml", {
         "render.resolution_scale": 0.0625, "render.spp": 2, "render.marker_spp": 4, "markers.random.count": 2, "sensor.burst": 3,
-        "markers.random.region_mm": [120, 90], "pose.tilt_deg": 0})
+        "markers.random.region_mm": [120, 90], "pose.tilt_deg": 0, "sensor.exposure_ms": 10.0})
     generate_dataset(sc, count=2, seed=5, out=out, progress=False)
     return out
 
@@ -98,6 +98,43 @@ def test_frames_and_crlb_of_a_rendered_sample(tiny_dataset):
     # the bound's noise is the burst's temporal noise over sqrt(frames averaged)
     ratio = by_frames[3]["crlb_inputs"]["noise_sigma"] / by_frames[1]["crlb_inputs"]["noise_sigma"]
     assert ratio == pytest.approx(1 / np.sqrt(3), rel=1e-9)
+
+
+@pytest.mark.render
+def test_temporal_noise_leaves_out_saturated_pixels(tiny_dataset, tmp_path):
+    """A box whose every pixel is saturated in every frame has no temporal noise to measure
+    (NaN, not 0); with its left half saturated, the noise is the right half's alone."""
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    from detector.camera import camera_from_sample_meta
+    from validation.frames import frame_files, temporal_noise
+
+    sample = tmp_path / "sample"
+    shutil.copytree(tiny_dataset / "samples" / "000000", sample)
+    meta = json.loads((sample / "meta.json").read_text())
+    top = camera_from_sample_meta(meta, "meta.json").max_dn
+    m = next(m for m in meta["markers"] if m.get("bbox"))
+    x, y, w, h = m["bbox"]
+    box = (x, y, x + w, y + h)
+    (before,) = temporal_noise(sample, ["s0"], [box])["s0"]
+    assert np.isfinite(before) and before > 0
+    x0, x1, y0, y1 = int(2 * x) - 4, int(2 * (x + w)) + 6, int(2 * y) - 4, int(2 * (y + h)) + 6
+    xm = int(2 * (x + w / 2)) // 2 * 2
+    half = tmp_path / "half"
+    shutil.copytree(sample, half)
+    for folder, right in ((sample, x1), (half, xm)):
+        for path in frame_files(folder):
+            raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            raw[y0:y1, x0:right] = top
+            cv2.imwrite(str(path), raw)
+    assert np.isnan(temporal_noise(sample, ["s0"], [box])["s0"][0])
+    right_only = temporal_noise(half, ["s0"], [(x + w / 2 + 2, y, x + w, y + h)])["s0"][0]
+    both = temporal_noise(half, ["s0"], [box])["s0"][0]
+    print(f"left half saturated: {both:.3f}, right part alone: {right_only:.3f}, before: {before:.3f}")
+    assert both == pytest.approx(right_only, rel=0.1)
 
 
 @pytest.fixture(scope="module")
