@@ -204,7 +204,7 @@ def test_relief_without_a_view_keeps_the_2d_fit_by_default(rng):
 
 @pytest.mark.slow
 @pytest.mark.render
-def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(renderer, tmp_path):
+def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(clean_render_errors):
     """``scenes/checks/relief_clean.yaml`` (textureless panel, seven crosses to the corners,
     no tilt), noise-free S0 and DoLP of ``stokes.exr``, ground-truth boxes, with the view.
 
@@ -215,7 +215,7 @@ def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(renderer, 
     holds the part that is: the view's relief fit at least 5x closer than the 2-D fit,
     and at least as many markers kept.
     """
-    errors = _clean_render_errors(tmp_path)
+    errors = clean_render_errors
     for image in ("s0", "dolp"):
         relief, plain = errors[image]
         both = np.isfinite(relief) & np.isfinite(plain)
@@ -228,8 +228,8 @@ def test_relief_fit_on_the_clean_render_removes_most_of_the_wall_bias(renderer, 
 @pytest.mark.xfail(reason="issue 10's goal (median <= 0.1 px, max <= 0.3 px, <= 1 of 7 rejected) not reached: "
                           "measured S0 median 0.08 px but max 0.86 px (7/7 kept), DoLP median 0.18 px, max 0.97 px, "
                           "5/7 kept", strict=False)
-def test_relief_fit_on_the_clean_render_meets_the_issue_goal(renderer, tmp_path):
-    errors = _clean_render_errors(tmp_path)
+def test_relief_fit_on_the_clean_render_meets_the_issue_goal(clean_render_errors):
+    errors = clean_render_errors
     for image in ("s0", "dolp"):
         relief, _ = errors[image]
         kept = relief[np.isfinite(relief)]
@@ -244,11 +244,11 @@ def test_relief_fit_on_the_clean_render_meets_the_issue_goal(renderer, tmp_path)
                           "development straight, 0.46 / 0.80 px held-out (docs/refiner.md); this test's render "
                           "(default 256-spp windows) 0.50 px over 5 of 7", strict=True,
                    raises=AssertionError)
-def test_height_vector_from_the_image_alone_agrees_with_the_view(renderer, tmp_path):
+def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render):
     """The relief fit with p free (``relief="image"``) on the clean render's noise-free S0:
     its p against the view's at the true top-face centre, median over the accepted
     markers (at least 5 of 7), within issue 10's 0.3 px."""
-    sample, meta = _clean_render(tmp_path)
+    sample, meta = clean_render
     from simgen.io import read_exr
 
     stokes = read_exr(sample / "stokes.exr")
@@ -263,23 +263,26 @@ def test_height_vector_from_the_image_alone_agrees_with_the_view(renderer, tmp_p
     assert len(gaps) >= 5 and np.median(gaps) <= 0.3, gaps
 
 
-def _clean_render(tmp_path):
-    """The clean scene rendered once (no burst): its sample folder and parsed meta.json."""
-    out = tmp_path / "clean"
+@pytest.fixture(scope="module")
+def clean_render(renderer, tmp_path_factory):
+    """The clean scene rendered once for this module's tests (no burst): its sample folder
+    and parsed meta.json (the session's ``renderer`` gate runs first)."""
+    out = tmp_path_factory.mktemp("relief") / "clean"
     subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", "scenes/checks/relief_clean.yaml", "--count",
                     "1", "--seed", "0", "--out", str(out), "--set", "sensor.burst=1", "--no-progress"], check=True)
     sample = out / "samples" / "000000"
     return sample, json.loads((sample / "meta.json").read_text())
 
 
-def _clean_render_errors(tmp_path):
+@pytest.fixture(scope="module")
+def clean_render_errors(clean_render):
     """Per marker of the clean render, the distance to the top-face centre of the relief
     fit with the view and of the 2-D fit (NaN where rejected), S0 and DoLP."""
     from simgen.io import read_exr
 
     from detector.polarimetry import image_by_name
 
-    sample, meta = _clean_render(tmp_path)
+    sample, meta = clean_render
     stokes = read_exr(sample / "stokes.exr")
     s0, s1, s2 = (stokes[k].astype(np.float64) for k in ("S0", "S1", "S2"))
     view = view_from_sample_meta(meta)
