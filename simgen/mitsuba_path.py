@@ -18,6 +18,11 @@ against the scene's (selection probability included). Delta lights (the LEDs) ne
 MIS. Polarization as path.cpp: ``Spectrum`` is a Mueller matrix (``*`` is its product),
 the BSDF's local-frame matrices are turned to world frames with ``to_world_mueller``.
 
+Two options, measured and off by default (``docs/rendering.md``): ``all_lights_depth`` (every
+emitter sampled at the first N vertices, not only the first) and ``first_vertex_splits``
+(N BSDF samples continue each path from the first vertex, each weighted 1/N; the MIS
+weights stay the one-sample power heuristic, which still sums to one over the strategies).
+
 The path loop is unrolled in Python (``max_depth`` is small and finite here: a JIT variant
 traces it into one kernel). Only the JIT (LLVM/CUDA) variants: the Python plugins need
 them. ``tests/simgen/test_mitsuba_path.py`` checks it against ``path`` (same expectation,

@@ -158,7 +158,8 @@ def window_integrator(scene_dict: dict, render) -> dict | None:
     """The integrator dict for the markers' ``marker_spp`` windows, or None to render them
     with the scene's own (``render.marker_light_sampling: one``, or a scene dict built
     without the Python plugins, whose stock ``stokes`` integrator cannot wrap
-    ``moldsim_path``).
+    ``moldsim_path``, or a ``max_depth`` beyond
+    :data:`simgen.mitsuba_path.MAX_UNROLLED_DEPTH`).
 
     ``render`` is the scene's :class:`simgen.schema.Render`. The windows keep the frame's
     ``moldsim_stokes`` (its camera response) round ``moldsim_path``
@@ -166,8 +167,11 @@ def window_integrator(scene_dict: dict, render) -> dict | None:
     vertices), with the frame's ``max_depth``: the same expectation as the frame's
     ``path``, less noise where the LEDs glint.
     """
+    from simgen.mitsuba_path import MAX_UNROLLED_DEPTH
+
     integrator = scene_dict["integrator"]
-    if render.marker_light_sampling != "all" or integrator.get("type") != "moldsim_stokes":
+    if (render.marker_light_sampling != "all" or integrator.get("type") != "moldsim_stokes"
+            or render.max_depth > MAX_UNROLLED_DEPTH):  # a longer path: the loop is unrolled
         return None
     inner = {"type": "moldsim_path", "max_depth": render.max_depth,
              "all_lights_depth": min(render.all_lights_depth, render.max_depth),

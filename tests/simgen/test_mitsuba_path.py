@@ -136,3 +136,20 @@ def test_all_lights_path_matches_path_on_a_toy_scene_pixel_by_pixel(renderer):
             sems.append(stack.std(0, ddof=1) / np.sqrt(stack.shape[0]))
         z = (means[1] - means[0]) / np.sqrt(sems[0] ** 2 + sems[1] ** 2 + 1e-12)
         assert means[0].max() > 0 and np.mean(np.abs(z) > 5) < 0.01, (depth, np.sort(np.abs(z).ravel())[-10:])
+
+
+def test_window_integrator_falls_back_to_the_scenes_own_where_it_cannot_hold():
+    """The windows' integrator: ``moldsim_path`` round the frame's ``moldsim_stokes`` with the
+    frame's depth; the scene's own (None) with ``one``, with the stock ``stokes`` (no Python
+    plugins) and with a path longer than the unrolled loop."""
+    from simgen.mitsuba_path import MAX_UNROLLED_DEPTH
+    from simgen.mitsuba_scene import window_integrator
+    from simgen.schema import Render
+
+    ours = {"type": "moldsim_stokes", "inner": {"type": "path", "max_depth": 4}, "response": "1,1"}
+    got = window_integrator({"integrator": ours}, Render(max_depth=3, all_lights_depth=5))
+    assert got == {"type": "moldsim_stokes", "response": "1,1",
+                   "inner": {"type": "moldsim_path", "max_depth": 3, "all_lights_depth": 3, "first_vertex_splits": 1}}
+    assert window_integrator({"integrator": ours}, Render(marker_light_sampling="one")) is None
+    assert window_integrator({"integrator": {"type": "stokes", "inner": {"type": "path"}}}, Render()) is None
+    assert window_integrator({"integrator": ours}, Render(max_depth=MAX_UNROLLED_DEPTH + 1)) is None
