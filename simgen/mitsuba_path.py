@@ -140,6 +140,7 @@ def register_path(mi, dr) -> None:
             return []
 
         def to_string(self):
-            return f"MoldsimPath[max_depth={self.max_depth}, all emitters at the first vertex]"
+            return (f"MoldsimPath[max_depth={self.max_depth}, every emitter at the first {self.all_lights_depth} "
+                    f"vertices, {self.first_vertex_splits} BSDF sample(s) from the first]")
 
     mi.register_integrator("moldsim_path", lambda props: MoldsimPath(props))

@@ -284,7 +284,7 @@ class Render(_Model):
     sampler: Literal["multijitter", "ldsampler", "orthogonal", "stratified", "independent"] = Field(
         "multijitter", description="Mitsuba sampler; stratified ones spread the ring's LEDs evenly over the "
         "samples of a pixel (one emitter is picked per light sample)")
-    marker_spp: int | None = Field(256, ge=1, le=65536, description=(
+    marker_spp: int | None = Field(64, ge=1, le=65536, description=(
         "samples per pixel of a second render of the markers' neighbourhoods (each marker's box grown by "
         "marker_margin_px, rendered with the film's crop window and pasted into the spp frame; the same "
         "rays per pixel, so no seam, see docs/rendering.md); it brings the render noise there below the "

@@ -38,3 +38,7 @@ render:
   spp: 64
   max_depth: 4
   resolution_scale: 0.5
+  # the markers' windows as when this scene's recorded figures were made (before 2026-12-18's
+  # all-lights default): 256 spp, one light per sample (docs/rendering.md)
+  marker_spp: 256
+  marker_light_sampling: one

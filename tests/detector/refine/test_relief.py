@@ -242,7 +242,7 @@ def test_relief_fit_on_the_clean_render_meets_the_issue_goal(clean_render_errors
 @pytest.mark.xfail(reason="issue 10's goal (p from the image alone within 0.3 px of the view's) not reached: "
                           "bench_relief.py on 4096-spp-window renders, noise-free S0, median |p - p_view| 0.35 px "
                           "development straight, 0.46 / 0.80 px held-out (docs/refiner.md); this test's render "
-                          "(default 256-spp windows) 0.50 px over 5 of 7", strict=True,
+                          "(its windows at 256 spp with path, at 085286d) 0.50 px over 5 of 7", strict=True,
                    raises=AssertionError)
 def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render):
     """The relief fit with p free (``relief="image"``) on the clean render's noise-free S0:
