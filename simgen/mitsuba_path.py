@@ -24,7 +24,9 @@ emitter sampled at the first N vertices, not only the first) and ``first_vertex_
 weights stay the one-sample power heuristic, which still sums to one over the strategies).
 
 The path loop is unrolled in Python (``max_depth`` is small and finite here: a JIT variant
-traces it into one kernel). Only the JIT (LLVM/CUDA) variants: the Python plugins need
+traces it into one kernel); the loop over the emitters is a symbolic ``dr.while_loop``, so
+the kernel holds one emitter call and one BSDF evaluation for all of them (unrolled over 17
+emitters it took ~1 min to compile for every new scene, and ran 2x slower). Only the JIT (LLVM/CUDA) variants: the Python plugins need
 them. ``tests/simgen/test_mitsuba_path.py`` checks it against ``path`` (same expectation,
 from independent renders' scatter) and that it is less noisy where the LEDs glint.
 """
@@ -89,10 +91,7 @@ def register_path(mi, dr) -> None:
                 bsdf = si.bsdf(ray)
                 active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
                 if depth < self.all_lights_depth:
-                    for emitter in scene.emitters():
-                        result = self._next_event(scene, si, bsdf, ctx, beta, result, active_em,
-                                                  *emitter.sample_direction(si, sampler.next_2d(), active_em),
-                                                  emitter=emitter)
+                    result = self._every_light(scene, sampler, si, bsdf, ctx, beta, result, active_em)
                 else:
                     ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
                     result = self._next_event(scene, si, bsdf, ctx, beta, result, active_em, ds_em, em_weight)
@@ -123,12 +122,35 @@ def register_path(mi, dr) -> None:
                 prev_si, prev_pdf, prev_delta = b["prev_si"], b["prev_pdf"], b["prev_delta"]
             return result
 
+        def _every_light(self, scene, sampler, si, bsdf, ctx, beta, result, active):
+            """Next-event estimation from every emitter of the scene, one sample each. A
+            symbolic loop over the emitters (not a Python loop): the kernel then holds one
+            emitter call and one BSDF evaluation, not one per light (unrolled, the kernel
+            took ~1 min to compile for every new scene)."""
+            emitters = scene.emitters_dr()
+            count = dr.width(emitters)
+
+            def body(k, sampler, result):
+                emitter = dr.gather(mi.EmitterPtr, emitters, k, active)
+                ds, em_weight = emitter.sample_direction(si, sampler.next_2d(), active)
+                return k + 1, sampler, self._next_event(scene, si, bsdf, ctx, beta, result, active, ds, em_weight,
+                                                        test_visibility=True)
+
+            k0 = dr.opaque(mi.UInt32, 0, dr.width(active))
+            result = mi.Spectrum(result)
+            dr.make_opaque(result)  # literal zeros in the loop state would be re-recorded as constants
+            _, _, result = dr.while_loop(state=(k0, sampler, result), cond=lambda k, *_: k < count,
+                                         body=body, labels=("k", "sampler", "result"),
+                                         label="moldsim_path: every light")
+            return result
+
         @staticmethod
-        def _next_event(scene, si, bsdf, ctx, beta, result, active, ds, em_weight, emitter=None):
+        def _next_event(scene, si, bsdf, ctx, beta, result, active, ds, em_weight, test_visibility=False):
             """Add one emitter sample's contribution (``em_weight`` = radiance / pdf; with
-            ``emitter`` given, sampled from it alone, so its visibility is tested here)."""
+            ``test_visibility``, a sample from one emitter's own ``sample_direction``, whose
+            shadow ray is tested here)."""
             active = active & (ds.pdf != 0.0)
-            if emitter is not None:
+            if test_visibility:
                 active &= ~scene.ray_test(si.spawn_ray_to(ds.p), active)
             wo = si.to_local(ds.d)
             bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active)
