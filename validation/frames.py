@@ -149,11 +149,11 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
     meta_path = sample_dir / dataset_format.META
     camera = camera_from_sample_meta(json.loads(meta_path.read_text()), str(meta_path))
     sums: dict = {}
-    clipped: dict = {}  # per box, the pixels saturated in any frame (or next to one: the demosaic spreads it)
+    clipped = False  # the pixels saturated in any frame (or next to one: the demosaic spreads it)
     for path in files:
         frame = read_capture(path, camera)
         s0, s1, s2 = Capture(frame.mosaic, camera, 1, frame.saturated, path).stokes(demosaic)
-        saturated = ndimage.binary_dilation(frame.saturated_per_angle(), np.ones((3, 3), bool))
+        clipped = clipped | ndimage.binary_dilation(frame.saturated_per_angle(), np.ones((3, 3), bool))
         for name in image_types:
             img = image_by_name(s0, s1, s2, name)
             for k, box in enumerate(boxes):
@@ -163,14 +163,11 @@ def temporal_noise(sample_dir: str | Path, image_types, boxes, demosaic: str = "
                 acc = sums.setdefault((name, k), [0.0, 0.0])
                 acc[0] = acc[0] + crop.pixels
                 acc[1] = acc[1] + crop.pixels ** 2
-                h, w = crop.pixels.shape
-                sat = saturated[crop.y0:crop.y0 + h, crop.x0:crop.x0 + w]
-                clipped[k] = clipped.get(k, False) | sat
     n = len(files)
     out = {name: [np.nan] * len(boxes) for name in image_types}
     for (name, k), (s, ss) in sums.items():
         var = np.clip((ss - s * s / n) / (n - 1), 0.0, None)
-        keep = ~clipped[k]
+        keep = ~crop_box(clipped, boxes[k]).pixels  # the same pixels as the image's crop
         if keep.any():  # a saturated pixel reads the same in every frame: no noise to see
             out[name][k] = float(np.median(np.sqrt(var[keep])))
     return out
