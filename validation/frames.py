@@ -35,6 +35,9 @@ class SampleImages:
     saturated : (H, W) bool, any of a superpixel's pixels saturated in any frame used.
     n_frames : frames averaged.
     meta : the sample's parsed meta.json.
+    mosaic : (2H, 2W) float64 the frames' mean raw mosaic (DN, black level removed), or None.
+    mosaic_saturated : (2H, 2W) bool, its pixels saturated in any frame used, or None.
+    layout : the camera's 2 x 2 mosaic layout (degrees), or None.
     """
 
     s0: np.ndarray
@@ -43,6 +46,9 @@ class SampleImages:
     saturated: np.ndarray
     n_frames: int
     meta: dict
+    mosaic: np.ndarray | None = None
+    mosaic_saturated: np.ndarray | None = None
+    layout: tuple | None = None
 
     def image(self, name: str, saturated_as_nan: bool = False) -> np.ndarray:
         """One polarimetric image by name (``detector.polarimetry.image_by_name``),
@@ -100,7 +106,8 @@ def load_sample(sample_dir: str | Path, n_frames: int | None = None, demosaic: s
             saturated = frame.saturated.copy() if saturated is None else saturated | frame.saturated
         capture = Capture(total / n, camera, n, saturated, sample_dir, (0, 0), tuple(files[:n]))
     s0, s1, s2 = capture.stokes(demosaic)
-    return SampleImages(s0, s1, s2, capture.saturated_per_angle(), capture.n_frames, meta)
+    return SampleImages(s0, s1, s2, capture.saturated_per_angle(), capture.n_frames, meta, capture.mosaic,
+                        capture.saturated, capture.layout)
 
 
 def instance_mask(sample_dir: str | Path, marker_id: int) -> np.ndarray | None:

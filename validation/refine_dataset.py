@@ -33,6 +33,8 @@ from validation.groundtruth import load_annotations
 from validation.matching import greedy_match
 
 #: The images of the paper's Table 3, in its order.
+#: the refine "image" that is the raw mosaic itself (detector.names.REFINE_IMAGES)
+MOSAIC = "mosaic"
 TABLE3_IMAGES = ("i0", "i45", "i90", "i135", "s0", "s1", "s2", "aolp", "dolp")
 METHODS = ("hough", "model")
 
@@ -70,7 +72,10 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
     Parameters
     ----------
     dataset : a moldsim dataset folder.
-    image_types : names of ``detector.polarimetry.SINGLE_IMAGES`` (e.g. TABLE3_IMAGES).
+    image_types : names of ``detector.polarimetry.SINGLE_IMAGES`` (e.g. TABLE3_IMAGES), or
+        "mosaic": the relief fit on the raw mosaic's own pixels
+        (:func:`detector.refine.mosaic.refine_cross_mosaic`; "model" only: the other methods
+        are not run on it; without a view its fits are rejected, saying so; no CRLB).
     methods : "model" and/or "hough".
     frames : frame counts to average (None = all of the sample's frames).
     detections : boxes to refine (COCO results); None = the ground-truth boxes.
@@ -105,18 +110,26 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
         masks = {}
         xyxys = [(x - box_margin_px, y - box_margin_px, x + w + box_margin_px, y + h + box_margin_px)
                  for _, (x, y, w, h), _, _ in boxes]
-        sigma_one = temporal_noise(sample_dir, image_types, xyxys) if with_crlb else {}
+        single = [t for t in image_types if t != MOSAIC]
+        sigma_one = temporal_noise(sample_dir, single, xyxys) if with_crlb and single else {}
         for n_frames in frames:
             sample = load_sample(sample_dir, n_frames)
             view = view_from_sample_meta(sample.meta, str(sample_dir / dataset_format.META)) if use_view else None
             for image_type in image_types:
-                pixels = sample.image(image_type)
-                refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing
+                if image_type == MOSAIC:
+                    pixels, refine_one = None, _mosaic_refiner(sample, view)
+                else:
+                    pixels = sample.image(image_type)
+                    refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing
+
+                    def refine_one(box, method, refine_pixels=refine_pixels):
+                        return refine_cross(refine_pixels, box, method=method, view=view)
                 for b, (category_id, (x, y, w, h), score, ann) in enumerate(boxes):
                     xyxy = xyxys[b]
-                    fits = {method: refine_cross(refine_pixels, xyxy, method=method, view=view) for method in methods}
+                    fits = {method: refine_one(xyxy, method) for method in methods
+                            if image_type != MOSAIC or method == "model"}
                     crlb_cov, crlb_inputs = None, None
-                    if with_crlb and ann is not None:
+                    if with_crlb and ann is not None and pixels is not None:
                         # One bound per marker and image: it describes the data, not the method; the
                         # model fit's measured conditions are used where that fit was accepted.
                         mid = ann.get("marker_id")
@@ -136,3 +149,17 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
                             det["candidate"] = [fit.quality["candidate_x"], fit.quality["candidate_y"]]
                         out.append(_clean(det))
     return out
+
+
+def _mosaic_refiner(sample, view):
+    """``refine(box, method) -> CrossFit`` on the sample's raw mosaic (its per-angle S0 and
+    DoLP, as the other images are refined, start the fit)."""
+    from detector.refine import mosaic
+
+    per_angle = {name: sample.image(name, saturated_as_nan=True) for name in mosaic.START_IMAGES}
+
+    def refine(box, method):
+        return mosaic.refine_cross_mosaic(sample.mosaic, sample.layout, box, view,
+                                          saturated=sample.mosaic_saturated, per_angle=per_angle)
+
+    return refine

@@ -19,7 +19,9 @@ The steps, each in its module:
    projected height vector ``p``), which reports the top-face centre; a 2-D fit that a
    relief seen obliquely made fail is *rescued* by it (:data:`RESCUABLE_REASONS`).
 
-:mod:`detector.crlb` computes the Cramer-Rao bound of the same models. The numpy
+:mod:`detector.refine.mosaic` fits the same relief model to a DoFP mosaic's own raw
+pixels (S0, S1 and S2 amplitudes per strip), started from this module's relief fits
+(``relief_fits``). :mod:`detector.crlb` computes the Cramer-Rao bound of the same models. The numpy
 reference and the numba kernels (:mod:`detector.refine.backend`) give the same fits to
 rounding (1e-9 is tested).
 
@@ -194,7 +196,8 @@ class ModelParams:
             raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
 
 
-def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView | None = None) -> CrossFit:
+def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView | None = None,
+                 relief_fits: list | None = None) -> CrossFit:
     """Fit the cross model to the crop of ``box`` (image and box already validated).
 
     Parameters
@@ -204,6 +207,9 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
     params : :class:`ModelParams`.
     view : the camera and panel pose (:class:`~detector.refine.view.MarkerView`) for the
         relief fit's projected height vector, or None (estimated from the image).
+    relief_fits : a list, or None: every relief fit made, accepted or not, is appended as
+        ``(ReliefFit, origin)`` (crop-local fit, the crop's reference point in the image):
+        the starts of the fit on the mosaic's pixels (:mod:`detector.refine.mosaic`).
 
     Returns
     -------
@@ -268,7 +274,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
         # face is not a bar, a faint bar of two wall lines drifts onto the strong one): the
         # relief fit then starts from it, or from the coarse start, and is judged on its own
         fit, rescue_from = _rescue(pixels, finite, xx, yy, (plain.vec, vec_start), origin, params, view, noise,
-                                   box_local, half_extent)
+                                   box_local, half_extent, relief_fits)
         if not isinstance(fit, str) and not _near_box_centre(np.add(origin, fit.centre), box, image.shape):
             fit = f"centre more than {RESCUE_BOX_FRACTION:g} of the box from its centre"
         if not isinstance(fit, str):
@@ -284,7 +290,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
     relief = {}
     if relief_on:
         if fit is None:
-            fit = _relief(pixels, finite, xx, yy, vec, origin, params, view, noise, half_extent)
+            fit = _relief(pixels, finite, xx, yy, vec, origin, params, view, noise, half_extent, sink=relief_fits)
         if isinstance(fit, str):
             return rejected(f"relief fit: {fit}", box, "model", candidate_x=x, candidate_y=y, **best.quality)
         x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
@@ -333,7 +339,8 @@ def _rescuable(vec, params: ModelParams, box_local) -> bool:
                 and axis_separation_deg(vec) >= params.min_axis_separation_deg)
 
 
-def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noise, box_local, half_extent):
+def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noise, box_local, half_extent,
+            sink=None):
     """The relief fit from a rejected 2-D fit: from each of ``vecs`` (the 2-D fit, the
     coarse start) that is usable, then, with a view, from the coarse start redone with each
     of its axes and the axis perpendicular to it on the panel (a faint bar of two thin wall
@@ -353,7 +360,8 @@ def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noi
             start = None if other is None else unsigned_start(pixels, finite, xx, yy, (phi, other), midpoint)
             if start is None or not _rescuable(start, params, box_local):
                 continue
-        fit = _relief(pixels, finite, xx, yy, start, origin, params, view, noise, half_extent, rescued=True)
+        fit = _relief(pixels, finite, xx, yy, start, origin, params, view, noise, half_extent, rescued=True,
+                      sink=sink)
         if not isinstance(fit, str):
             return fit, start
         reason = fit
@@ -361,7 +369,7 @@ def _rescue(pixels, finite, xx, yy, vecs, origin, params: ModelParams, view, noi
 
 
 def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: MarkerView | None, noise: float,
-            half_extent, rescued: bool = False) -> ReliefFit | str:
+            half_extent, rescued: bool = False, sink: list | None = None) -> ReliefFit | str:
     """The relief fit (:func:`detector.refine.relief.fit_relief`) on the bars' band, started
     from the accepted 2-D fit ``vec``, in crop-local pixels (``origin``: the crop's reference
     point in the image), with its acceptance figures in ``quality``; or a reason string."""
@@ -377,6 +385,8 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
     fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top, backend=params.backend)
     if isinstance(fit, str):
         return fit
+    if sink is not None:
+        sink.append((fit, origin))
     reason = judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued)
     if reason:
         return reason

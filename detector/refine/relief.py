@@ -60,8 +60,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from detector.refine import _dual as dual
-from detector.refine.relief_model import (LINEAR_NAMES, _bar_coordinates, _Relief, _wall_and_halo_strips,
-                                          _wall_reaches, relief_kernel)
+from detector.refine.relief_model import (LINEAR_NAMES, _bar_coordinates, _features, _Relief,
+                                          _wall_and_halo_strips, _wall_reaches, relief_kernel)
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -131,7 +131,7 @@ def _arm_figures(model: _Relief, q, m, geometry, coef, residual):
     cx, cy, phi1, phi2, s, _, _ = model.unpack(q)
     amplitudes, signals = [], []
     for j, phi in enumerate((phi1, phi2)):
-        cols = _BAR_COLUMNS[j]
+        cols = [c + len(LINEAR_NAMES) * b for b in range(model.n_blocks) for c in _BAR_COLUMNS[j]]
         component = m[:, cols] @ coef[cols]
         t, _ = _bar_coordinates(model.xx - cx, model.yy - cy, phi)
         overlap = 0.5 * geometry[1 - j].width + geometry[1 - j].draft + 2.0 * s
@@ -215,7 +215,8 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
 
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
-               max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto") -> ReliefFit | str:
+               max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
+               stokes_factors=None) -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -240,6 +241,12 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     backend : ``"auto"`` (the compiled kernel, :mod:`detector.refine._numba.relief`, where
         numba imports; else numpy), ``"numba"`` (ImportError without it) or ``"numpy"``
         (the reference path, :mod:`detector.refine._dual`); they agree to rounding.
+    stokes_factors : None (``pixels`` are one image), or (n,) x 3 per pixel of ``pixels``
+        (flattened) the factors of S0, S1 and S2 in its value: the pixels are a DoFP
+        mosaic's, each at its own place (``xx, yy`` in per-angle pixels), and each strip has
+        an S0, an S1 and an S2 amplitude (:func:`detector.refine.mosaic.refine_cross_mosaic`). The start is then
+        taken as it is (no grid search: its 1-D models are of one image), and the blur's
+        floor is that of the mosaic's pixel (half a per-angle pixel wide).
 
     Returns
     -------
@@ -249,9 +256,14 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     if mask.sum() < 40:
         return "too few pixels in the bars' band"
     bx, by, data = xx[mask], yy[mask], pixels.ravel()[mask]
+    mosaic = stokes_factors is not None
+    factors = np.asarray(stokes_factors, dtype=np.float64).reshape(-1, 3)[mask] if mosaic else None
     s0 = max(start.s, 0.35)
-    offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry,
-                                              candidates=START_CANDIDATES if geometry is not None else 1)
+    if mosaic:
+        offsets, base_offsets = [[0.0], [0.0]], [[0.0], [0.0]]
+    else:
+        offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry,
+                                                  candidates=START_CANDIDATES if geometry is not None else 1)
     normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in (start.phi1, start.phi2)])
     try:
         inverse = np.linalg.inv(normals)
@@ -262,15 +274,17 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
     else:  # the view's p, from its offsets b_j = -p . n_j of both bars
         p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
-    model = _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend))
+    model = _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend),
+                    stokes_factors=factors)
     q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
+    min_s = _MIN_S * (0.5 if mosaic else 1.0)
     if geometry is not None:
         q0 += arms
-        lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 4
+        lower = [-np.inf] * 4 + [min_s] + [2.0] * 4
     else:
         q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
-        lower = [-np.inf] * 4 + [_MIN_S] + [2.0] * 2 + [-np.inf] * 2
+        lower = [-np.inf] * 4 + [min_s] + [2.0] * 2 + [-np.inf] * 2
     upper = [np.inf] * len(q0)
     # a rejected 2-D fit's arm may be shorter than the bound
     q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)
@@ -282,7 +296,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
 
         q0 = min((start_cost(shift) for shift in shifts), key=lambda c: c[0])[1]
     starts = [q0]
-    if geometry is None and np.any(p0 != 0):
+    if geometry is None and not mosaic and np.any(p0 != 0):
         q_flat = q0.copy()
         q_flat[7:9] = 0.0
         q_flat[:2] = [start.cx, start.cy]
@@ -296,7 +310,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
             best = res
     m, geom = model.design(best.x)
     coef, residual = model.solve(m)
-    n_lin = int(np.sum(np.abs(coef[3:]) > 0)) + 3
+    m, _ = model.fitted(m)
+    n_lin = int(np.sum(np.abs(coef[_features(coef.size)]) > 0)) + 3 * model.n_blocks
     dof = max(residual.size - best.x.size - n_lin, 1)
     residual_variance = float(residual @ residual) / dof
     jac = best.jac
@@ -310,7 +325,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         cov[2:, 2:] = cov_q[7:9, 7:9]
         cov[:2, 2:] = cov_q[:2, 7:9]
         cov[2:, :2] = cov_q[7:9, :2]
-    amplitudes = dict(zip(LINEAR_NAMES, (float(c) for c in coef)))
+    amplitudes = dict(zip(model.linear_names(), (float(c) for c in coef)))
     arm_amplitudes, arm_signals = _arm_figures(model, best.x, m, geom, coef, residual)
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,

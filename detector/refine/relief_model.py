@@ -72,12 +72,23 @@ def _bar_coordinates(dx, dy, phi):
     return dx * ux + dy * uy, -dx * uy + dy * ux
 
 
+def _features(n_columns: int) -> np.ndarray:
+    """Which of ``n_columns`` fitted columns (blocks of :data:`LINEAR_NAMES`) are features
+    (ridged), not a block's background plane ``a, gx, gy``."""
+    return np.arange(n_columns) % len(LINEAR_NAMES) >= 3
+
+
 class _Relief:
     """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
 
     def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool,
-                 kernel=None):
+                 kernel=None, stokes_factors=None):
         self.xx, self.yy, self.data = (np.ascontiguousarray(a, dtype=np.float64) for a in (xx, yy, data))
+        # (n, 3) per pixel the factors of S0, S1, S2 in its value (a mosaic's pixel behind a
+        # polarizer at t: (1, cos 2t, sin 2t) / 2), or None (the pixels are of one image): the
+        # fitted design matrix is then B = 3 blocks of the 20 columns, one per Stokes component
+        self.stokes_factors = None if stokes_factors is None else np.ascontiguousarray(stokes_factors, np.float64)
+        self.n_blocks = 1 if stokes_factors is None else self.stokes_factors.shape[1]
         self.dims = dims
         self.geometry = geometry
         self.view_p = view_p  # the view's p (2,), or None
@@ -85,6 +96,26 @@ class _Relief:
         self.kernel = kernel  # detector.refine._numba.relief, or None: the numpy (dual) path
         self._last = None  # (q, m, lhs, largest, coef, residual) of the last residual evaluation
         self._edges = None  # (q, the kernel's edge offsets at q) of the last kernel call
+
+    def row_factors(self) -> np.ndarray:
+        """(n, B) ``F``: row ``i`` of block ``b`` of the fitted design matrix is ``F_ib`` times
+        row ``i`` of the 20 columns (the pixel's Stokes factors; 1 for one image)."""
+        return np.ones((self.xx.size, 1)) if self.stokes_factors is None else self.stokes_factors
+
+    def fitted(self, m):
+        """``(M_fit, y)``: the fitted problem's design matrix (n, 20 B) from the 20 columns
+        ``m`` (n, 20) (``m`` itself for one image), and the data."""
+        if self.stokes_factors is None:
+            return m, self.data
+        f = self.stokes_factors
+        return (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1), self.data
+
+    def linear_names(self) -> tuple[str, ...]:
+        """Names of the fitted amplitudes: :data:`LINEAR_NAMES`, per Stokes component
+        (``"S1:wall1+"``) when the pixels are a mosaic's."""
+        if self.stokes_factors is None:
+            return LINEAR_NAMES
+        return tuple(f"S{b}:{name}" for b in range(self.n_blocks) for name in LINEAR_NAMES)
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
@@ -198,19 +229,28 @@ class _Relief:
         return offsets, d_offsets, heights, d_heights, mirrors
 
     def _kernel_columns(self, q, derivatives, coef=None, residual=None):
-        """The compiled kernel's design matrix, and with ``derivatives`` its ``(dM_k c,
-        dM_k^T r, d diag(M^T M))`` at the amplitudes ``coef`` and residual ``residual``."""
+        """The compiled kernel's design matrix (n, 20), and with ``derivatives`` the fitted
+        problem's ``(dM_k c (n, P), dM_k^T r (P, 20 B), d diag(M^T M) (P, 20 B))`` at its
+        amplitudes ``coef`` (20 B,) and residual ``residual`` (n,)."""
         q = np.asarray(q, dtype=np.float64)
         n, n_par = self.xx.size, len(q)
         m = np.empty((n, 20))
         if derivatives:
-            sums = np.empty((n, n_par)), np.empty((n_par, 20)), np.empty((n_par, 20))
+            f = self.row_factors()
+            blocks = f.shape[1]
+            per_pixel = np.ascontiguousarray(f @ np.reshape(coef, (blocks, 20)))
+            residual, weights = np.ascontiguousarray(residual[:, None] * f), np.ascontiguousarray(f * f)
+            sums = np.empty((n, n_par)), np.empty((blocks, n_par, 20)), np.empty((blocks, n_par, 20))
+            coef = per_pixel
         else:
-            coef, residual, sums = np.zeros(20), np.zeros(1), (np.empty((0, 0)),) * 3
+            coef, residual, weights = np.zeros((1, 20)), np.zeros((1, 1)), np.zeros((1, 1))
+            sums = np.empty((0, 0)), np.empty((0, 0, 0)), np.empty((0, 0, 0))
         if self._edges is None or not np.array_equal(self._edges[0], q):
             self._edges = (q.copy(), self._edge_offsets(q))
         self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edges[1],
-                                   derivatives, coef, residual, m, *sums)
+                                   derivatives, coef, residual, weights, m, *sums)
+        if derivatives:  # the blocks side by side, as the fitted design matrix's columns
+            sums = sums[0], *(np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(n_par, -1) for a in sums[1:])
         return m, sums
 
     def solve_linear(self, q):
@@ -223,29 +263,30 @@ class _Relief:
         """``(gram + ridge, the column whose diagonal sets the ridge or None)`` of ``m`` (its
         top-face column zeroed in place when the top face is tied)."""
         if not self.free_top:
-            m[:, 3] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
+            m[:, 3::20] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
         diagonal = np.diag(gram)
         largest = int(np.argmax(diagonal))
         scale = float(diagonal[largest])
-        ridge = np.zeros(m.shape[1])
-        ridge[3:] = _RIDGE * max(scale, 1e-12)
+        ridge = np.where(_features(m.shape[1]), _RIDGE * max(scale, 1e-12), 0.0)
         return gram + np.diag(ridge), (largest if scale > 1e-12 else None)
 
     def solve(self, m):
-        """Amplitudes and residual for the design matrix ``m`` (its top-face column zeroed in
-        place when the top face is tied)."""
-        lhs, _ = self._normal_equations(m)
-        coef = np.linalg.solve(lhs, m.T @ self.data)
-        return coef, self.data - m @ coef
+        """Amplitudes and residual for the 20 columns ``m`` (its top-face column zeroed in place
+        when the top face is tied and the pixels are of one image)."""
+        mw, yw = self.fitted(m)
+        lhs, _ = self._normal_equations(mw)
+        coef = np.linalg.solve(lhs, mw.T @ yw)
+        return coef, yw - mw @ coef
 
     def residual(self, q):
         if self.kernel is None:
             return self.solve_linear(q)[1]
         m = self._kernel_columns(q, False)[0]
+        m, y = self.fitted(m)
         lhs, largest = self._normal_equations(m)
-        coef = np.linalg.solve(lhs, m.T @ self.data)
-        residual = self.data - m @ coef
+        coef = np.linalg.solve(lhs, m.T @ y)
+        residual = y - m @ coef
         self._last = (np.array(q, dtype=np.float64), m, lhs, largest, coef, residual)
         return residual
 
@@ -254,28 +295,33 @@ class _Relief:
         Pereyra: the amplitudes' own change with ``q`` included, the ridge's too).
 
         With ``G c = M^T y`` (``G = M^T M + R``) and ``r = y - M c``, per parameter ``k``:
-        ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``.
+        ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``; of a mosaic's pixels,
+        ``M`` and ``dM`` are the blocks of the 20 columns times the pixels' Stokes factors.
         """
         if self.kernel is not None:
             return self._kernel_jacobian(q)
         cols, _ = self._columns(q, True)
         m = np.stack([c.v for c in cols], axis=1)
+        m, y = self.fitted(m)
         lhs, largest = self._normal_equations(m)
-        coef = np.linalg.solve(lhs, m.T @ self.data)
-        residual = self.data - m @ coef
-        derivatives = [{} if (c == 3 and not self.free_top) else col.d for c, col in enumerate(cols)]
+        coef = np.linalg.solve(lhs, m.T @ y)
+        residual = y - m @ coef
+        f = self.row_factors()
+        derivatives = [{} if (c == 3 and not self.free_top) else {k: f[:, b] * g for k, g in col.d.items()}
+                       for b in range(f.shape[1]) for c, col in enumerate(cols)]
         dm_coef = np.zeros((len(q), m.shape[0]))  # dM_k c
         dm_r = np.zeros((len(q), m.shape[1]))  # dM_k^T r
         for c, d in enumerate(derivatives):
             for k, g in d.items():
                 dm_coef[k] += coef[c] * g
                 dm_r[k, c] = g @ residual if np.ndim(g) else g * residual.sum()
-        rhs = dm_r - dm_coef @ m  # (P, 20): dM_k^T r - M^T dM_k c
+        rhs = dm_r - dm_coef @ m  # (P, 20 B): dM_k^T r - M^T dM_k c
         if largest is not None:  # the ridge follows the largest diagonal of the gram matrix
             d_ridge = np.zeros(len(q))
             for k, g in derivatives[largest].items():
                 d_ridge[k] = 2.0 * _RIDGE * (g @ m[:, largest] if np.ndim(g) else g * m[:, largest].sum())
-            rhs[:, 3:] -= d_ridge[:, None] * coef[3:]
+            features = _features(m.shape[1])
+            rhs[:, features] -= d_ridge[:, None] * coef[features]
         d_coef = np.linalg.solve(lhs, rhs.T)  # (20, P)
         return -(dm_coef.T + m @ d_coef)
 
@@ -288,11 +334,12 @@ class _Relief:
         _, m, lhs, largest, coef, residual = self._last
         _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, residual)
         if not self.free_top:
-            dm_r[:, 3] = 0.0
-            d_diag[:, 3] = 0.0
+            dm_r[:, 3::20] = 0.0
+            d_diag[:, 3::20] = 0.0
         rhs = dm_r - dm_coef.T @ m
         if largest is not None:
-            rhs[:, 3:] -= _RIDGE * d_diag[:, largest][:, None] * coef[3:]
+            features = _features(m.shape[1])
+            rhs[:, features] -= _RIDGE * d_diag[:, largest][:, None] * coef[features]
         d_coef = np.linalg.solve(lhs, rhs.T)
         return -(dm_coef + m @ d_coef)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from detector.names import SINGLE_IMAGES
+from detector.names import REFINE_IMAGES, SINGLE_IMAGES
 from moldsim.commands import options
 
 
@@ -43,9 +43,11 @@ def headline(summary: dict) -> str:
 @click.argument("detections", required=False, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Report folder: summary.json, breakdowns.json, markers.csv, breakdown_*.csv, plots/, report.html.")
-@options.image(multiple=True, param="images",
+@options.image(multiple=True, param="images", choices=REFINE_IMAGES,
                note="Refine the boxes (DETECTIONS', or the ground-truth boxes when DETECTIONS is omitted) on this "
-                    "image first; repeatable. The refined detections are written to OUT/detections.json.")
+                    "image first; repeatable; mosaic = the relief fit on the raw mosaic's own pixels (model "
+                    "method with the sample's view only; no CRLB). The refined detections are written to "
+                    "OUT/detections.json.")
 @options.deprecated_alias("--refine", "--image", "images", multiple=True, type=click.Choice(list(SINGLE_IMAGES)))
 @options.method(multiple=True, param="methods", note="For --image; repeatable; default: model.")
 @click.option("--frames", "frames", multiple=True, metavar="N|all",
@@ -90,6 +92,8 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
     check_out_folder(out)  # before any work
     coco = load_annotations(dataset)
     dets = load_detections(detections) if detections is not None else None
+    if images and set(images) == {"mosaic"} and "model" not in (methods or ("model",)):
+        raise MoldsimError("--image mosaic: only --method model refines the mosaic")
     if dets is None and not images:
         raise MoldsimError(f"{dataset}: no DETECTIONS file given: pass one, or --image IMAGE to refine the "
                            "ground-truth boxes")

@@ -100,6 +100,36 @@ def test_frames_and_crlb_of_a_rendered_sample(tiny_dataset):
     assert ratio == pytest.approx(1 / np.sqrt(3), rel=1e-9)
 
 
+def test_refining_the_mosaic_runs_the_model_on_the_samples_raw_pixels(tiny_dataset, monkeypatch):
+    """``image_types=("mosaic",)``: the relief fit on the frames' mean raw mosaic, with the
+    sample's view, for the model method only (hough is not run on it), no CRLB; without a
+    view every fit is rejected saying why."""
+    import numpy as np
+
+    from detector.capture import read_capture
+    from detector.refine import mosaic as mosaic_module
+    from validation import refine_dataset as module
+
+    sample = tiny_dataset / "samples" / "000000"
+    seen, real = [], mosaic_module.refine_cross_mosaic
+
+    def spy(mosaic, layout, box, view, **kwargs):
+        seen.append((mosaic, layout, view))
+        return real(mosaic, layout, box, view, **kwargs)
+
+    monkeypatch.setattr(mosaic_module, "refine_cross_mosaic", spy)
+    dets = module.refine_dataset(tiny_dataset, ("mosaic",), ("model", "hough"), (None,), progress=False)
+    assert dets and {(d["image_type"], d["method"]) for d in dets} == {("mosaic", "model")}
+    assert all(d["crlb_cov"] is None for d in dets)
+    assert all(d["accepted"] or d["reason"] for d in dets)
+    capture = read_capture(sample)
+    first = next(m for m, _, _ in seen)
+    np.testing.assert_array_equal(first, capture.mosaic)  # the mean of every frame, as read_capture reads it
+    assert all(layout == capture.layout and view is not None for _, layout, view in seen)
+    blind = module.refine_dataset(tiny_dataset, ("mosaic",), ("model",), (None,), progress=False, use_view=False)
+    assert blind and all(not d["accepted"] and "needs the view" in d["reason"] for d in blind)
+
+
 @pytest.mark.render
 def test_temporal_noise_leaves_out_saturated_pixels(tiny_dataset, tmp_path):
     """A box whose every pixel is saturated in every frame has no temporal noise to measure

@@ -57,7 +57,7 @@ HALO_EDGES = (4, 6)  # the halos' arguments x: beyond the + wall's outer edge, b
 
 @numba.njit(**_JIT)
 def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heights, mirrors, derivatives,
-                   coef, residual, m_out, dm_coef, dm_r, d_diag):
+                   coef, residual, weights, m_out, dm_coef, dm_r, d_diag):
     """The design matrix (and, with ``derivatives``, the Jacobian's sums) at one parameter point.
 
     Parameters
@@ -67,16 +67,21 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
         N_EDGES, P) their derivatives by the parameters.
     heights, d_heights : (2,), (2, P): the halo's wall height per bar and its derivatives.
     mirrors : (2, 2) bool: per bar whether the + and - mirror strips are shown.
-    derivatives : bool; coef (20,), residual (n,): the amplitudes and residual at this
-        point (read only with ``derivatives``).
+    derivatives : bool; the rest is read only with it. The fitted design matrix is
+        ``B`` blocks of these 20 columns, block ``b``'s row ``i`` scaled by a factor
+        ``F_ib`` (1 for one image; a mosaic's pixel's Stokes factors, B = 3,
+        :class:`~detector.refine.relief_model._Relief`):
+        coef (n, 20) each pixel's ``sum_b F_ib c_b`` of the amplitudes ``c``; residual (n,
+        B) ``F_ib r_i``; weights (n, B) ``F_ib^2``.
     m_out : (n, 20) out: the design matrix. With ``derivatives``, also (all out):
-        dm_coef (n, P) ``dM_k c``; dm_r (P, 20) ``dM_k^T r``; d_diag (P, 20) the
-        derivatives of the gram matrix's diagonal ``sum_i M_ic^2``.
+        dm_coef (n, P) ``dM_k c``; dm_r (B, P, 20) ``dM_k^T r`` per block; d_diag (B, P,
+        20) the derivatives of the gram matrix's diagonal ``sum_i F_ib^2 M_ic^2``.
     """
     n = xx.size
     n_par = d_offsets.shape[2]
-    acc_r = np.zeros((20, n_par))  # dM_k^T r and d diag, accumulated here (in cache), stored at the end
-    acc_diag = np.zeros((20, n_par))
+    n_blocks = residual.shape[1]
+    acc_r = np.zeros((n_blocks, 20, n_par))  # dM_k^T r and d diag, accumulated here (in cache), stored at the end
+    acc_diag = np.zeros((n_blocks, 20, n_par))
     ux = np.array([math.cos(phis[0]), math.cos(phis[1])])
     uy = np.array([math.sin(phis[0]), math.sin(phis[1])])
     ev = np.empty((2, N_EDGES))  # Phi(z / s)
@@ -203,7 +208,6 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
         for c in range(20):
             m_out[i, c] = cv[c]
         if derivatives:
-            r = residual[i]
             for k in range(n_par):
                 dm_coef[i, k] = 0.0
             for c in range(20):
@@ -215,15 +219,19 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
                             break
                     if not live:
                         continue
-                a = coef[c]
-                two_m = 2.0 * cv[c]
+                a = coef[i, c]
                 for k in range(n_par):
-                    gck = cg[c, k]
-                    dm_coef[i, k] += a * gck
-                    acc_r[c, k] += gck * r
-                    acc_diag[c, k] += two_m * gck
+                    dm_coef[i, k] += a * cg[c, k]
+                for b in range(n_blocks):
+                    r = residual[i, b]
+                    two_m = 2.0 * cv[c] * weights[i, b]
+                    for k in range(n_par):
+                        gck = cg[c, k]
+                        acc_r[b, c, k] += gck * r
+                        acc_diag[b, c, k] += two_m * gck
     if derivatives:
-        for c in range(20):
-            for k in range(n_par):
-                dm_r[k, c] = acc_r[c, k]
-                d_diag[k, c] = acc_diag[c, k]
+        for b in range(n_blocks):
+            for c in range(20):
+                for k in range(n_par):
+                    dm_r[b, k, c] = acc_r[b, c, k]
+                    d_diag[b, k, c] = acc_diag[b, c, k]

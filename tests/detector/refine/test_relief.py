@@ -352,13 +352,32 @@ def _central_differences(f, q, rel_step=1e-6):
     return np.stack(columns, axis=1)
 
 
-@pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (False, True)])
-def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_view, free_top):
+def _mosaic_factors(n: int, rng) -> np.ndarray:
+    """(n, 3) Stokes factors (1, cos 2t, sin 2t) / 2 of pixels behind polarizers at
+    random angles of 0, 45, 90 and 135 degrees (a DoFP mosaic's pixels)."""
+    t = np.deg2rad(rng.choice([0.0, 45.0, 90.0, 135.0], n))
+    return 0.5 * np.stack([np.ones(n), np.cos(2 * t), np.sin(2 * t)], axis=1)
+
+
+def _of_a_mosaic(model, rng, mosaic: bool):
+    """``model`` with the Stokes factors of a mosaic's pixels (when ``mosaic``)."""
+    if not mosaic:
+        return model
+    return type(model)(model.xx, model.yy, model.data, DIMS, model.geometry, model.view_p, model.free_top,
+                       kernel=model.kernel, stokes_factors=_mosaic_factors(model.xx.size, rng))
+
+
+@pytest.mark.parametrize("geometry_from_view, free_top, mosaic",
+                         [(True, False, False), (False, False, False), (False, True, False), (True, False, True),
+                          (False, False, True), (False, True, True)])
+def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_view, free_top, mosaic):
     """The analytic variable-projection Jacobian (amplitudes re-solved, ridge included)
     against central differences of the residual: per parameter, the largest difference is
     below 1e-6 of the column's largest entry (the differences' own error, at steps of 1e-6
-    of the parameter, is ~1e-9 relative)."""
+    of the parameter, is ~1e-9 relative); also of a mosaic's pixels (an S0, an S1 and an S2
+    amplitude per strip)."""
     model, q = _relief_model(rng, geometry_from_view, free_top)
+    model = _of_a_mosaic(model, rng, mosaic)
     analytic = model.jacobian(q)
     numeric = _central_differences(model.residual, q)
     scale = np.abs(numeric).max(axis=0)
@@ -394,17 +413,22 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
     np.testing.assert_allclose(fit.cov[2:, 2:], cov[7:, 7:], rtol=1e-6)
 
 
-@pytest.mark.parametrize("geometry_from_view, free_top", [(True, False), (False, False), (True, True)])
-def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free_top):
+@pytest.mark.parametrize("geometry_from_view, free_top, mosaic",
+                         [(True, False, False), (False, False, False), (True, True, False), (True, False, True),
+                          (False, False, True)])
+def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free_top, mosaic):
     """The compiled kernel (``detector.refine._numba.relief``) against its numpy reference
     (duals on arrays): the same design matrix, residual and variable-projection Jacobian
-    to 1e-9, at a point near the truth and at one 0.2 further (other walls shown)."""
+    to 1e-9, at a point near the truth and at one 0.2 further (other walls shown); also
+    on a mosaic's pixels."""
     pytest.importorskip("numba")
     from detector.refine._numba import relief as _relief_numba
 
     reference, q = _relief_model(rng, geometry_from_view, free_top)
+    reference = _of_a_mosaic(reference, rng, mosaic)
     compiled = type(reference)(reference.xx, reference.yy, reference.data, DIMS, reference.geometry,
-                               reference.view_p, free_top, kernel=_relief_numba)
+                               reference.view_p, free_top, kernel=_relief_numba,
+                               stokes_factors=reference.stokes_factors)
     for step in (np.zeros(q.size), rng.normal(0.0, 0.2, q.size)):  # two points: other walls shown
         at = q + step
         m_ref, geometry_ref = reference.design(at)

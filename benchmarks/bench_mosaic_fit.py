@@ -1,0 +1,89 @@
+"""The relief fit on the mosaic's own pixels against the fits on the demosaiced images.
+
+For every complete cross of each sample folder given (``moldsim generate`` output, with a
+``meta.json`` that records the camera and panel pose), on the sample's whole burst (its
+mean mosaic, as ``moldsim score`` reads it), the top-face centre by:
+
+- ``refine_cross`` (``method="model"``, the sample's view) on the burst's DoLP and S0
+  (bilinear demosaic; saturated superpixels NaN), as ``moldsim score`` runs it;
+- :func:`detector.refine.mosaic.refine_cross_mosaic` (the sample's view) on the raw mosaic
+  (started from those fits, accepted or not);
+
+and prints per way: markers kept, those within 0.5 px (the accurate-centre tau), the median
+and the largest distance to the true top-face centre (``meta.json``'s ``top``), and the
+mean time per marker (one thread; this machine, as loaded as it is). With ``-v`` every marker's line.
+
+Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v]``
+(e.g. ``data/demo/samples/*``, or renders of ``scenes/checks/relief_heldout.yaml``).
+Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, as benchmarks/bench_refine.py: set before numpy is imported
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+
+def main() -> None:
+    from detector.capture import read_capture
+    from detector.refine import refine_cross, view_from_sample_meta
+    from detector.refine.mosaic import per_angle_images, refine_cross_mosaic
+    from validation.frames import load_sample
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("samples", type=Path, nargs="+")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    ways = ("dolp", "s0", "mosaic")
+    errors = {k: [] for k in ways}
+    times = {k: [] for k in ways}
+    frames = set()
+    for sample_dir in args.samples:
+        sample = load_sample(sample_dir)
+        frames.add(sample.n_frames)
+        view = view_from_sample_meta(sample.meta, str(sample_dir / "meta.json"))
+        capture = read_capture(sample_dir)
+        per_angle = per_angle_images(capture.mosaic, capture.layout, capture.saturated)
+        images = {k: sample.image(k, saturated_as_nan=True) for k in ("dolp", "s0")}
+        for m in sample.meta["markers"]:
+            if m["shape"] != "cross" or m.get("in_frame_fraction", 1.0) < 1.0 or m.get("bbox") is None:
+                continue
+            x, y, w, h = m["bbox"]
+            box = (x, y, x + w, y + h)
+            line = []
+            for way in ways:
+                t0 = time.perf_counter()
+                if way == "mosaic":
+                    fit = refine_cross_mosaic(capture.mosaic, capture.layout, box, view, saturated=capture.saturated,
+                                              per_angle=per_angle)
+                else:
+                    fit = refine_cross(images[way], box, view=view)
+                times[way].append(time.perf_counter() - t0)
+                error = math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan
+                errors[way].append(error)
+                line.append(f"{way} {error:.3f}" + ("" if fit.accepted else f" ({fit.reason[:60]})"))
+            if args.verbose:
+                print(f"{sample_dir.name} marker {m['marker_id']}: " + " | ".join(line))
+    print(f"{len(args.samples)} sample(s), bursts of {sorted(frames)} frames; distance to the top-face centre, px:")
+    print("| fit | kept | within 0.5 px | median | max | ms per marker |")
+    print("|---|---|---|---|---|---|")
+    for way in ways:
+        e = np.array(errors[way])
+        ok = np.isfinite(e)
+        med, top = (f"{np.median(e[ok]):.3f}", f"{np.max(e[ok]):.3f}") if ok.any() else ("-", "-")
+        name = {"dolp": "relief, DoLP (bilinear)", "s0": "relief, S0 (bilinear)", "mosaic": "relief, mosaic"}[way]
+        print(f"| {name} | {ok.sum()}/{e.size} | {(e[ok] < 0.5).sum()} | {med} | {top} | "
+              f"{1e3 * np.mean(times[way]):.0f} |")
+
+
+if __name__ == "__main__":
+    main()
