@@ -299,14 +299,30 @@ def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bo
             if along < MIN_MOVE_ALONG_P * size:
                 return (f"centre moved {along:+.2f} px along p from the 2-D fit's (toward the top face: "
                         f">= {MIN_MOVE_ALONG_P:g} |p| = {MIN_MOVE_ALONG_P * size:.2f})")
+    contrast = max(abs(fit.amplitudes[k]) for k in ("wall1+", "wall1-", "wall2+", "wall2-"))
+    reason = relief_shared_reason(fit, fit.centre, half_extent, params.mismatch_rel_relief * contrast, noise, params,
+                                  view)
+    if reason:
+        return reason
+    fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s)
+    return ""
+
+
+def relief_shared_reason(fit, offset, half_extent, mismatch: float, noise: float, params, view) -> str:
+    """The tests a relief fit on one image (:func:`judge_relief`) and on a mosaic's pixels
+    (:mod:`detector.refine.mosaic`) share, in order: the centre's sigma; the centre
+    (``offset`` from the middle of the crop, px) inside the crop's ``half_extent``; the
+    reduced chi^2 against ``noise^2 + mismatch^2`` (set as ``quality["relief_reduced_chi2"]``);
+    four arms of one strength above the noise; each arm as long as the view (or, without
+    one, the longest arm) says, or cut by the crop. The first failed test, or ''."""
     sigma = centre_sigma(fit.cov[:2, :2])
     if not sigma <= params.max_relief_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
-    if not (abs(fit.centre[0]) <= half_extent[0] and abs(fit.centre[1]) <= half_extent[1]):
+    if not (abs(offset[0]) <= half_extent[0] and abs(offset[1]) <= half_extent[1]):
         return "centre outside the crop"
-    contrast = max(abs(fit.amplitudes[k]) for k in ("wall1+", "wall1-", "wall2+", "wall2-"))
-    allowance = noise * noise + (params.mismatch_rel_relief * contrast) ** 2
+    allowance = noise * noise + mismatch ** 2
     chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
+    fit.quality["relief_reduced_chi2"] = chi2
     if not chi2 <= params.max_reduced_chi2:
         return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
     for amplitude, signal in zip(fit.arm_amplitudes, fit.arm_signals):
@@ -320,13 +336,11 @@ def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bo
         expected = [0.5 * view.dims.size_mm * g[1 - j].width / view.dims.bar_width_mm for j in range(2)]
     for j, phi in enumerate(fit.phis):
         for sign, arm in zip((1.0, -1.0), fit.arms[2 * j:2 * j + 2]):
-            edge = distance_to_edge(tuple(fit.centre), (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
+            edge = distance_to_edge(tuple(offset), (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
             longest = expected[j] if expected is not None else max(fit.arms)
             # an arm cut by the crop must reach its edge, and show at least min_arm_ratio of itself
             # or of the crop's extent beyond the centre, never less than min_arm_px
             need = max(min(params.min_arm_ratio * longest, edge - 1.0), params.min_arm_px)
             if min(arm, edge) < need:
                 return "an arm is missing or too short"
-    fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s,
-                       relief_reduced_chi2=chi2)
     return ""

@@ -36,14 +36,15 @@ import math
 
 import numpy as np
 
-from detector.refine.accept import centre_sigma, distance_to_edge
+from detector.refine.accept import relief_shared_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, rejected, robust_noise_sigma
 from detector.refine.model import ModelParams, refine_model
 from detector.refine.relief import ReliefStart, fit_relief
 from detector.refine.view import MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["MOSAIC_MISMATCH_REL", "START_IMAGES", "per_angle_images", "refine_cross_mosaic", "stokes_factors"]
+__all__ = ["MOSAIC_MISMATCH_REL", "START_IMAGES", "per_angle_images", "refine_cross_mosaic", "refine_crosses_mosaic",
+           "stokes_factors"]
 
 #: the per-angle images whose relief fits start the mosaic's, in this order
 START_IMAGES = ("s0", "dolp")
@@ -146,6 +147,17 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     return best if best is not None else rejected(reason, box, "model")
 
 
+def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, params: ModelParams | None = None,
+                          saturated: np.ndarray | None = None) -> list[CrossFit]:
+    """:func:`refine_cross_mosaic` for many boxes of one mosaic (the per-angle start images
+    made once). ``boxes`` (N, 4) ``(x0, y0, x1, y1)`` per-angle px; N may be 0."""
+    from detector.refine.common import check_boxes
+
+    boxes = check_boxes(boxes)
+    per_angle = per_angle_images(np.asarray(mosaic, dtype=np.float64), layout, saturated) if len(boxes) else None
+    return [refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle) for box in boxes]
+
+
 def _with_shifted(starts, view: MarkerView):
     """Each start ``(name, fit, origin)`` as it is and moved by the view's p (shift (2,)):
     a per-angle fit that put the top face on the base is off by -p, and the mosaic's fit
@@ -238,32 +250,9 @@ def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: floa
     shift = math.hypot(fit.centre[0] - start_centre[0], fit.centre[1] - start_centre[1])
     if not shift <= params.max_relief_shift_px:
         return f"centre moved {shift:.1f} px from the start's (> {params.max_relief_shift_px:g})"
-    sigma = centre_sigma(fit.cov[:2, :2])
-    if not sigma <= params.max_relief_centre_sigma_px:
-        return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
-    offset = (fit.centre[0] - centre_box[0], fit.centre[1] - centre_box[1])
-    if not (abs(offset[0]) <= half_extent[0] and abs(offset[1]) <= half_extent[1]):
-        return "centre outside the box"
     # explained to within a fraction of the panel's raw level (S0 / 2 at the crop's centre):
     # a weave's texture is in every raw pixel and not in the model, and there the fit's
     # small sigma would hide a biased centre (MOSAIC_MISMATCH_REL)
     level = 0.5 * abs(fit.amplitudes["S0:a"])
-    allowance = noise * noise + (MOSAIC_MISMATCH_REL * level) ** 2
-    chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
-    fit.quality["relief_reduced_chi2"] = chi2
-    if not chi2 <= params.max_reduced_chi2:
-        return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
-    for amplitude, signal in zip(fit.arm_amplitudes, fit.arm_signals):
-        if not params.min_arm_amplitude <= amplitude <= 1.0 / params.min_arm_amplitude:
-            return "an arm's contrast disagrees with the cross"
-        if noise > 0 and signal / noise < params.min_arm_snr:
-            return "an arm is too faint"
-    g = fit.geometry
-    for j, phi in enumerate(fit.phis):
-        expected = 0.5 * view.dims.size_mm * g[1 - j].width / view.dims.bar_width_mm
-        for sign, arm in zip((1.0, -1.0), fit.arms[2 * j:2 * j + 2]):
-            edge = distance_to_edge(offset, (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
-            need = max(min(params.min_arm_ratio * expected, edge - 1.0), params.min_arm_px)
-            if min(arm, edge) < need:
-                return "an arm is missing or too short"
-    return ""
+    offset = (fit.centre[0] - centre_box[0], fit.centre[1] - centre_box[1])
+    return relief_shared_reason(fit, offset, half_extent, MOSAIC_MISMATCH_REL * level, noise, params, view)

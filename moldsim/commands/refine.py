@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from detector.boxes import read_boxes
+from detector.names import REFINE_IMAGES
 from moldsim.commands import options
 from moldsim.errors import MoldsimError
 
@@ -14,7 +15,8 @@ from moldsim.errors import MoldsimError
 @click.option("--boxes", "boxes_path", type=click.Path(exists=True, dir_okay=False), required=True,
               help='JSON list of boxes in per-angle pixels (integer = pixel centre): COCO objects '
                    '{"bbox": [x, y, w, h]} (detections, or a COCO file\'s "annotations"), or [x0, y0, x1, y1] lists.')
-@options.image(param="image_name")
+@options.image(param="image_name", choices=REFINE_IMAGES,
+               note="mosaic = the relief fit on the raw mosaic's own pixels (--method model, with the view).")
 @options.method()
 @options.camera()
 @options.view()
@@ -49,11 +51,22 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
     from detector.refine import HoughParams, ModelParams, refine_crosses, view_for_capture
 
     boxes = read_boxes(boxes_path)
+    if image_name == "mosaic" and method != "model":
+        raise MoldsimError("--image mosaic: only --method model refines the mosaic")
     view = view_for_capture(capture, view_file) if use_view and method == "model" else None
-    s0, s1, s2 = read_capture(capture, camera_path).stokes(REFINE_DEMOSAIC)
-    image = image_by_name(s0, s1, s2, image_name)
+    if image_name == "mosaic" and view is None:
+        raise MoldsimError(f"{capture}: --image mosaic needs the capture's view (a sample folder's meta.json, or "
+                           "--view-file)")
+    raw = read_capture(capture, camera_path)
     params = (ModelParams if method == "model" else HoughParams)(margin_px=box_margin)
-    fits = refine_crosses(image, boxes, method=method, params=params, view=view)
+    if image_name == "mosaic":
+        from detector.refine.mosaic import refine_crosses_mosaic
+
+        fits = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view, params, raw.saturated)
+    else:
+        s0, s1, s2 = raw.stokes(REFINE_DEMOSAIC)
+        image = image_by_name(s0, s1, s2, image_name)
+        fits = refine_crosses(image, boxes, method=method, params=params, view=view)
     args = {"capture": str(capture), "boxes": str(boxes_path), "image": image_name, "method": method,
             "camera": camera_path, "view": view is not None, "view_file": view_file, "box_margin_px": box_margin,
             "out": str(out_path)}

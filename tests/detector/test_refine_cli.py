@@ -53,13 +53,10 @@ def test_refine_cli_bad_boxes_is_one_line(tmp_path, rng):
     assert str(boxes) in r.stderr and "[0].bbox" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
-def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
-    """A relief cross drawn as a straight-down pinhole camera sees it off-axis (p from
-    similar triangles, ``view.height_vector``), in a sample folder whose meta.json records
-    that camera and panel: ``moldsim refine`` with the view (its default) gives exactly the
-    fit of ``refine_cross`` with the sample's view, and lands at least 5x closer to the
-    top-face centre than with ``--no-view``, whose 2-D cross sits on the visible wall
-    (> 1 px away). The relief fit's own accuracy is tested in refine/test_relief.py."""
+def _relief_sample_folder(tmp_path):
+    """A sample folder holding a relief cross drawn as a straight-down pinhole camera sees
+    it off-axis (p from similar triangles, ``view.height_vector``), its meta.json recording
+    that camera and panel: ``(folder, top-face centre, view)``."""
     from detector.refine.view import MarkerDims, MarkerView
     from detector.testing.synthetic import draw_relief_cross
 
@@ -87,6 +84,17 @@ def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
         "size_mm": dims.size_mm, "bar_width_mm": dims.bar_width_mm, "height_mm": dims.height_mm,
         "draft_deg": dims.draft_deg}}}
     (d / "meta.json").write_text(json.dumps(meta))
+    return d, centre, view
+
+
+def test_refine_cli_uses_the_samples_view_for_the_top_face_centre(tmp_path):
+    """A relief cross drawn as a straight-down pinhole camera sees it off-axis (p from
+    similar triangles, ``view.height_vector``), in a sample folder whose meta.json records
+    that camera and panel: ``moldsim refine`` with the view (its default) gives exactly the
+    fit of ``refine_cross`` with the sample's view, and lands at least 5x closer to the
+    top-face centre than with ``--no-view``, whose 2-D cross sits on the visible wall
+    (> 1 px away). The relief fit's own accuracy is tested in refine/test_relief.py."""
+    d, centre, _ = _relief_sample_folder(tmp_path)
     boxes = tmp_path / "boxes.json"
     boxes.write_text(json.dumps([{"bbox": [centre[0] - 40, centre[1] - 40, 80, 80]}]))
     errors = {}
@@ -143,3 +151,34 @@ def test_refine_cli_refines_dolp_demosaiced_bilinearly(tmp_path, rng):
     assert cli["accepted"] and fits["bilinear"].accepted
     assert (cli["x"], cli["y"]) == (fits["bilinear"].x, fits["bilinear"].y)
     assert (cli["x"], cli["y"]) != (fits["superpixel"].x, fits["superpixel"].y)
+
+
+def test_refine_cli_refines_the_mosaic_with_the_view(tmp_path):
+    """``--image mosaic``: the fits of :func:`detector.refine.mosaic.refine_crosses_mosaic`
+    on the capture's raw mosaic with its view; with ``--method hough`` or without a view, a
+    one-line error and no output file."""
+    from detector.capture import read_capture
+    from detector.refine import view_for_capture
+    from detector.refine.mosaic import refine_crosses_mosaic
+
+    d, centre, _ = _relief_sample_folder(tmp_path)
+    box = [centre[0] - 40, centre[1] - 40, 80, 80]
+    boxes = tmp_path / "boxes.json"
+    boxes.write_text(json.dumps([{"bbox": box}]))
+    out = tmp_path / "fits.json"
+    base = [sys.executable, "-m", "moldsim.cli", "refine", str(d), "--boxes", str(boxes), "--image", "mosaic", "--out"]
+    r = subprocess.run(base + [str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    cli = json.loads(out.read_text())["fits"][0]
+    raw = read_capture(d)
+    api = refine_crosses_mosaic(raw.mosaic, raw.layout, [(box[0], box[1], box[0] + 80, box[1] + 80)],
+                                view_for_capture(d), saturated=raw.saturated)[0]
+    assert cli["accepted"] == api.accepted and cli["reason"] == api.reason
+    if api.accepted:
+        assert (cli["x"], cli["y"]) == (api.x, api.y)
+    for extra, message in ((["--method", "hough"], "only --method model"), (["--no-view"], "needs the capture's view")):
+        bad = tmp_path / f"bad{extra[-1]}.json"
+        r = subprocess.run(base + [str(bad)] + extra, capture_output=True, text=True)
+        assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr
+        assert r.stderr.strip().count("\n") == 0 and not bad.exists()
+
