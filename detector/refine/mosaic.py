@@ -15,8 +15,9 @@ and the polarization contrasts of the walls both place the cross.
 
 The fit starts from every relief fit on the per-angle S0 and DoLP (bilinear demosaic) of
 the same mosaic, accepted or not (:func:`detector.refine.model.refine_model`'s
-``relief_fits``), and the accepted fit with the smallest residual is kept; each is judged
-on its own: its centre's sigma, its shift from the start,
+``relief_fits``), each as it is and moved by the view's p, ranked by the residual there;
+from the best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest
+residual kept. Each is judged on its own: its centre's sigma, its shift from the start,
 its reduced chi^2 against the pixels' noise and a model-mismatch allowance, four arms of
 one strength. It models what the relief model models: on a textured panel (a twill weave)
 the weave's S0 is in every raw pixel and not in the model, and the fit is measured no
@@ -55,6 +56,10 @@ START_IMAGES = ("s0", "dolp")
 #: residuals of 0.03-0.12 of the level, the textured demo's 0.14-0.76 (10 of its 12 fits
 #: 0.36-3.7 px off, two 0.12-0.14 px); at max_reduced_chi2 2 this allows ~0.127
 MOSAIC_MISMATCH_REL = 0.09
+#: fits from the best-ranked starts until this many are accepted (then the best is kept):
+#: on the development renders (relief_clean straight and tilted, 14 markers) every centre
+#: is the one of fitting from every start, at 1.3x the speed
+MOSAIC_FITS = 2
 #: starts closer than this (px) to one already tried are not tried again
 DISTINCT_START_PX = 0.3
 _PIXEL_AREA_PER_ANGLE = 1.0 / 12.0  # a per-angle pixel's area variance (px^2)
@@ -131,17 +136,29 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     # every distinct start (a per-angle fit may have put the top face on the base or a wall:
     # the error is then ~|p|, and the mosaic's fit from there stays there), the accepted fit
     # that explains the pixels best kept
-    best, reason, tried = None, "", []
+    # ranked by the residual at the start (one evaluation each), fitted in that order until
+    # MOSAIC_FITS are accepted
+    probes, reason, tried = [], "", []
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
         tried.append(centre)
+        probe = _fit_from(mosaic, layout, saturated, box, view, params, start_fit, origin, shift, probe=True)
+        if isinstance(probe, str):
+            reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
+        else:
+            probes.append((probe.residual_variance, len(probes), name, start_fit, origin, shift))
+    best, accepted = None, 0
+    for _, _, name, start_fit, origin, shift in sorted(probes):
         outcome = _fit_from(mosaic, layout, saturated, box, view, params, start_fit, origin, shift)
         if isinstance(outcome, CrossFit):
             outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
             if best is None or outcome.residual_variance < best.residual_variance:
                 best = outcome
+            accepted += 1
+            if accepted == MOSAIC_FITS:
+                break
         else:
             reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
     return best if best is not None else rejected(reason, box, "model")
@@ -191,9 +208,12 @@ def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -
     return out
 
 
-def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelParams, start_fit, origin, shift):
+def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelParams, start_fit, origin, shift,
+              probe: bool = False):
     """The mosaic's relief fit from one per-angle relief fit (crop-local to ``origin``),
-    its centre moved by ``shift`` (2,): an accepted :class:`CrossFit`, or a reason string."""
+    its centre moved by ``shift`` (2,): an accepted :class:`CrossFit`, or a reason string;
+    with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit` after one
+    evaluation (its residual is the start's)."""
     ox, oy = origin
     x0, y0, x1, y1 = box
     # the mosaic pixels whose per-angle place lies in the box
@@ -223,8 +243,9 @@ def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelPar
     s = math.sqrt(max(start_fit.s ** 2 - _PIXEL_AREA_PER_ANGLE, 0.0) + _PIXEL_AREA_MOSAIC)
     start = ReliefStart(cx, cy, *start_fit.phis, s, start_fit.arms)
     fit = fit_relief(values.ravel(), use, xx, yy, start, view.dims, geometry, params.relief_free_top,
-                     backend=params.backend, stokes_factors=stokes_factors(layout, rows, cols))
-    if isinstance(fit, str):
+                     max_nfev=1 if probe else 60, backend=params.backend,
+                     stokes_factors=stokes_factors(layout, rows, cols))
+    if isinstance(fit, str) or probe:
         return fit
     noise = mosaic_noise_sigma(values)
     half_extent = ((c1 - c0) / 4.0 + 0.25, (r1 - r0) / 4.0 + 0.25)
