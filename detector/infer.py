@@ -38,7 +38,9 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
                    use_view: bool = True, view_file=None) -> CentreFn:
     """A centre function that refines each box with :func:`detector.refine.refine_crosses`
     on the capture's ``image`` demosaiced by ``demosaic`` (default
-    :data:`detector.demosaic.REFINE_DEMOSAIC`, not the network's demosaic) (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`).
+    :data:`detector.demosaic.REFINE_DEMOSAIC`, not the network's demosaic) (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`),
+    or ``"mosaic"``: :func:`detector.refine.mosaic.refine_crosses_mosaic` on the raw mosaic
+    (the model method with the view; without one every box is rejected).
     With ``use_view`` the "model" refiner gets the capture's view
     (:func:`detector.refine.view_for_capture`: ``view_file``, else a sample's meta.json).
 
@@ -51,11 +53,17 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
 
         if capture is None:
             raise ValueError("refined_centre needs the capture")
-        img = image_by_name(*capture.stokes(demosaic), image)
         view = view_for_capture(capture.source, view_file, capture.crop_origin) \
             if use_view and method == "model" else None
-        fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64), method=method,
-                              view=view)
+        if image == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
+            from detector.refine.mosaic import refine_crosses_mosaic
+
+            fits = refine_crosses_mosaic(capture.mosaic, capture.layout, np.asarray(boxes, dtype=np.float64), view,
+                                         saturated=capture.saturated)
+        else:
+            img = image_by_name(*capture.stokes(demosaic), image)
+            fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64),
+                                  method=method, view=view)
         return np.array([[f.x, f.y] for f in fits], dtype=np.float64).reshape(-1, 2)
 
     return centre

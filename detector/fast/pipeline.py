@@ -3,8 +3,9 @@
 Stages (each timed by :meth:`FastDetector.detect_mosaic`): ``polarimetry`` (the network
 input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass and
 decoding), ``refine`` (per cross: the full-resolution DoLP inside its box,
-:func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`). Dots
-keep their box centre.
+:func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
+``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
+Dots keep their box centre.
 
 Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
 bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined (or dot)
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detector.fast.prep import crop_image, grid_factor, grid_to_per_angle, network_input
+from detector.fast.prep import crop_image, crop_mosaic, grid_factor, grid_to_per_angle, network_input
 from moldsim.paths import assets_dir
 
 #: The shipped weights (docs/fast_detector.md; provenance in the JSON beside them).
@@ -125,9 +126,17 @@ class FastDetector:
 
         from detector.demosaic import REFINE_DEMOSAIC
 
-        crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
-        local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
-        fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
+        if image == "mosaic":  # the relief fit on the raw pixels of the box (detector.refine.mosaic)
+            from detector.refine.mosaic import refine_cross_mosaic
+
+            sub, (ox, oy) = crop_mosaic(mosaic, box, REFINE_MARGIN_PX)
+            local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+            fit = refine_cross_mosaic(np.asarray(sub, dtype=np.float64) - black_level, layout, local,
+                                      _shift_view(view, ox, oy))
+        else:
+            crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
+            local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+            fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
             return np.array([fit.x + ox, fit.y + oy]), True
         return fallback, False

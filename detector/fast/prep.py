@@ -149,6 +149,19 @@ def grid_to_per_angle(xy, factor: int) -> np.ndarray:
     return float(factor) * (np.asarray(xy, dtype=np.float64) + 0.5) - 0.5
 
 
+def crop_mosaic(mosaic: np.ndarray, box, margin: float = 0.0):
+    """The raw mosaic's superpixels of ``box`` (per-angle px, grown by ``margin`` on every
+    side, clipped to the image): ``(sub (2h, 2w) view, (ox, oy))`` with ``(ox, oy)`` the
+    per-angle position of its superpixel (0, 0). Cut at even mosaic rows and columns, so
+    the crop keeps the mosaic's layout."""
+    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
+    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
+    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
+    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
+    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
+    return mosaic[2 * y0: 2 * y1, 2 * x0: 2 * x1], (x0, y0)
+
+
 def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level: float = 0.0,
                margin: float = 0.0, demosaic: str = "superpixel"):
     """One polarimetric image at full per-angle resolution inside ``box`` only.
@@ -170,12 +183,7 @@ def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level:
     image : (h, w) float32.
     origin : ``(ox, oy)`` per-angle position of the crop's pixel (0, 0).
     """
-    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
-    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
-    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
-    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
-    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
-    sub = mosaic[2 * y0: 2 * y1, 2 * x0: 2 * x1]
+    sub, (x0, y0) = crop_mosaic(mosaic, box, margin)
     rows = check_layout(layout)
     if demosaic == "bilinear":
         from detector.demosaic import bilinear
@@ -193,5 +201,5 @@ def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level:
     raise ValueError(f"crop_image: name must be 'dolp' or 's0', got {name!r}")
 
 
-__all__ = ["GRID_PITCH_MM", "block_intensities", "crop_image", "grid_factor", "grid_to_per_angle",
+__all__ = ["GRID_PITCH_MM", "block_intensities", "crop_image", "crop_mosaic", "grid_factor", "grid_to_per_angle",
            "input_from_intensities", "network_input", "s0_scale", "stokes_dolp"]

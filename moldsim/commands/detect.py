@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from detector.names import REFINE_IMAGES
 from moldsim.commands import options
 
 
@@ -30,7 +31,9 @@ def _split_model(model_path, captures):
                    "validation split, stored in its weights), 0.05 for a Faster R-CNN model.")
 @click.option("--refine/--no-refine", default=True, show_default=True,
               help="Refine each box's centre with the accurate refiner (else the keypoint is the box centre).")
-@options.image(param="refine_image", note="The fast detector: dolp or s0.")
+@options.image(param="refine_image", choices=REFINE_IMAGES,
+               note="The fast detector: dolp, s0 or mosaic (the relief fit on the raw mosaic's own pixels: "
+                    "--method model, with the view).")
 @options.method(param="refine_method")
 @options.view()
 @options.view_file()
@@ -51,6 +54,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     from moldsim.fsio import check_out_file, write_text_atomic
 
     model_path, captures = _split_model(model_path, captures)
+    if refine and refine_image == "mosaic" and (refine_method != "model" or not use_view):
+        raise ConfigError("--image mosaic: refined by --method model with the view only")
     check_out_file(out_path)  # before the model is loaded and run
     from detector.capture import read_capture
     from detector.fast.net import is_fast_checkpoint
@@ -65,8 +70,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
 
         if tta:
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
-        if refine and refine_image not in ("dolp", "s0"):
-            raise ConfigError(f"--image: the fast detector refines on dolp or s0, got {refine_image!r}")
+        if refine and refine_image not in ("dolp", "s0", "mosaic"):
+            raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold)
         meta, threshold = det.meta, det.score_threshold
     else:

@@ -61,3 +61,14 @@ def test_detect_refuses_tta_with_the_fast_detector(tiny_dataset, tmp_path):
     res = CliRunner().invoke(main, ["detect", str(tiny_dataset / "samples" / "000000"), "--out",
                                     str(tmp_path / "d.json"), "--tta"])
     assert res.exit_code == 2 and "--tta" in res.output and not (tmp_path / "d.json").exists()
+
+
+def test_detect_refuses_the_mosaic_without_the_model_or_the_view(tiny_dataset, tmp_path):
+    from moldsim.cli import main
+
+    sample = str(tiny_dataset / "samples" / "000000")
+    for extra in (["--method", "hough"], ["--no-view"]):
+        res = CliRunner().invoke(main, ["detect", sample, "--out", str(tmp_path / "d.json"), "--image", "mosaic",
+                                        *extra])
+        assert res.exit_code == 2 and "--image mosaic" in res.output and not (tmp_path / "d.json").exists()
+

@@ -87,6 +87,21 @@ def test_crop_image_bilinear_is_the_full_frame_bilinear_dolp_inside_the_box(rng)
     assert np.abs(split - crop).max() > 1e-3  # the two demosaics differ on this random scene
 
 
+def test_crop_mosaic_keeps_the_layout_and_the_crop_images_origin(rng):
+    """The raw superpixels of a box: cut at even rows and columns (its superpixel split is
+    the frame's inside the box) and at the origin ``crop_image`` reports."""
+    from detector.fast.prep import crop_mosaic
+
+    per = _per_angle(rng, 40, 50)
+    mosaic = mosaic_from_angles(per, SONY_MOSAIC_LAYOUT).astype(np.uint16)
+    sub, (ox, oy) = crop_mosaic(mosaic, (10.3, 5.7, 30.2, 20.9), margin=2)
+    assert (ox, oy) == crop_image(mosaic, SONY_MOSAIC_LAYOUT, (10.3, 5.7, 30.2, 20.9), "dolp", margin=2)[1]
+    split = split_superpixel(sub, SONY_MOSAIC_LAYOUT)
+    for a in (0, 45, 90, 135):
+        h, w = split[a].shape
+        np.testing.assert_array_equal(split[a], per[a][oy: oy + h, ox: ox + w].astype(np.uint16))
+
+
 def test_grid_pixel_centres_map_to_their_blocks_centres():
     # grid pixel u averages per-angle pixels 4u .. 4u + 3: its centre is per-angle 4u + 1.5
     np.testing.assert_allclose(grid_to_per_angle([[0, 0], [2, 5]], 4), [[1.5, 1.5], [9.5, 21.5]])

@@ -182,3 +182,20 @@ def test_refine_cli_refines_the_mosaic_with_the_view(tmp_path):
         assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr
         assert r.stderr.strip().count("\n") == 0 and not bad.exists()
 
+
+def test_the_faster_rcnn_paths_mosaic_centres_are_the_mosaic_fits(tmp_path):
+    """``detector.infer.refined_centre("mosaic")`` (``moldsim detect --image mosaic`` with a
+    Faster R-CNN model): each box's centre is :func:`refine_crosses_mosaic`'s on the
+    capture's raw mosaic with its view."""
+    from detector.capture import read_capture
+    from detector.infer import refined_centre
+    from detector.refine import view_for_capture
+    from detector.refine.mosaic import refine_crosses_mosaic
+
+    d, centre, _ = _relief_sample_folder(tmp_path)
+    boxes = np.array([[centre[0] - 40, centre[1] - 40, centre[0] + 40, centre[1] + 40]])
+    raw = read_capture(d)
+    got = refined_centre("mosaic")(boxes, raw)
+    fit = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view_for_capture(d), saturated=raw.saturated)[0]
+    np.testing.assert_array_equal(got, [[fit.x, fit.y]])
+

@@ -95,6 +95,22 @@ def test_mosaic_fit_reports_the_scatter_of_its_centre(rng):
     assert 0.55 <= rms <= 1.5, rms
 
 
+def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixels(rng):
+    """``moldsim detect --image mosaic`` (the fast detector's per-box refine): the mosaic fit
+    on the box's raw superpixels (cut with a margin, black level subtracted) lands where
+    the fit on the whole mosaic does (the crop's bilinear starts differ at its border only,
+    so the optimum is the same to the optimiser's tolerance)."""
+    from detector.fast.pipeline import FastDetector
+
+    mosaic, box, c, p = _mosaic_case(rng)
+    view = LocalView(tuple(p), K_SCALE)
+    whole = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    centre, ok = FastDetector._refine(mosaic + 64.0, LAYOUT, np.array(box), 64.0, "mosaic", "model", view,
+                                      np.array([np.nan, np.nan]))
+    assert whole.accepted and ok
+    np.testing.assert_allclose(centre, (whole.x, whole.y), atol=1e-3)
+
+
 def test_a_box_without_a_cross_is_rejected_with_a_reason(rng):
     mosaic = 1000.0 + rng.normal(0.0, 5.0, (162, 162))
     fit = refine_cross_mosaic(mosaic, LAYOUT, (4, 4, 76, 76), LocalView((0.5, 0.3), K_SCALE))
