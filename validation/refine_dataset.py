@@ -32,9 +32,9 @@ from validation.frames import instance_mask, load_sample, temporal_noise
 from validation.groundtruth import load_annotations
 from validation.matching import greedy_match
 
-#: The images of the paper's Table 3, in its order.
 #: the refine "image" that is the raw mosaic itself (detector.names.REFINE_IMAGES)
 MOSAIC = "mosaic"
+#: The images of the paper's Table 3, in its order.
 TABLE3_IMAGES = ("i0", "i45", "i90", "i135", "s0", "s1", "s2", "aolp", "dolp")
 METHODS = ("hough", "model")
 
