@@ -300,31 +300,31 @@ def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bo
                 return (f"centre moved {along:+.2f} px along p from the 2-D fit's (toward the top face: "
                         f">= {MIN_MOVE_ALONG_P:g} |p| = {MIN_MOVE_ALONG_P * size:.2f})")
     contrast = max(abs(fit.amplitudes[k]) for k in ("wall1+", "wall1-", "wall2+", "wall2-"))
-    reason = relief_shared_reason(fit, fit.centre, half_extent, params.mismatch_rel_relief * contrast, noise, params,
-                                  view)
+    allowance = noise * noise + (params.mismatch_rel_relief * contrast) ** 2
+    chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
+    reason = relief_shared_reason(fit, fit.centre, half_extent, chi2, params.max_reduced_chi2, noise, params, view)
     if reason:
         return reason
     fit.quality.update(relief_shift_px=shift, relief_residual_variance=fit.residual_variance, relief_blur=fit.s)
     return ""
 
 
-def relief_shared_reason(fit, offset, half_extent, mismatch: float, noise: float, params, view) -> str:
+def relief_shared_reason(fit, offset, half_extent, chi2: float, max_chi2: float, noise: float, params, view) -> str:
     """The tests a relief fit on one image (:func:`judge_relief`) and on a mosaic's pixels
     (:mod:`detector.refine.mosaic`) share, in order: the centre's sigma; the centre
     (``offset`` from the middle of the crop, px) inside the crop's ``half_extent``; the
-    reduced chi^2 against ``noise^2 + mismatch^2`` (set as ``quality["relief_reduced_chi2"]``);
-    four arms of one strength above the noise; each arm as long as the view (or, without
-    one, the longest arm) says, or cut by the crop. The first failed test, or ''."""
+    caller's reduced chi^2 ``chi2`` at most ``max_chi2`` (set as
+    ``quality["relief_reduced_chi2"]``); four arms of one strength above the pixels' noise
+    sigma ``noise``; each arm as long as the view (or, without one, the longest arm) says,
+    or cut by the crop. The first failed test, or ''."""
     sigma = centre_sigma(fit.cov[:2, :2])
     if not sigma <= params.max_relief_centre_sigma_px:
         return f"centre sigma {sigma:.2f} px > {params.max_relief_centre_sigma_px:g}"
     if not (abs(offset[0]) <= half_extent[0] and abs(offset[1]) <= half_extent[1]):
         return "centre outside the crop"
-    allowance = noise * noise + mismatch ** 2
-    chi2 = fit.residual_variance / allowance if allowance > 0 else math.inf
     fit.quality["relief_reduced_chi2"] = chi2
-    if not chi2 <= params.max_reduced_chi2:
-        return f"reduced chi2 {chi2:.2f} > {params.max_reduced_chi2:g}"
+    if not chi2 <= max_chi2:
+        return f"reduced chi2 {chi2:.2f} > {max_chi2:g}"
     for amplitude, signal in zip(fit.arm_amplitudes, fit.arm_signals):
         if not params.min_arm_amplitude <= amplitude <= 1.0 / params.min_arm_amplitude:
             return "an arm's contrast disagrees with the cross"

@@ -44,18 +44,19 @@ from detector.refine.relief import ReliefStart, fit_relief
 from detector.refine.view import MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["MOSAIC_MISMATCH_REL", "START_IMAGES", "per_angle_images", "refine_cross_mosaic", "refine_crosses_mosaic",
+__all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "per_angle_images", "refine_cross_mosaic", "refine_crosses_mosaic",
            "stokes_factors"]
 
 #: the per-angle images whose relief fits start the mosaic's, in this order
 START_IMAGES = ("s0", "dolp")
-#: the model-mismatch allowance of the reduced chi^2 test, as a fraction of the panel's raw
-#: level: set on development data (``benchmarks/bench_mosaic_fit.py`` on
-#: ``scenes/checks/relief_clean.yaml`` straight, 10-frame burst, and ``make demo``'s six
-#: samples, 2-frame bursts): the textureless panel's accepted fits (all within 0.13 px) have
-#: residuals of 0.03-0.12 of the level, the textured demo's 0.14-0.76 (10 of its 12 fits
-#: 0.36-3.7 px off, two 0.12-0.14 px); at max_reduced_chi2 2 this allows ~0.127
-MOSAIC_MISMATCH_REL = 0.09
+#: the largest accepted robust (1.4826 MAD) sigma of the fit's residuals over the raw
+#: pixels' noise sigma: set on development data (``benchmarks/bench_mosaic_fit.py`` on
+#: ``scenes/checks/relief_clean.yaml`` straight and tilted, windows at 1024 spp and at the
+#: default 64 spp, 10-frame bursts; ``make demo``'s six samples, 2-frame bursts): the
+#: textureless panel's fits 0.93-1.41 (2.8-2.9 for the markers at the frame's corners,
+#: within 0.18 px), the textured demo's 3.9-46 (most 0.4-4.9 px off). Its root mean square
+#: is not used: a render's sparse fireflies (the default windows) inflate it to 14x
+MOSAIC_MAX_RESIDUAL_SCALE = 3.3
 #: fits from the best-ranked starts until this many are accepted (then the best is kept):
 #: on the development renders (relief_clean straight and tilted, 14 markers) every centre
 #: is the one of fitting from every start, at 1.3x the speed
@@ -94,9 +95,9 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     view : the camera and panel pose (:class:`~detector.refine.view.MarkerView`): p and the
         bars' geometry come from it (None: rejected, saying so).
     params : :class:`ModelParams` of the start fits and of the acceptance tests (its
-        ``max_relief_centre_sigma_px``, ``max_relief_shift_px``, ``max_reduced_chi2`` (against
-        the noise and :data:`MOSAIC_MISMATCH_REL` of the panel's level), ``min_arm_amplitude``,
-        ``min_arm_snr``, ``min_arm_ratio``, ``min_arm_px``).
+        ``max_relief_centre_sigma_px``, ``max_relief_shift_px``, ``min_arm_amplitude``,
+        ``min_arm_snr``, ``min_arm_ratio``, ``min_arm_px``; the residuals' test is
+        :data:`MOSAIC_MAX_RESIDUAL_SCALE`).
     saturated : (2H, 2W) bool, pixels left out (any frame at the maximum DN), or None.
     per_angle : the ``START_IMAGES`` of this mosaic as a dict ``name -> (H, W)`` float64
         (saturated superpixels NaN), or None: made here by the bilinear demosaic (pass them when
@@ -271,9 +272,11 @@ def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: floa
     shift = math.hypot(fit.centre[0] - start_centre[0], fit.centre[1] - start_centre[1])
     if not shift <= params.max_relief_shift_px:
         return f"centre moved {shift:.1f} px from the start's (> {params.max_relief_shift_px:g})"
-    # explained to within a fraction of the panel's raw level (S0 / 2 at the crop's centre):
-    # a weave's texture is in every raw pixel and not in the model, and there the fit's
-    # small sigma would hide a biased centre (MOSAIC_MISMATCH_REL)
-    level = 0.5 * abs(fit.amplitudes["S0:a"])
+    # explained to near the raw pixels' noise: a weave's texture is in every raw pixel and
+    # not in the model, and there the fit's small sigma would hide a biased centre; the
+    # residuals' robust (MAD) sigma, so that a render's sparse fireflies do not count
+    # (MOSAIC_MAX_RESIDUAL_SCALE)
+    scale = fit.quality["relief_residual_mad_sigma"]
+    chi2 = (scale / noise) ** 2 if noise > 0 else math.inf
     offset = (fit.centre[0] - centre_box[0], fit.centre[1] - centre_box[1])
-    return relief_shared_reason(fit, offset, half_extent, MOSAIC_MISMATCH_REL * level, noise, params, view)
+    return relief_shared_reason(fit, offset, half_extent, chi2, MOSAIC_MAX_RESIDUAL_SCALE ** 2, noise, params, view)

@@ -330,5 +330,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
                      residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
-                     view=geometry is not None, quality={"relief_nfev": float(best.nfev)},
+                     view=geometry is not None,
+                     quality={"relief_nfev": float(best.nfev),
+                              "relief_residual_mad_sigma": 1.4826 * float(np.median(np.abs(residual)))},
                      arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)

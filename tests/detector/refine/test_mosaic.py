@@ -129,19 +129,19 @@ def test_bad_mosaic_input_is_a_value_error():
 @pytest.mark.slow
 @pytest.mark.render
 def test_mosaic_fit_on_the_clean_renders_burst_meets_the_issue_goal(renderer, tmp_path):
-    """Issue 10's goal on ``scenes/checks/relief_clean.yaml`` (textureless panel, seven
-    crosses to the frame's corners, 10-frame burst; the markers' windows at 1024 spp, as
-    docs/refiner.md measured) through ``moldsim score --image mosaic``: at most one of seven
-    rejected, median distance to the top-face centre <= 0.1 px, max <= 0.3 px. Measured
-    (a development figure: this render chose the chi^2 allowance) 6/7, 0.059 / 0.126 px;
-    the relief fit on the same burst's DoLP 4/7, 0.196 / 0.326 px. ~4 min."""
+    """Issue 10's goal on ``scenes/checks/relief_clean.yaml`` as it is (textureless panel,
+    seven crosses to the frame's corners, 10-frame burst) through ``moldsim score --image
+    mosaic``: at most one of seven rejected, median distance to the top-face centre
+    <= 0.1 px, max <= 0.3 px. Measured (a development figure: this scene chose the residual
+    test) 6/7, 0.053 / 0.129 px; the relief fit on the same burst's DoLP 3/7, 0.244 /
+    3.754 px (docs/refiner.md). ~4 min."""
     import csv
     import subprocess
     import sys
 
     data, report = tmp_path / "clean", tmp_path / "score"
     subprocess.run([sys.executable, "-m", "moldsim.cli", "generate", "scenes/checks/relief_clean.yaml", "--count",
-                    "1", "--seed", "0", "--out", str(data), "--set", "render.marker_spp=1024", "--no-progress"],
+                    "1", "--seed", "0", "--out", str(data), "--no-progress"],
                    check=True)
     subprocess.run([sys.executable, "-m", "moldsim.cli", "score", str(data), "--image", "mosaic", "--out", str(report),
                     "--no-progress"], check=True)
