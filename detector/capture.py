@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from detector.camera import CameraModel, camera_for_size, camera_from_sample_meta, load_camera
-from detector.demosaic import demosaic
+from detector.demosaic import any_in_superpixel, demosaic
 from moldsim import dataset_format
 from moldsim.conventions import stokes_from_intensities
 from moldsim.errors import CaptureError, ConfigError
@@ -78,8 +78,7 @@ class Capture:
 
     def saturated_per_angle(self) -> np.ndarray:
         """(H/2, W/2) bool: True where any of the superpixel's four pixels saturated."""
-        s = self.saturated
-        return s[0::2, 0::2] | s[0::2, 1::2] | s[1::2, 0::2] | s[1::2, 1::2]
+        return any_in_superpixel(self.saturated)
 
     def crop(self, x0: int, y0: int, width: int, height: int) -> "Capture":
         """A sub-mosaic; ``x0, y0, width, height`` in sensor pixels, all even."""

@@ -104,6 +104,12 @@ def demosaic(mosaic: np.ndarray, layout, method: str = "superpixel") -> dict[int
     raise ValueError(f"demosaic method must be one of {METHODS}, got {method!r}")
 
 
+def any_in_superpixel(mask: np.ndarray) -> np.ndarray:
+    """(H/2, W/2) bool: True where any of a 2x2 superpixel's four pixels of the (H, W) mask is
+    (a saturated pixel spoils every angle of its superpixel)."""
+    return mask[0::2, 0::2] | mask[0::2, 1::2] | mask[1::2, 0::2] | mask[1::2, 1::2]
+
+
 def mosaic_from_angles(per_angle: dict[int, np.ndarray], layout) -> np.ndarray:
     """Inverse of :func:`split_superpixel`: interleave four (h, w) images into (2h, 2w).
 

@@ -190,16 +190,13 @@ def _with_shifted(starts, view: MarkerView):
 
 def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -> dict:
     """The :data:`START_IMAGES` of a mosaic (bilinear demosaic; saturated superpixels NaN)."""
-    from detector.demosaic import demosaic
+    from detector.demosaic import any_in_superpixel, demosaic
     from detector.polarimetry import image_by_name
     from moldsim.conventions import stokes_from_intensities
 
     i = demosaic(mosaic, layout, "bilinear")
     s0, s1, s2 = stokes_from_intensities(i[0], i[45], i[90], i[135])
-    bad = None
-    if saturated is not None:
-        sat = np.asarray(saturated, dtype=bool)
-        bad = sat[0::2, 0::2] | sat[0::2, 1::2] | sat[1::2, 0::2] | sat[1::2, 1::2]
+    bad = None if saturated is None else any_in_superpixel(np.asarray(saturated, dtype=bool))
     out = {}
     for name in START_IMAGES:
         image = image_by_name(s0, s1, s2, name)
