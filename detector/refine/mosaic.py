@@ -39,6 +39,7 @@ import numpy as np
 
 from detector.refine.accept import relief_shared_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, rejected, robust_noise_sigma
+from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import ModelParams, refine_model
 from detector.refine.relief import ReliefStart, fit_relief
 from detector.refine.view import MarkerView
@@ -63,8 +64,7 @@ MOSAIC_MAX_RESIDUAL_SCALE = 3.3
 MOSAIC_FITS = 2
 #: starts closer than this (px) to one already tried are not tried again
 DISTINCT_START_PX = 0.3
-_PIXEL_AREA_PER_ANGLE = 1.0 / 12.0  # a per-angle pixel's area variance (px^2)
-_PIXEL_AREA_MOSAIC = 1.0 / 48.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
+_PIXEL_AREA_MOSAIC = PIXEL_AREA_VARIANCE / 4.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
 
 
 def stokes_factors(layout, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -135,10 +135,9 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
     # every distinct start (a per-angle fit may have put the top face on the base or a wall:
-    # the error is then ~|p|, and the mosaic's fit from there stays there), the accepted fit
-    # that explains the pixels best kept
-    # ranked by the residual at the start (one evaluation each), fitted in that order until
-    # MOSAIC_FITS are accepted
+    # the error is then ~|p|, and the mosaic's fit from there stays there), ranked by the
+    # residual at the start (one evaluation each) and fitted in that order until MOSAIC_FITS
+    # are accepted; the accepted fit that explains the pixels best is kept
     probes, reason, tried = [], "", []
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
@@ -238,7 +237,7 @@ def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelPar
         half = 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 2.5 * start_fit.s + 4.0
         band |= (np.abs(d) <= half) & (t <= start_fit.arms[2 * j] + 6.0) & (t >= -start_fit.arms[2 * j + 1] - 6.0)
     use = band & usable
-    s = math.sqrt(max(start_fit.s ** 2 - _PIXEL_AREA_PER_ANGLE, 0.0) + _PIXEL_AREA_MOSAIC)
+    s = math.sqrt(max(start_fit.s ** 2 - PIXEL_AREA_VARIANCE, 0.0) + _PIXEL_AREA_MOSAIC)
     start = ReliefStart(cx, cy, *start_fit.phis, s, start_fit.arms)
     fit = fit_relief(values.ravel(), use, xx, yy, start, view.dims, geometry, params.relief_free_top,
                      max_nfev=1 if probe else 60, backend=params.backend,
