@@ -34,6 +34,7 @@ Convention: pixels
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,8 +46,8 @@ from detector.refine.relief import ReliefStart, fit_relief
 from detector.refine.view import MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "per_angle_images", "refine_cross_mosaic", "refine_crosses_mosaic",
-           "stokes_factors"]
+__all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "per_angle_images", "refine_cross_mosaic",
+           "refine_crosses_mosaic", "stokes_factors"]
 
 #: the per-angle images whose relief fits start the mosaic's, in this order
 START_IMAGES = ("s0", "dolp")
@@ -144,14 +145,15 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
         tried.append(centre)
-        probe = _fit_from(mosaic, layout, saturated, box, view, params, start_fit, origin, shift, probe=True)
+        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift)
+        probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
         else:
-            probes.append((probe.residual_variance, len(probes), name, start_fit, origin, shift))
+            probes.append((probe.residual_variance, len(probes), name, prepared))
     best, accepted = None, 0
-    for _, _, name, start_fit, origin, shift in sorted(probes):
-        outcome = _fit_from(mosaic, layout, saturated, box, view, params, start_fit, origin, shift)
+    for _, _, name, prepared in sorted(probes, key=lambda item: item[:2]):
+        outcome = _fit_from(prepared, box, view, params)
         if isinstance(outcome, CrossFit):
             outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
             if best is None or outcome.residual_variance < best.residual_variance:
@@ -205,12 +207,29 @@ def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -
     return out
 
 
-def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelParams, start_fit, origin, shift,
-              probe: bool = False):
-    """The mosaic's relief fit from one per-angle relief fit (crop-local to ``origin``),
-    its centre moved by ``shift`` (2,): an accepted :class:`CrossFit`, or a reason string;
-    with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit` after one
-    evaluation (its residual is the start's)."""
+@dataclass
+class _Start:
+    """One start of the mosaic's fit, prepared once for its probe and its fit: the box's
+    raw pixels (flattened, crop-local per-angle ``xx, yy`` to ``origin``), which of them the
+    fit uses, their Stokes factors, the start and the view's bar geometry there, and the
+    box's centre and half extent (crop-local)."""
+
+    origin: tuple
+    centre: tuple
+    values: np.ndarray
+    xx: np.ndarray
+    yy: np.ndarray
+    use: np.ndarray
+    factors: np.ndarray
+    start: ReliefStart
+    geometry: list
+    box_centre: tuple
+    half_extent: tuple
+
+
+def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift) -> _Start | str:
+    """The :class:`_Start` from one per-angle relief fit (crop-local to ``origin``), its
+    centre moved by ``shift`` (2,), or a reason string."""
     ox, oy = origin
     x0, y0, x1, y1 = box
     # the mosaic pixels whose per-angle place lies in the box
@@ -236,20 +255,29 @@ def _fit_from(mosaic, layout, saturated, box, view: MarkerView, params: ModelPar
         d = -(xx - cx) * math.sin(phi) + (yy - cy) * math.cos(phi)
         half = 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 2.5 * start_fit.s + 4.0
         band |= (np.abs(d) <= half) & (t <= start_fit.arms[2 * j] + 6.0) & (t >= -start_fit.arms[2 * j + 1] - 6.0)
-    use = band & usable
     s = math.sqrt(max(start_fit.s ** 2 - PIXEL_AREA_VARIANCE, 0.0) + _PIXEL_AREA_MOSAIC)
-    start = ReliefStart(cx, cy, *start_fit.phis, s, start_fit.arms)
-    fit = fit_relief(values.ravel(), use, xx, yy, start, view.dims, geometry, params.relief_free_top,
-                     max_nfev=1 if probe else 60, backend=params.backend,
-                     stokes_factors=stokes_factors(layout, rows, cols))
+    return _Start(origin=(ox, oy), centre=(cx, cy), values=values, xx=xx, yy=yy, use=band & usable,
+                  factors=stokes_factors(layout, rows, cols), start=ReliefStart(cx, cy, *start_fit.phis, s,
+                                                                                  start_fit.arms),
+                  geometry=geometry, box_centre=(0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy),
+                  half_extent=((c1 - c0) / 4.0 + 0.25, (r1 - r0) / 4.0 + 0.25))
+
+
+def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, probe: bool = False):
+    """The mosaic's relief fit from a :class:`_Start`: an accepted :class:`CrossFit`, or a
+    reason string; with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit`
+    after one evaluation (its residual is the start's)."""
+    fit = fit_relief(prepared.values.ravel(), prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
+                     prepared.geometry, params.relief_free_top, max_nfev=1 if probe else 60, backend=params.backend,
+                     stokes_factors=prepared.factors)
     if isinstance(fit, str) or probe:
         return fit
-    noise = mosaic_noise_sigma(values)
-    half_extent = ((c1 - c0) / 4.0 + 0.25, (r1 - r0) / 4.0 + 0.25)
-    centre_box = (0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy)
-    reason = _judge(fit, (cx, cy), view, params, noise, centre_box, half_extent)
+    noise = mosaic_noise_sigma(prepared.values)
+    cx, cy = prepared.centre
+    reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent)
     if reason:
         return reason
+    ox, oy = prepared.origin
     x, y = ox + fit.centre[0], oy + fit.centre[1]
     p = np.asarray(view.height_vector(x, y), dtype=np.float64)
     angles = tuple(direction_deg((math.cos(phi), math.sin(phi))) for phi in fit.phis)

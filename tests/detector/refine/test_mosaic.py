@@ -78,7 +78,7 @@ def test_mosaic_fit_finds_the_top_face_centre_better_than_the_demosaiced_dolp(rn
 def test_mosaic_fit_reports_the_scatter_of_its_centre(rng):
     """The same cross under 12 noise draws: the centres' scatter is what the fit's covariance
     says (the RMS of the standardised errors about their mean, 22 degrees of freedom, within
-    0.55-1.5: outside it with probability < 1e-3 for a right covariance). ~40 s."""
+    0.55-1.5: outside it with probability 1.4e-3 for a right covariance: 6.8e-4 each side). ~40 s."""
     base = np.random.default_rng(11)
     mosaic0, box, c, p = _mosaic_case(base, noise_dn=0.0)
     view = LocalView(tuple(p), K_SCALE)
