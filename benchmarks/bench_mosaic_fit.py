@@ -12,8 +12,10 @@ mean mosaic, as ``moldsim score`` reads it), the top-face centre by:
 and prints per way: markers kept, those within 0.5 px (the accurate-centre tau), the median
 and the largest distance to the true top-face centre (``meta.json``'s ``top``), and the
 mean time per marker (one thread; this machine, as loaded as it is). With ``-v`` every marker's line.
+``--without tolerant|cells|texture|robust|hops`` (repeatable) turns the texture-tolerant mosaic
+fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only`` skips the per-angle rows.
 
-Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v]``
+Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only]``
 (e.g. ``data/demo/samples/*``, or renders of ``scenes/checks/relief_heldout.yaml``).
 Prints figures; asserts nothing.
 """
@@ -33,6 +35,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+#: ``--without`` names: the module constant of detector.refine.mosaic set to 0 / False
+_WITHOUT = {"tolerant": "_TEXTURE_TOLERANT", "cells": "PROJECT_CELLS", "texture": "TEXTURE_PX", "robust": "MOSAIC_ROBUST_ROUNDS", "hops": "MOSAIC_HOPS"}
+
+
 def main() -> None:
     from detector.capture import read_capture
     from detector.refine import refine_cross, view_from_sample_meta
@@ -42,8 +48,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("samples", type=Path, nargs="+")
     ap.add_argument("-v", "--verbose", action="store_true")
+    ap.add_argument("--without", action="append", default=[], choices=sorted(_WITHOUT))
+    ap.add_argument("--mosaic-only", action="store_true")
     args = ap.parse_args()
-    ways = ("dolp", "s0", "mosaic")
+    from detector.refine import mosaic
+
+    for name in args.without:
+        setattr(mosaic, _WITHOUT[name], type(getattr(mosaic, _WITHOUT[name]))(0))
+        print(f"without {name}: mosaic.{_WITHOUT[name]} = {getattr(mosaic, _WITHOUT[name])}")
+    ways = ("mosaic",) if args.mosaic_only else ("dolp", "s0", "mosaic")
     errors = {k: [] for k in ways}
     times = {k: [] for k in ways}
     frames = set()

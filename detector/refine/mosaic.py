@@ -15,13 +15,25 @@ and the polarization contrasts of the walls both place the cross.
 
 The fit starts from every relief fit on the per-angle S0 and DoLP (bilinear demosaic) of
 the same mosaic, accepted or not (:func:`detector.refine.model.refine_model`'s
-``relief_fits``), each as it is and moved by the view's p, ranked by the residual there;
-from the best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest
-residual kept. Each is judged on its own: its centre's sigma, its shift from the start,
-its reduced chi^2 against the pixels' noise and a model-mismatch allowance, four arms of
-one strength. It models what the relief model models: on a textured panel (a twill weave)
-the weave's S0 is in every raw pixel and not in the model, and the fit is measured no
-better than the per-angle images (docs/refiner.md).
+``relief_fits``), each as it is and moved by the view's p, those within
+:data:`START_RADIUS` of the box's centre ranked by the residual there; from the
+best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest residual
+kept. Each is judged on its own: its centre's sigma, its shift from the start, its
+residuals' robust sigma against the raw pixels' noise, four arms of one strength.
+
+A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
+relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md):
+
+- a free S0 constant per 2 x 2 cell (:data:`PROJECT_CELLS`): the cell's four pixels see one
+  place of the panel, so whatever its intensity there, it is projected out, leaving the
+  contrasts between the cell's polarizers (S1, S2: a weave is polarized little) and the
+  edges within the cell (the walls' S0, sharper than a cell);
+- the per-angle S0 without its thin lines (:func:`texture_background`) as one more column
+  with a free amplitude: what is left of the weave's edges within the cells;
+- Cauchy-reweighted refits (:data:`MOSAIC_ROBUST_ROUNDS`): fireflies and the weave's corners;
+- hops across the bars (:data:`MOSAIC_HOPS`): the cost has a local minimum for each strip
+  a bar's top face can be put on, a pixel or two apart, which the least squares cannot
+  leave; it is scanned across each bar and the fit run again from a lower point.
 
 Convention: pixels
     From :mod:`moldsim.conventions`: boxes and results are in **per-angle** pixels
@@ -65,6 +77,29 @@ MOSAIC_MAX_RESIDUAL_SCALE = 3.3
 MOSAIC_FITS = 2
 #: starts closer than this (px) to one already tried are not tried again
 DISTINCT_START_PX = 0.3
+#: starts further than this fraction of the box's shorter side from its centre are not
+#: tried (a per-angle fit on a weave's edge: on ``make demo``'s renders those started 10-38 px
+#: from the top face, the good ones within 2.2 px; set on those, development data)
+START_RADIUS = 0.2
+# The panel's texture (each measured on make demo's six samples, development data, with
+# the others on; docs/refiner.md "On a textured panel"):
+#: a free S0 constant per 2 x 2 cell (projected out: :class:`~detector.refine.relief_model.PixelMap`)
+PROJECT_CELLS = True
+#: the side (per-angle px) of the square of :func:`texture_background`, whose S0 is one more
+#: column of the fit with a free amplitude (0: none); wider than a bar's top face and walls
+#: (~3 px at the default scene's half resolution), narrower than a tow (~10 px)
+TEXTURE_PX = 5
+#: Cauchy-reweighted refits after the plain one (fireflies, the weave's corners)
+MOSAIC_ROBUST_ROUNDS = 2
+#: hops across the bars (:func:`detector.refine.relief.hop_costs`) after the first fit and
+#: after the last reweighted one, at most this many each time
+MOSAIC_HOPS = 3
+#: the largest accepted angle (degrees) between the fit's second bar and the perpendicular,
+#: on the panel, to its first (:func:`_skew_deg`): on the development renders (relief_clean,
+#: make demo) the kept fits' were 0.00-0.27; a fit on an analytic cross on a twill, its second
+#: bar on a weave's edge, 3.5 px off, was 7 (tests/detector/refine/test_mosaic.py)
+MAX_SKEW_DEG = 2.0
+_TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 _PIXEL_AREA_MOSAIC = PIXEL_AREA_VARIANCE / 4.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
 
 
@@ -139,13 +174,31 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     # the error is then ~|p|, and the mosaic's fit from there stays there), ranked by the
     # residual at the start (one evaluation each) and fitted in that order until MOSAIC_FITS
     # are accepted; the accepted fit that explains the pixels best is kept
-    probes, reason, tried = [], "", []
+    # the plain fit first; where it is rejected (on a textured panel, by its residuals), the
+    # texture-tolerant one (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS)
+    best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, None)
+    if best is None and _TEXTURE_TOLERANT:
+        texture = texture_background(per_angle["s0"], box) if TEXTURE_PX else None
+        best, tolerant_reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, texture or ())
+        reason = f"{reason}; texture-tolerant fit: {tolerant_reason}"
+    return best if best is not None else rejected(reason, box, "model")
+
+
+def _fit_starts(mosaic, layout, saturated, box, view, params, starts, texture):
+    """``(best accepted fit or None, the first reason)`` of the mosaic's fits from
+    ``starts``: plain (``texture`` None) or texture-tolerant (``texture`` the
+    :func:`texture_background`, or ``()`` without one)."""
+    probes, reason, tried, far = [], "", [], 0
+    box_centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
+        if math.dist(centre, box_centre) > START_RADIUS * min(box[2] - box[0], box[3] - box[1]):
+            far += 1
+            continue
         tried.append(centre)
-        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift)
+        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, texture)
         probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
@@ -156,6 +209,7 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
         outcome = _fit_from(prepared, box, view, params)
         if isinstance(outcome, CrossFit):
             outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
+            outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
             if best is None or outcome.residual_variance < best.residual_variance:
                 best = outcome
             accepted += 1
@@ -163,7 +217,10 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
                 break
         else:
             reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
-    return best if best is not None else rejected(reason, box, "model")
+    if not probes and far and not reason:
+        reason = (f"no start within {START_RADIUS:g} of the box's side of its centre "
+                  f"({far} start fit{'s' if far > 1 else ''} further)")
+    return best, reason
 
 
 def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, params: ModelParams | None = None,
@@ -187,6 +244,36 @@ def _with_shifted(starts, view: MarkerView):
         p = view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1])
         if p is not None and np.all(np.isfinite(p)):
             yield name, fit, origin, np.asarray(p, dtype=np.float64)
+
+
+def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """The panel's S0 near ``box`` without the thin lines: the mean of the openings-then-
+    closings and closings-then-openings of the per-angle S0 by a :data:`TEXTURE_PX` square,
+    which remove lines narrower than it (a bar's top face and walls, fireflies) and keep
+    wider regions (a weave's tows) as they are, but for their corners. Returns the
+    (h, w) background and its per-angle ``(x, y)`` origin, or None when ``TEXTURE_PX`` is
+    0. NaN (saturated) pixels are filled with the crop's median for the filtering and
+    stay NaN."""
+    import cv2
+
+    if not TEXTURE_PX:
+        return None
+    margin = TEXTURE_PX + 2
+    x0, y0 = max(int(math.floor(box[0])) - margin, 0), max(int(math.floor(box[1])) - margin, 0)
+    x1, y1 = min(int(math.ceil(box[2])) + margin, s0.shape[1] - 1), min(int(math.ceil(box[3])) + margin, s0.shape[0] - 1)
+    crop = np.asarray(s0[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    finite = np.isfinite(crop)
+    if not finite.any():
+        return None
+    f = np.where(finite, crop, np.median(crop[finite])).astype(np.float32)
+    kernel = np.ones((TEXTURE_PX, TEXTURE_PX), np.uint8)
+
+    def open_close(image, first, second):
+        return cv2.morphologyEx(cv2.morphologyEx(image, first, kernel, borderType=cv2.BORDER_REPLICATE), second,
+                                kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+
+    background = 0.5 * (open_close(f, cv2.MORPH_OPEN, cv2.MORPH_CLOSE) + open_close(f, cv2.MORPH_CLOSE, cv2.MORPH_OPEN))
+    return np.where(finite, background, np.nan), (x0, y0)
 
 
 def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -> dict:
@@ -217,17 +304,22 @@ class _Start:
     origin: tuple
     centre: tuple
     values: np.ndarray
+    pixels: np.ndarray
     xx: np.ndarray
     yy: np.ndarray
     use: np.ndarray
     factors: np.ndarray
     start: ReliefStart
     geometry: list
+    cells: np.ndarray | None
+    fixed: np.ndarray | None
+    tolerant: bool
     box_centre: tuple
     half_extent: tuple
 
 
-def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift) -> _Start | str:
+def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift,
+             texture=None) -> _Start | str:
     """The :class:`_Start` from one per-angle relief fit (crop-local to ``origin``), its
     centre moved by ``shift`` (2,), or a reason string."""
     ox, oy = origin
@@ -238,12 +330,16 @@ def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin
     if r1 - r0 < 8 or c1 - c0 < 8:
         return "box too small"
     rows, cols = np.mgrid[r0:r1 + 1, c0:c1 + 1]
-    rows, cols = rows.ravel(), cols.ravel()
+    # the pixels cell by cell (each 2 x 2 cell's four in a row: the fit's per-cell sums)
+    cells = (rows // 2) * (mosaic.shape[1] // 2) + cols // 2
+    order = np.argsort(cells.ravel(), kind="stable")
+    rows, cols, cells = rows.ravel()[order], cols.ravel()[order], cells.ravel()[order]
     xx, yy = (cols - 0.5) / 2.0 - ox, (rows - 0.5) / 2.0 - oy
     values = mosaic[r0:r1 + 1, c0:c1 + 1]
-    usable = np.isfinite(values.ravel())
+    pixels = values.ravel()[order]
+    usable = np.isfinite(pixels)
     if saturated is not None:
-        usable &= ~np.asarray(saturated, dtype=bool)[r0:r1 + 1, c0:c1 + 1].ravel()
+        usable &= ~np.asarray(saturated, dtype=bool)[r0:r1 + 1, c0:c1 + 1].ravel()[order]
     cx, cy = (float(v) for v in start_fit.centre + shift)
     geometry = view.bar_geometry(ox + cx, oy + cy, start_fit.phis)
     if geometry is None:
@@ -256,7 +352,24 @@ def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin
         half = 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 2.5 * start_fit.s + 4.0
         band |= (np.abs(d) <= half) & (t <= start_fit.arms[2 * j] + 6.0) & (t >= -start_fit.arms[2 * j + 1] - 6.0)
     s = math.sqrt(max(start_fit.s ** 2 - PIXEL_AREA_VARIANCE, 0.0) + _PIXEL_AREA_MOSAIC)
-    return _Start(origin=(ox, oy), centre=(cx, cy), values=values, xx=xx, yy=yy, use=band & usable,
+    use = band & usable
+    tolerant = texture is not None
+    fixed = None
+    if texture:  # the texture's S0 at each raw pixel's place, times its S0 factor 1/2
+        from scipy.ndimage import map_coordinates
+
+        image, (tx, ty) = texture
+        fixed = 0.5 * map_coordinates(image, [(rows - 0.5) / 2.0 - ty, (cols - 0.5) / 2.0 - tx], order=1,
+                                      mode="nearest")
+        use &= np.isfinite(fixed)
+        fixed = np.where(np.isfinite(fixed), fixed, 0.0)[:, None]
+    if not (tolerant and PROJECT_CELLS):
+        cells = None
+    else:
+        alone = np.bincount(cells[use] - cells.min(), minlength=cells.max() - cells.min() + 1)[cells - cells.min()] < 2
+        use &= ~alone
+    return _Start(origin=(ox, oy), centre=(cx, cy), values=values, pixels=pixels, xx=xx, yy=yy, use=use, cells=cells,
+                  fixed=fixed, tolerant=tolerant,
                   factors=stokes_factors(layout, rows, cols), start=ReliefStart(cx, cy, *start_fit.phis, s,
                                                                                   start_fit.arms),
                   geometry=geometry, box_centre=(0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy),
@@ -267,13 +380,19 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
     """The mosaic's relief fit from a :class:`_Start`: an accepted :class:`CrossFit`, or a
     reason string; with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit`
     after one evaluation (its residual is the start's)."""
-    fit = fit_relief(prepared.values.ravel(), prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
+    fit = fit_relief(prepared.pixels, prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
                      prepared.geometry, params.relief_free_top, max_nfev=1 if probe else 60, backend=params.backend,
-                     stokes_factors=prepared.factors)
+                     hops=MOSAIC_HOPS if prepared.tolerant and not probe else 0,
+                     robust_rounds=MOSAIC_ROBUST_ROUNDS if prepared.tolerant and not probe else 0,
+                     stokes_factors=prepared.factors, cells=prepared.cells, fixed_columns=prepared.fixed)
     if isinstance(fit, str) or probe:
         return fit
     noise = mosaic_noise_sigma(prepared.values)
     cx, cy = prepared.centre
+    skew = _skew_deg(fit, view, prepared.origin)
+    fit.quality["mosaic_skew_deg"] = skew
+    if not skew <= MAX_SKEW_DEG:
+        return f"bars {skew:.1f} deg from perpendicular on the panel (> {MAX_SKEW_DEG:g})"
     reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent)
     if reason:
         return reason
@@ -288,6 +407,19 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
                     relief_cov=fit.cov, view=True, blur_sigma=math.sqrt(max(fit.s ** 2 - _PIXEL_AREA_MOSAIC, 0.0)),
                     profile="mosaic", noise_sigma=noise, residual_variance=fit.residual_variance,
                     reduced_chi2=quality["relief_reduced_chi2"], quality=quality)
+
+
+def _skew_deg(fit, view: MarkerView, origin) -> float:
+    """How far (degrees) the fit's second bar is from perpendicular, on the panel, to its
+    first one, as the view sees them (:meth:`MarkerView.perpendicular`): a molded cross's
+    bars are perpendicular (the CAD), so a fit whose second bar follows a weave's edge is
+    not the cross. inf when the view's ray misses the panel."""
+    x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
+    other = view.perpendicular(x, y, fit.phis[0])
+    if other is None:
+        return math.inf
+    difference = (fit.phis[1] - other) % math.pi
+    return math.degrees(min(difference, math.pi - difference))
 
 
 def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: float, centre_box, half_extent) -> str:

@@ -62,6 +62,7 @@ from scipy.optimize import least_squares
 from detector.refine import _dual as dual
 from detector.refine.relief_model import (LINEAR_NAMES, _bar_coordinates, _features, _Relief,
                                           _wall_and_halo_strips, _wall_reaches, relief_kernel)
+from detector.refine.texture import CAUCHY
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -143,6 +144,57 @@ def _arm_figures(model: _Relief, q, m, geometry, coef, residual):
     return tuple(amplitudes), tuple(signals)
 
 
+#: the hop's scan across each bar: offsets (px) of the top axis from the fit's
+HOP_OFFSETS = np.arange(-4.0, 4.001, 0.25)
+HOP_MIN_GAIN = 0.01  # a hop is taken where the cost is lower by more than this fraction
+
+
+def hop_costs(model: _Relief, q, j: int) -> tuple[np.ndarray, list]:
+    """The cost (sum of squared residuals, amplitudes solved for) with the centre moved by
+    each :data:`HOP_OFFSETS` along bar ``j``'s normal, the other bar's arm ends held where
+    they are (its two arms lengthened and shortened by the move along it), with the
+    parameter vectors: the fit's cost along the one direction its least squares cannot
+    cross (a bar's top face put on a wall, a mirror or a weave edge: local minima a pixel or
+    two apart)."""
+    phis = (q[2], q[3])
+    n = np.array([-math.sin(phis[j]), math.cos(phis[j])])
+    k = 1 - j
+    along = float(n @ np.array([math.cos(phis[k]), math.sin(phis[k])]))
+    costs, points = [], []
+    for delta in HOP_OFFSETS:
+        qq = np.array(q, dtype=np.float64)
+        qq[:2] += delta * n
+        qq[5 + 2 * k] -= delta * along
+        qq[6 + 2 * k] += delta * along
+        costs.append(float(np.sum(model.residual(qq) ** 2)))
+        points.append(qq)
+    return np.array(costs), points
+
+
+def _hop_across_bars(model: _Relief, q, lower) -> np.ndarray | None:
+    """The parameters of the lowest cost of :func:`hop_costs` over both bars, where it is
+    lower than at ``q`` by more than :data:`HOP_MIN_GAIN` (and the arms stay above their
+    bound), else None."""
+    base = float(np.sum(model.residual(np.asarray(q, dtype=np.float64)) ** 2))
+    best, best_cost = None, base * (1.0 - HOP_MIN_GAIN)
+    for j in range(2):
+        costs, points = hop_costs(model, q, j)
+        for cost, qq in zip(costs, points):
+            if cost < best_cost and np.all(qq[5:9] > np.asarray(lower[5:9])):
+                best, best_cost = qq, cost
+    return best
+
+
+def _centre_unconstrained(jac: np.ndarray, rcond: float = 1e-12) -> bool:
+    """Whether the data leave the centre (the first two parameters) free: a null direction
+    of ``J^T J`` (eigenvalue <= ``rcond`` of the largest) that moves it (a fit off the
+    cross, where every column is ~0; not a hidden cap's arm, whose null direction is its
+    own)."""
+    values, vectors = np.linalg.eigh(jac.T @ jac)
+    null = values <= rcond * max(float(values[-1]), 1e-300)
+    return bool(np.any(np.abs(vectors[:2, null]) > 1e-6))
+
+
 def _least_squares_costs(columns, values):
     """Per stacked design matrix ``columns[i]`` (k, n, m), the least-squares cost
     ``min_c |values - columns[i] c|^2``: by the normal equations, all at once, with the
@@ -216,7 +268,8 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
                max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
-               stokes_factors=None) -> ReliefFit | str:
+               stokes_factors=None, cells=None, fixed_columns=None, hops: int = 0,
+               robust_rounds: int = 0) -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -247,6 +300,20 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         an S0, an S1 and an S2 amplitude (:func:`detector.refine.mosaic.refine_cross_mosaic`). The start is then
         taken as it is (no grid search: its 1-D models are of one image), and the blur's
         floor is that of the mosaic's pixel (half a per-angle pixel wide).
+    cells : None, or per pixel of ``pixels`` (flattened) a group label: each group's mean
+        is projected out of the data and of every column (a free constant per group: a
+        mosaic's 2 x 2 cell, :class:`~detector.refine.relief_model.PixelMap`); the S0 plane
+        is then not fitted (its constant is projected out, and its slopes within a cell are
+        the S1 and S2 planes' pattern).
+    fixed_columns : None, or (n,) x k columns per pixel of ``pixels`` that do not depend on
+        the parameters (a texture image), fitted with free amplitudes of their own.
+    hops : with a view, after the fit (and after the last reweighted one) at most this many
+        hops across the bars: the cost scanned across each bar (:func:`hop_costs`), the fit
+        run again from the lowest point where that is lower by more than
+        :data:`HOP_MIN_GAIN`, kept where it ends lower.
+    robust_rounds : refits with Cauchy weights (scale :data:`~detector.refine.texture.CAUCHY`
+        robust sigmas of the residuals at the previous fit), each from the previous fit;
+        the covariance is then that of the last weighted problem.
 
     Returns
     -------
@@ -274,8 +341,14 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
     else:  # the view's p, from its offsets b_j = -p . n_j of both bars
         p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
-    model = _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend),
-                    stokes_factors=factors)
+    groups = None if cells is None else np.asarray(cells).ravel()[mask]
+    fixed = None if fixed_columns is None else np.asarray(fixed_columns).reshape(mask.size, -1)[mask]
+
+    def make_model(weights=None):
+        return _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend),
+                       stokes_factors=factors, cells=groups, fixed_columns=fixed, weights=weights)
+
+    model = make_model()
     q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
     arms = list(start.arms)
     min_s = _MIN_S * (0.5 if mosaic else 1.0)
@@ -301,23 +374,52 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         q_flat[7:9] = 0.0
         q_flat[:2] = [start.cx, start.cy]
         starts.append(q_flat)
+    def run(model, q):
+        return least_squares(model.residual, q, jac=model.jacobian if jacobian == "analytic" else jacobian,
+                             bounds=(lower, upper), method="trf", x_scale="jac",
+                             max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+
+    def hop(model, best):
+        for _ in range(hops if geometry is not None else 0):
+            q_hop = _hop_across_bars(model, best.x, lower)
+            if q_hop is None:
+                break
+            res = run(model, q_hop)
+            if not res.cost < best.cost:
+                break
+            best = res
+        return best
+
     best = None
     for q in starts:
-        res = least_squares(model.residual, q, jac=model.jacobian if jacobian == "analytic" else jacobian,
-                            bounds=(lower, upper), method="trf", x_scale="jac",
-                            max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+        res = run(model, q)
         if best is None or res.cost < best.cost:
             best = res
+    best = hop(model, best)
+    for _ in range(robust_rounds):
+        # iteratively reweighted: Cauchy weights from the residuals at the fit, their scale
+        # the robust (MAD) sigma of the unweighted residuals
+        unweighted = model.residual(best.x)
+        if model.cells is not None:
+            unweighted = model.cells.unweighted(unweighted)
+        scale = 1.4826 * float(np.median(np.abs(unweighted[unweighted != 0]))) if np.any(unweighted) else 0.0
+        if not scale > 0:
+            break
+        model = make_model(1.0 / (1.0 + (unweighted / (CAUCHY * scale)) ** 2))
+        best = run(model, best.x)
     m, geom = model.design(best.x)
     coef, residual = model.solve(m)
     m, _ = model.fitted(m)
     n_lin = int(np.sum(np.abs(coef[_features(coef.size)]) > 0)) + 3 * model.n_blocks
-    dof = max(residual.size - best.x.size - n_lin, 1)
+    groups = 0 if model.cells is None else model.cells.n_groups
+    dof = max(residual.size - groups - best.x.size - n_lin, 1)
     residual_variance = float(residual @ residual) / dof
     jac = best.jac
     # pinv: a parameter the crop does not constrain (the arm of a hidden cap, say) has a zero
     # column and must not make the centre's variance undefined
     cov_q = residual_variance * np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
+    if _centre_unconstrained(jac):  # pinv would give such a centre a variance of 0
+        cov_q[:2, :2] = np.inf
     cx, cy, phi1, phi2, s, arms_fit, p = model.unpack(best.x)
     cov = np.zeros((4, 4))
     cov[:2, :2] = cov_q[:2, :2]
@@ -332,5 +434,6 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                      residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
                      view=geometry is not None,
                      quality={"relief_nfev": float(best.nfev),
-                              "relief_residual_mad_sigma": 1.4826 * float(np.median(np.abs(residual)))},
+                              "relief_residual_mad_sigma": 1.4826 * float(np.median(np.abs(
+                                  residual if model.cells is None else model.cells.unweighted(residual))))},
                      arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)

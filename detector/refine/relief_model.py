@@ -26,6 +26,7 @@ from moldsim import conventions  # noqa: F401  (the pixel convention cited above
 #: the amplitudes solved for at each evaluation, in the order of the design matrix
 LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-",
                 "halo1+", "halo1-", "halo2+", "halo2-", "mirror1+", "mirror1-", "mirror2+", "mirror2-")
+CELL_RIDGE = 1e-4
 _RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
 
 
@@ -82,8 +83,21 @@ class _Relief:
     """The model for one crop: pixels, the fixed geometry (view) or the CAD ratios."""
 
     def __init__(self, xx, yy, data, dims: MarkerDims, geometry: list[BarGeometry] | None, view_p, free_top: bool,
-                 kernel=None, stokes_factors=None):
+                 kernel=None, stokes_factors=None, cells=None, fixed_columns=None, weights=None):
         self.xx, self.yy, self.data = (np.ascontiguousarray(a, dtype=np.float64) for a in (xx, yy, data))
+        # (n,) int per pixel its group (a mosaic's 2 x 2 cell), or None: each group's mean is
+        # projected out of the data and of every column (an unknown constant per group, the
+        # panel's texture at the cell's scale); and (n,) per pixel a weight, or None: the
+        # residuals the model minimises are T (y - M c), see PixelMap
+        self.cells = None if cells is None and weights is None else PixelMap(self.xx.size, cells, weights)
+        # (n, k) columns that do not depend on the parameters (a texture image), appended to
+        # the fitted design matrix with free amplitudes of their own, or None
+        self.fixed = None if fixed_columns is None else np.ascontiguousarray(fixed_columns, np.float64).reshape(
+            self.xx.size, -1)
+        if self.fixed is not None and self.cells is not None:
+            self.fixed = self.cells.apply(self.fixed)
+        if self.cells is not None:
+            self.data = self.cells.apply(self.data)
         # (n, 3) per pixel the factors of S0, S1, S2 in its value (a mosaic's pixel behind a
         # polarizer at t: (1, cos 2t, sin 2t) / 2), or None (the pixels are of one image): the
         # fitted design matrix is then B = 3 blocks of the 20 columns, one per Stokes component
@@ -105,17 +119,21 @@ class _Relief:
     def fitted(self, m):
         """``(M_fit, y)``: the fitted problem's design matrix (n, 20 B) from the 20 columns
         ``m`` (n, 20) (``m`` itself for one image), and the data."""
-        if self.stokes_factors is None:
-            return m, self.data
-        f = self.stokes_factors
-        return (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1), self.data
+        if self.stokes_factors is not None:
+            f = self.stokes_factors
+            m = (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1)
+            if self.cells is not None:
+                m = self.cells.apply(m)
+        if self.fixed is not None:
+            m = np.hstack([m, self.fixed])
+        return m, self.data
 
     def linear_names(self) -> tuple[str, ...]:
         """Names of the fitted amplitudes: :data:`LINEAR_NAMES`, per Stokes component
         (``"S1:wall1+"``) when the pixels are a mosaic's."""
-        if self.stokes_factors is None:
-            return LINEAR_NAMES
-        return tuple(f"S{b}:{name}" for b in range(self.n_blocks) for name in LINEAR_NAMES)
+        names = LINEAR_NAMES if self.stokes_factors is None else tuple(
+            f"S{b}:{name}" for b in range(self.n_blocks) for name in LINEAR_NAMES)
+        return names + tuple(f"fixed{k}" for k in range(0 if self.fixed is None else self.fixed.shape[1]))
 
     # parameter vector: cx cy phi1 phi2 s, then arms (4 with a view; 2 tied without), then p (without)
     def unpack(self, q):
@@ -238,7 +256,7 @@ class _Relief:
         if derivatives:
             f = self.row_factors()
             blocks = f.shape[1]
-            per_pixel = np.ascontiguousarray(f @ np.reshape(coef, (blocks, 20)))
+            per_pixel = np.ascontiguousarray(f @ np.reshape(coef[:20 * blocks], (blocks, 20)))
             residual, weights = np.ascontiguousarray(residual[:, None] * f), np.ascontiguousarray(f * f)
             sums = np.empty((n, n_par)), np.empty((blocks, n_par, 20)), np.empty((blocks, n_par, 20))
             coef = per_pixel
@@ -251,6 +269,9 @@ class _Relief:
                                    derivatives, coef, residual, weights, m, *sums)
         if derivatives:  # the blocks side by side, as the fitted design matrix's columns
             sums = sums[0], *(np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(n_par, -1) for a in sums[1:])
+            if self.fixed is not None:  # the fixed columns do not move with q
+                pad = np.zeros((n_par, self.fixed.shape[1]))
+                sums = sums[0], *(np.hstack([a, pad]) for a in sums[1:])
         return m, sums
 
     def solve_linear(self, q):
@@ -265,11 +286,26 @@ class _Relief:
         if not self.free_top:
             m[:, 3::20] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
+        if self.cells is not None:
+            # a fixed ridge (no derivative): a column's diagonal is at most n / 4 (strips in
+            # [0, 1] times Stokes factors of at most 1/2); the S0 plane is ridged too: its
+            # constant is projected out with the groups' means, and what is left of its slopes
+            # within a 2 x 2 cell is the S1 and S2 planes' constants' pattern
+            ridge = np.where(self.ridged(m.shape[1]), CELL_RIDGE * max(0.25 * m.shape[0], 1e-12), 0.0)
+            return gram + np.diag(ridge), None
         diagonal = np.diag(gram)
         largest = int(np.argmax(diagonal))
         scale = float(diagonal[largest])
         ridge = np.where(_features(m.shape[1]), _RIDGE * max(scale, 1e-12), 0.0)
         return gram + np.diag(ridge), (largest if scale > 1e-12 else None)
+
+    def ridged(self, n_columns: int) -> np.ndarray:
+        """Which of the fitted columns carry the ridge: the features, and with groups
+        projected out the first block's constant (all zeros then)."""
+        out = _features(n_columns)
+        if self.cells is not None:
+            out[:3] = True
+        return out
 
     def solve(self, m):
         """Amplitudes and residual for the 20 columns ``m`` (its top-face column zeroed in place
@@ -311,10 +347,13 @@ class _Relief:
                        for b in range(f.shape[1]) for c, col in enumerate(cols)]
         dm_coef = np.zeros((len(q), m.shape[0]))  # dM_k c
         dm_r = np.zeros((len(q), m.shape[1]))  # dM_k^T r
+        back = residual if self.cells is None else self.cells.apply_transposed(residual)  # T^T r
         for c, d in enumerate(derivatives):
             for k, g in d.items():
                 dm_coef[k] += coef[c] * g
-                dm_r[k, c] = g @ residual if np.ndim(g) else g * residual.sum()
+                dm_r[k, c] = g @ back if np.ndim(g) else g * back.sum()
+        if self.cells is not None:  # the mapped problem's dM is T dM
+            dm_coef = self.cells.apply(dm_coef.T).T
         rhs = dm_r - dm_coef @ m  # (P, 20 B): dM_k^T r - M^T dM_k c
         if largest is not None:  # the ridge follows the largest diagonal of the gram matrix
             d_ridge = np.zeros(len(q))
@@ -332,7 +371,10 @@ class _Relief:
         if self._last is None or not np.array_equal(self._last[0], q):
             self.residual(q)
         _, m, lhs, largest, coef, residual = self._last
-        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, residual)
+        back = residual if self.cells is None else self.cells.apply_transposed(residual)  # T^T r
+        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, back)
+        if self.cells is not None:  # the mapped problem's dM is T dM
+            dm_coef = self.cells.apply(dm_coef)
         if not self.free_top:
             dm_r[:, 3::20] = 0.0
             d_diag[:, 3::20] = 0.0
@@ -342,6 +384,74 @@ class _Relief:
             rhs[:, features] -= _RIDGE * d_diag[:, largest][:, None] * coef[features]
         d_coef = np.linalg.solve(lhs, rhs.T)
         return -(dm_coef + m @ d_coef)
+
+
+class PixelMap:
+    """The linear map ``T v = sqrt(w) (v - mean_w over v's group)`` of per-pixel vectors:
+    each group's weighted mean projected out, then each pixel weighted (no groups: only the
+    weights; no weights: 1). The relief model then minimises ``|T (y - M c)|^2``.
+
+    A mosaic's 2 x 2 cell sees one place of the panel through four polarizers: a free
+    constant per cell absorbs whatever the panel's intensity is there (its weave's tows,
+    shading), leaving each cell's contrasts between its polarizers (S1, S2) and the edges
+    within it. The weights are those of iteratively reweighted least squares (a robust
+    loss: fireflies and the weave's corners stop pulling).
+    """
+
+    def __init__(self, n: int, groups=None, weights=None):
+        self.grouped = groups is not None
+        self.w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+        self.root_w = np.sqrt(self.w)
+        groups = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups).ravel()
+        # the groups' sums through a (groups, largest group) table of pixel indices, padded
+        # with the index n (a row of zeros appended): a gather and a sum, faster than
+        # np.add.reduceat or a sparse product on (n, 60) columns
+        _, index, count = np.unique(groups, return_inverse=True, return_counts=True)
+        index = index.ravel()
+        order = np.argsort(index, kind="stable")
+        starts = np.r_[0, np.cumsum(count)[:-1]]
+        slot = np.arange(n) - np.repeat(starts, count)
+        self._table = np.full((count.size, int(count.max()) if n else 1), n, dtype=np.int64)
+        self._table[index[order], slot] = order
+        self._index = index
+        self.n_groups = int(count.size) if self.grouped else 0
+        self._w_sum = np.maximum(self._sums(self.w), 1e-300)
+        #: per pixel ``sqrt(k / (k - 1))`` (k its group's size; 0 alone): a projected
+        #: (unweighted) residual's factor to the noise's scale
+        k = count[index].astype(np.float64)
+        self.noise_factor = (np.where(k > 1, np.sqrt(k / np.maximum(k - 1, 1)), 0.0) if self.grouped else np.ones(n))
+
+    def _sums(self, values):
+        """Per group the sum of ``values`` (n,) or (n, k)."""
+        padded = np.concatenate([values, np.zeros((1,) + values.shape[1:])], axis=0)
+        return padded[self._table].sum(axis=1)
+
+    def _spread(self, per_group):
+        """Per pixel its group's entry of ``per_group`` (groups,) or (groups, k)."""
+        return per_group[self._index]
+
+    def _less_means(self, values, weights):
+        if not self.grouped:
+            return values
+        w = weights if values.ndim == 1 else weights[:, None]
+        sums = self._w_sum if values.ndim == 1 else self._w_sum[:, None]
+        return values - self._spread(self._sums(w * values) / sums)
+
+    def apply(self, values: np.ndarray) -> np.ndarray:
+        """``T values`` for (n,) or (n, k) ``values``."""
+        projected = self._less_means(values, self.w)
+        return projected * (self.root_w if values.ndim == 1 else self.root_w[:, None])
+
+    def apply_transposed(self, values: np.ndarray) -> np.ndarray:
+        """``T^T values`` for (n,) ``values``: ``P_w^T u = u - w A (A^T u / A^T w)``."""
+        u = self.root_w * values
+        if not self.grouped:
+            return u
+        return u - self.w * self._spread(self._sums(u) / self._w_sum)
+
+    def unweighted(self, residual: np.ndarray) -> np.ndarray:
+        """A mapped residual without its weights, scaled to the noise (see ``noise_factor``)."""
+        return np.where(self.root_w > 0, residual / np.maximum(self.root_w, 1e-300), 0.0) * self.noise_factor
 
 
 def relief_kernel(backend: str = "auto"):

@@ -17,13 +17,26 @@ K_SCALE = 3.29  # per-angle px per mm (the default scene at half resolution)
 LAYOUT = ((90, 45), (135, 0))
 
 
-def _mosaic_case(rng, noise_dn: float = 4.0):
+def _twill(shape, tow_px: float, angle_deg: float, levels, rng) -> np.ndarray:
+    """A 2/2 twill weave's S0 on the mosaic's grid: tows ``tow_px`` wide along the weave's two
+    directions at ``angle_deg``, warp on top where ``(i - j) mod 4 < 2`` (the stair steps of
+    a twill), each tow's level one of two ``levels``, edges sharp at the pixel."""
+    rows, cols = np.mgrid[:shape[0], :shape[1]].astype(np.float64)
+    a = math.radians(angle_deg)
+    u = (cols * math.cos(a) + rows * math.sin(a)) / tow_px + rng.uniform(0, 4)
+    v = (-cols * math.sin(a) + rows * math.cos(a)) / tow_px + rng.uniform(0, 4)
+    warp = np.mod(np.floor(u) - np.floor(v), 4) < 2
+    return np.where(warp, levels[0], levels[1])
+
+
+def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: bool = False, theta=None,
+                 weave_angle=None):
     """A molded cross drawn on the mosaic's own grid (each pixel at its own place, twice the
     per-angle resolution): S0 with dark walls, S1 and S2 with walls polarized across their
     direction, mixed per pixel by its polarizer, plus Gaussian noise. Returns the mosaic,
     the per-angle box, the per-angle top-face centre and p."""
     c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)  # per-angle px
-    theta = rng.uniform(0, 90)
+    theta = rng.uniform(0, 90) if theta is None else theta
     p = rng.uniform(-1.5, 1.5, 2)
     # each wall (facing +n1, -n1, +n2, -n2) polarized along its own direction in the image
     normals = [theta + 90, theta - 90, theta + 180, theta]
@@ -36,10 +49,18 @@ def _mosaic_case(rng, noise_dn: float = 4.0):
     s0 = draw_relief_cross(background=2000.0, wall_levels=-rng.uniform(300.0, 700.0, 4), **common)
     s1 = draw_relief_cross(background=30.0, wall_levels=s1_walls, **common)
     s2 = draw_relief_cross(background=-10.0, wall_levels=s2_walls, **common)
+    if weave:  # the panel's weave beside the cross (its polarization a few percent), not on it
+        panel = draw_relief_cross(background=0.0, wall_levels=np.ones(4), top_level=1.0, **common) < 1e-3
+        weave_angle = rng.uniform(-10, 10) if weave_angle is None else weave_angle
+        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-400.0, 400.0), rng)
+        s0 = s0 + np.where(panel, weave_s0, 0.0)
+        s1 = s1 + np.where(panel, 0.02 * weave_s0, 0.0)
     rows, cols = np.mgrid[:162, :162]
     f = stokes_factors(LAYOUT, rows.ravel(), cols.ravel()).reshape(162, 162, 3)
     mosaic = f[..., 0] * s0 + f[..., 1] * s1 + f[..., 2] * s2 + rng.normal(0.0, noise_dn, (162, 162))
     box = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36)
+    if with_axes:  # and the bars' axes, radians in (x, y-down) pixels (theta is counter-clockwise as seen)
+        return mosaic, box, c, p, (-math.radians(theta), -math.radians(theta + 90))
     return mosaic, box, c, p
 
 
@@ -93,6 +114,68 @@ def test_mosaic_fit_reports_the_scatter_of_its_centre(rng):
     z = (centres - centres.mean(axis=0)) / sigmas
     rms = float(np.sqrt(np.sum(z ** 2) / (z.size - 2)))
     assert 0.55 <= rms <= 1.5, rms
+
+
+def _twill_case(rng, theta: float, weave_angle: float):
+    """A cross on a two-level 2/2 twill (tows 10 per-angle px, S0 +-400 DN about 2000, its
+    polarization 2 %; the walls 300-700 DN dark) with 0.3 % of the raw pixels fireflies
+    (+3000 DN): the weave's tows are in every raw pixel of the band and not in the relief
+    model."""
+    mosaic, box, c, p = _mosaic_case(rng, weave=True, theta=theta, weave_angle=weave_angle)
+    return mosaic + 3000.0 * (rng.random(mosaic.shape) < 0.003), box, c, p
+
+
+@pytest.mark.slow
+def test_mosaic_fit_on_a_twill_keeps_no_centre_off_the_cross(rng):
+    """Crosses whose bars cross the weave's tows obliquely (25-65 degrees from its axes):
+    whatever the fit keeps is within 0.5 px of the top-face centre (measured: 6 of 6 such
+    crosses rejected, their per-angle start fits all off the cross; a fit whose second bar
+    followed a weave's edge is refused by MAX_SKEW_DEG). ~2 min."""
+    for _ in range(3):
+        weave_angle = rng.uniform(-10, 10)
+        mosaic, box, c, p = _twill_case(rng, weave_angle + rng.uniform(25, 65), weave_angle)
+        fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
+        if fit.accepted:
+            assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.5, fit
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known: a bar along a weave's edge is fitted onto the edge (issue 10 note)")
+def test_mosaic_fit_on_a_twill_along_the_cross_keeps_no_centre_off_it():
+    """A cross whose bars run along the weave's axes (within 3 degrees): measured, the fit
+    puts one bar on a tow's edge beside it and keeps a centre 3.4 px off (every accepted
+    start there; the two starts near the centre rank lower). ~1 min."""
+    rng = np.random.default_rng(5)
+    for _ in range(3):  # the third draw of this seed: theta 4.6 degrees, the weave's within 3
+        mosaic, box, c, p = _twill_case(rng, None, None)
+    fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
+    assert not fit.accepted or math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.5, fit
+
+
+def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypatch):
+    """Started 2 px across bar 1 (its top face on the wall beside it), the least squares
+    stay in that local minimum, 1.9 px off, and pass every acceptance test (measured); the
+    hops (the cost scanned across each bar, ``detector.refine.relief.hop_costs``) find the
+    top face and the fit lands within 0.01 px of it."""
+    from types import SimpleNamespace
+
+    from detector.refine import mosaic as mosaic_module
+    from detector.refine.model import ModelParams
+
+    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    view = LocalView(tuple(p), K_SCALE)
+    origin = (round(c[0]), round(c[1]))
+    across = 2.0 * np.array([-math.sin(phis[0]), math.cos(phis[0])])
+    start = SimpleNamespace(centre=np.subtract(c, origin) + across, phis=phis, arms=(32.9,) * 4, s=0.8)
+    errors = {}
+    for hops in (0, mosaic_module.MOSAIC_HOPS):
+        monkeypatch.setattr(mosaic_module, "MOSAIC_HOPS", hops)
+        # the texture-tolerant fit (cells, reweighting; no texture column: the panel is plain)
+        prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), ())
+        fit = mosaic_module._fit_from(prepared, box, view, ModelParams())
+        errors[hops] = math.hypot(fit.x - c[0], fit.y - c[1]) if not isinstance(fit, str) else fit
+    assert errors[mosaic_module.MOSAIC_HOPS] <= 0.01, errors
+    assert not isinstance(errors[0], str) and errors[0] > 1.0, errors  # the minimum the hops leave
 
 
 def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixels(rng):

@@ -10,6 +10,7 @@ exactly. The slow test renders the clean scene of ``scenes/checks/relief_clean.y
 from __future__ import annotations
 
 import json
+import copy
 import math
 import subprocess
 import sys
@@ -359,17 +360,24 @@ def _mosaic_factors(n: int, rng) -> np.ndarray:
     return 0.5 * np.stack([np.ones(n), np.cos(2 * t), np.sin(2 * t)], axis=1)
 
 
-def _of_a_mosaic(model, rng, mosaic: bool):
-    """``model`` with the Stokes factors of a mosaic's pixels (when ``mosaic``)."""
+def _of_a_mosaic(model, rng, mosaic):
+    """``model`` with the Stokes factors of a mosaic's pixels (when ``mosaic``); with
+    ``mosaic == "mapped"`` also each run of four pixels a group whose mean is projected out,
+    random weights (as a robust fit's) and a fixed column (as a texture image)."""
     if not mosaic:
         return model
+    extra = {}
+    if mosaic == "mapped":
+        n = model.xx.size
+        extra = dict(cells=np.arange(n) // 4, weights=rng.uniform(0.2, 1.0, n),
+                     fixed_columns=np.sin(0.3 * model.xx) + 0.1 * model.yy)
     return type(model)(model.xx, model.yy, model.data, DIMS, model.geometry, model.view_p, model.free_top,
-                       kernel=model.kernel, stokes_factors=_mosaic_factors(model.xx.size, rng))
+                       kernel=model.kernel, stokes_factors=_mosaic_factors(model.xx.size, rng), **extra)
 
 
 @pytest.mark.parametrize("geometry_from_view, free_top, mosaic",
                          [(True, False, False), (False, False, False), (False, True, False), (True, False, True),
-                          (False, False, True), (False, True, True)])
+                          (False, False, True), (False, True, True), (True, False, "mapped"), (True, True, "mapped")])
 def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_view, free_top, mosaic):
     """The analytic variable-projection Jacobian (amplitudes re-solved, ridge included)
     against central differences of the residual: per parameter, the largest difference is
@@ -415,7 +423,7 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
 
 @pytest.mark.parametrize("geometry_from_view, free_top, mosaic",
                          [(True, False, False), (False, False, False), (True, True, False), (True, False, True),
-                          (False, False, True)])
+                          (False, False, True), (True, False, "mapped")])
 def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free_top, mosaic):
     """The compiled kernel (``detector.refine._numba.relief``) against its numpy reference
     (duals on arrays): the same design matrix, residual and variable-projection Jacobian
@@ -426,9 +434,8 @@ def test_relief_kernel_agrees_with_the_numpy_model(rng, geometry_from_view, free
 
     reference, q = _relief_model(rng, geometry_from_view, free_top)
     reference = _of_a_mosaic(reference, rng, mosaic)
-    compiled = type(reference)(reference.xx, reference.yy, reference.data, DIMS, reference.geometry,
-                               reference.view_p, free_top, kernel=_relief_numba,
-                               stokes_factors=reference.stokes_factors)
+    compiled = copy.copy(reference)
+    compiled.kernel, compiled._last, compiled._edges = _relief_numba, None, None
     for step in (np.zeros(q.size), rng.normal(0.0, 0.2, q.size)):  # two points: other walls shown
         at = q + step
         m_ref, geometry_ref = reference.design(at)
