@@ -91,8 +91,8 @@ PROJECT_CELLS = True
 TEXTURE_PX = 5
 #: Cauchy-reweighted refits after the plain one (fireflies, the weave's corners)
 MOSAIC_ROBUST_ROUNDS = 2
-#: hops across the bars (:func:`detector.refine.relief.hop_costs`) after the first fit and
-#: after the last reweighted one, at most this many each time
+#: hops across the bars (:func:`detector.refine.relief.hop_costs`) after the first
+#: (unweighted) fit, at most this many
 MOSAIC_HOPS = 3
 #: the largest accepted angle (degrees) between the fit's second bar and the perpendicular,
 #: on the panel, to its first (:func:`_skew_deg`): on the development renders (relief_clean,
@@ -170,24 +170,23 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
             reasons.append(f"{name}: {fit.reason}")
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
-    # every distinct start (a per-angle fit may have put the top face on the base or a wall:
-    # the error is then ~|p|, and the mosaic's fit from there stays there), ranked by the
-    # residual at the start (one evaluation each) and fitted in that order until MOSAIC_FITS
-    # are accepted; the accepted fit that explains the pixels best is kept
     # the plain fit first; where it is rejected (on a textured panel, by its residuals), the
     # texture-tolerant one (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS)
-    best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, None)
+    best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False)
     if best is None and _TEXTURE_TOLERANT:
-        texture = texture_background(per_angle["s0"], box) if TEXTURE_PX else None
-        best, tolerant_reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, texture or ())
+        best, tolerant_reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=True,
+                                            texture=texture_background(per_angle["s0"], box))
         reason = f"{reason}; texture-tolerant fit: {tolerant_reason}"
     return best if best is not None else rejected(reason, box, "model")
 
 
-def _fit_starts(mosaic, layout, saturated, box, view, params, starts, texture):
+def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: bool, texture=None):
     """``(best accepted fit or None, the first reason)`` of the mosaic's fits from
-    ``starts``: plain (``texture`` None) or texture-tolerant (``texture`` the
-    :func:`texture_background`, or ``()`` without one)."""
+    ``starts``, plain or texture-tolerant (``texture``: its :func:`texture_background`, or
+    None). Every distinct start (a per-angle fit may have put the top face on the base or a
+    wall: the error is then ~|p|, and the mosaic's fit from there stays there), ranked by
+    the residual at the start (one evaluation each), is fitted in that order until
+    :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept."""
     probes, reason, tried, far = [], "", [], 0
     box_centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
     for name, start_fit, origin, shift in _with_shifted(starts, view):
@@ -198,7 +197,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, texture):
             far += 1
             continue
         tried.append(centre)
-        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, texture)
+        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture)
         probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
@@ -318,10 +317,11 @@ class _Start:
     half_extent: tuple
 
 
-def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift,
+def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift, tolerant: bool = False,
              texture=None) -> _Start | str:
     """The :class:`_Start` from one per-angle relief fit (crop-local to ``origin``), its
-    centre moved by ``shift`` (2,), or a reason string."""
+    centre moved by ``shift`` (2,), for the plain or the texture-tolerant fit (``texture``:
+    its :func:`texture_background`, or None), or a reason string."""
     ox, oy = origin
     x0, y0, x1, y1 = box
     # the mosaic pixels whose per-angle place lies in the box
@@ -353,9 +353,8 @@ def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin
         band |= (np.abs(d) <= half) & (t <= start_fit.arms[2 * j] + 6.0) & (t >= -start_fit.arms[2 * j + 1] - 6.0)
     s = math.sqrt(max(start_fit.s ** 2 - PIXEL_AREA_VARIANCE, 0.0) + _PIXEL_AREA_MOSAIC)
     use = band & usable
-    tolerant = texture is not None
     fixed = None
-    if texture:  # the texture's S0 at each raw pixel's place, times its S0 factor 1/2
+    if tolerant and texture is not None:  # the texture's S0 at each raw pixel's place, times its S0 factor 1/2
         from scipy.ndimage import map_coordinates
 
         image, (tx, ty) = texture
@@ -389,11 +388,7 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
         return fit
     noise = mosaic_noise_sigma(prepared.values)
     cx, cy = prepared.centre
-    skew = _skew_deg(fit, view, prepared.origin)
-    fit.quality["mosaic_skew_deg"] = skew
-    if not skew <= MAX_SKEW_DEG:
-        return f"bars {skew:.1f} deg from perpendicular on the panel (> {MAX_SKEW_DEG:g})"
-    reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent)
+    reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent, prepared.origin)
     if reason:
         return reason
     ox, oy = prepared.origin
@@ -422,9 +417,15 @@ def _skew_deg(fit, view: MarkerView, origin) -> float:
     return math.degrees(min(difference, math.pi - difference))
 
 
-def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: float, centre_box, half_extent) -> str:
-    """The first failed test of the mosaic's relief fit, or '' (the per-angle relief fit's
-    tests, :func:`detector.refine.accept.judge_relief`, on the mosaic's figures)."""
+def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: float, centre_box, half_extent,
+           origin) -> str:
+    """The first failed test of the mosaic's relief fit, or '': the bars perpendicular on the
+    panel (:data:`MAX_SKEW_DEG`), then the per-angle relief fit's tests
+    (:func:`detector.refine.accept.judge_relief`) on the mosaic's figures."""
+    skew = _skew_deg(fit, view, origin)
+    fit.quality["mosaic_skew_deg"] = skew
+    if not skew <= MAX_SKEW_DEG:
+        return f"bars {skew:.1f} deg from perpendicular on the panel (> {MAX_SKEW_DEG:g})"
     shift = math.hypot(fit.centre[0] - start_centre[0], fit.centre[1] - start_centre[1])
     if not shift <= params.max_relief_shift_px:
         return f"centre moved {shift:.1f} px from the start's (> {params.max_relief_shift_px:g})"

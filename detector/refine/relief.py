@@ -171,18 +171,24 @@ def hop_costs(model: _Relief, q, j: int) -> tuple[np.ndarray, list]:
     return np.array(costs), points
 
 
-def _hop_across_bars(model: _Relief, q, lower) -> np.ndarray | None:
+def _hop_across_bars(model: _Relief, q, cost: float, lower) -> np.ndarray | None:
     """The parameters of the lowest cost of :func:`hop_costs` over both bars, where it is
-    lower than at ``q`` by more than :data:`HOP_MIN_GAIN` (and the arms stay above their
-    bound), else None."""
-    base = float(np.sum(model.residual(np.asarray(q, dtype=np.float64)) ** 2))
-    best, best_cost = None, base * (1.0 - HOP_MIN_GAIN)
+    lower than ``cost`` (the sum of squared residuals at ``q``) by more than
+    :data:`HOP_MIN_GAIN` (and the arms stay above their bound), else None."""
+    best, best_cost = None, cost * (1.0 - HOP_MIN_GAIN)
     for j in range(2):
         costs, points = hop_costs(model, q, j)
         for cost, qq in zip(costs, points):
             if cost < best_cost and np.all(qq[5:9] > np.asarray(lower[5:9])):
                 best, best_cost = qq, cost
     return best
+
+
+def _mad_sigma(residual: np.ndarray) -> float:
+    """The robust (1.4826 MAD) sigma of the residuals, those exactly 0 left out (a mapped
+    pixel alone in its group carries none); 0 when all are."""
+    nonzero = residual[residual != 0]
+    return 1.4826 * float(np.median(np.abs(nonzero))) if nonzero.size else 0.0
 
 
 def _centre_unconstrained(jac: np.ndarray, rcond: float = 1e-12) -> bool:
@@ -307,7 +313,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         the S1 and S2 planes' pattern).
     fixed_columns : None, or (n,) x k columns per pixel of ``pixels`` that do not depend on
         the parameters (a texture image), fitted with free amplitudes of their own.
-    hops : with a view, after the fit (and after the last reweighted one) at most this many
+    hops : with a view, after the first (unweighted) fit at most this many
         hops across the bars: the cost scanned across each bar (:func:`hop_costs`), the fit
         run again from the lowest point where that is lower by more than
         :data:`HOP_MIN_GAIN`, kept where it ends lower.
@@ -381,7 +387,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
 
     def hop(model, best):
         for _ in range(hops if geometry is not None else 0):
-            q_hop = _hop_across_bars(model, best.x, lower)
+            q_hop = _hop_across_bars(model, best.x, 2.0 * best.cost, lower)  # least_squares' cost is half
             if q_hop is None:
                 break
             res = run(model, q_hop)
@@ -399,10 +405,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     for _ in range(robust_rounds):
         # iteratively reweighted: Cauchy weights from the residuals at the fit, their scale
         # the robust (MAD) sigma of the unweighted residuals
-        unweighted = model.residual(best.x)
-        if model.cells is not None:
-            unweighted = model.cells.unweighted(unweighted)
-        scale = 1.4826 * float(np.median(np.abs(unweighted[unweighted != 0]))) if np.any(unweighted) else 0.0
+        unweighted = model.unweighted(model.residual(best.x))
+        scale = _mad_sigma(unweighted)
         if not scale > 0:
             break
         model = make_model(1.0 / (1.0 + (unweighted / (CAUCHY * scale)) ** 2))
@@ -411,7 +415,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     coef, residual = model.solve(m)
     m, _ = model.fitted(m)
     n_lin = int(np.sum(np.abs(coef[_features(coef.size)]) > 0)) + 3 * model.n_blocks
-    groups = 0 if model.cells is None else model.cells.n_groups
+    groups = 0 if model.pixel_map is None else model.pixel_map.n_groups
     dof = max(residual.size - groups - best.x.size - n_lin, 1)
     residual_variance = float(residual @ residual) / dof
     jac = best.jac
@@ -434,6 +438,5 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                      residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
                      view=geometry is not None,
                      quality={"relief_nfev": float(best.nfev),
-                              "relief_residual_mad_sigma": 1.4826 * float(np.median(np.abs(
-                                  residual if model.cells is None else model.cells.unweighted(residual))))},
+                              "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},
                      arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)

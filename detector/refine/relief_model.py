@@ -26,6 +26,10 @@ from moldsim import conventions  # noqa: F401  (the pixel convention cited above
 #: the amplitudes solved for at each evaluation, in the order of the design matrix
 LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", "cap1+", "cap1-", "cap2+", "cap2-",
                 "halo1+", "halo1-", "halo2+", "halo2-", "mirror1+", "mirror1-", "mirror2+", "mirror2-")
+#: with a PixelMap, a fixed ridge on the features (and the S0 plane) of this fraction of the
+#: largest a column's diagonal can be (n / 4): the cells' projection leaves some strips
+#: (halos, the S0 plane) with a tiny residue whose amplitudes, and their derivatives, blew up
+#: (a centre's Jacobian column of 1e17 on make demo's renders at the 1e-9 ridge)
 CELL_RIDGE = 1e-4
 _RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
 
@@ -89,15 +93,15 @@ class _Relief:
         # projected out of the data and of every column (an unknown constant per group, the
         # panel's texture at the cell's scale); and (n,) per pixel a weight, or None: the
         # residuals the model minimises are T (y - M c), see PixelMap
-        self.cells = None if cells is None and weights is None else PixelMap(self.xx.size, cells, weights)
+        self.pixel_map = None if cells is None and weights is None else PixelMap(self.xx.size, cells, weights)
         # (n, k) columns that do not depend on the parameters (a texture image), appended to
         # the fitted design matrix with free amplitudes of their own, or None
         self.fixed = None if fixed_columns is None else np.ascontiguousarray(fixed_columns, np.float64).reshape(
             self.xx.size, -1)
-        if self.fixed is not None and self.cells is not None:
-            self.fixed = self.cells.apply(self.fixed)
-        if self.cells is not None:
-            self.data = self.cells.apply(self.data)
+        if self.fixed is not None and self.pixel_map is not None:
+            self.fixed = self.pixel_map.apply(self.fixed)
+        if self.pixel_map is not None:
+            self.data = self.pixel_map.apply(self.data)
         # (n, 3) per pixel the factors of S0, S1, S2 in its value (a mosaic's pixel behind a
         # polarizer at t: (1, cos 2t, sin 2t) / 2), or None (the pixels are of one image): the
         # fitted design matrix is then B = 3 blocks of the 20 columns, one per Stokes component
@@ -122,8 +126,8 @@ class _Relief:
         if self.stokes_factors is not None:
             f = self.stokes_factors
             m = (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1)
-            if self.cells is not None:
-                m = self.cells.apply(m)
+            if self.pixel_map is not None:
+                m = self.pixel_map.apply(m)
         if self.fixed is not None:
             m = np.hstack([m, self.fixed])
         return m, self.data
@@ -286,7 +290,7 @@ class _Relief:
         if not self.free_top:
             m[:, 3::20] = 0.0  # the top face reads as the background (its ridge keeps it at 0)
         gram = m.T @ m
-        if self.cells is not None:
+        if self.pixel_map is not None:
             # a fixed ridge (no derivative): a column's diagonal is at most n / 4 (strips in
             # [0, 1] times Stokes factors of at most 1/2); the S0 plane is ridged too: its
             # constant is projected out with the groups' means, and what is left of its slopes
@@ -303,9 +307,14 @@ class _Relief:
         """Which of the fitted columns carry the ridge: the features, and with groups
         projected out the first block's constant (all zeros then)."""
         out = _features(n_columns)
-        if self.cells is not None:
+        if self.pixel_map is not None:
             out[:3] = True
         return out
+
+    def unweighted(self, residual: np.ndarray) -> np.ndarray:
+        """A residual of the fitted problem on the noise's scale: without the pixel map's
+        weights and projection factor (:meth:`PixelMap.unweighted`), itself without a map."""
+        return residual if self.pixel_map is None else self.pixel_map.unweighted(residual)
 
     def solve(self, m):
         """Amplitudes and residual for the 20 columns ``m`` (its top-face column zeroed in place
@@ -347,13 +356,13 @@ class _Relief:
                        for b in range(f.shape[1]) for c, col in enumerate(cols)]
         dm_coef = np.zeros((len(q), m.shape[0]))  # dM_k c
         dm_r = np.zeros((len(q), m.shape[1]))  # dM_k^T r
-        back = residual if self.cells is None else self.cells.apply_transposed(residual)  # T^T r
+        back = residual if self.pixel_map is None else self.pixel_map.apply_transposed(residual)  # T^T r
         for c, d in enumerate(derivatives):
             for k, g in d.items():
                 dm_coef[k] += coef[c] * g
                 dm_r[k, c] = g @ back if np.ndim(g) else g * back.sum()
-        if self.cells is not None:  # the mapped problem's dM is T dM
-            dm_coef = self.cells.apply(dm_coef.T).T
+        if self.pixel_map is not None:  # the mapped problem's dM is T dM
+            dm_coef = self.pixel_map.apply(dm_coef.T).T
         rhs = dm_r - dm_coef @ m  # (P, 20 B): dM_k^T r - M^T dM_k c
         if largest is not None:  # the ridge follows the largest diagonal of the gram matrix
             d_ridge = np.zeros(len(q))
@@ -371,10 +380,10 @@ class _Relief:
         if self._last is None or not np.array_equal(self._last[0], q):
             self.residual(q)
         _, m, lhs, largest, coef, residual = self._last
-        back = residual if self.cells is None else self.cells.apply_transposed(residual)  # T^T r
+        back = residual if self.pixel_map is None else self.pixel_map.apply_transposed(residual)  # T^T r
         _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, back)
-        if self.cells is not None:  # the mapped problem's dM is T dM
-            dm_coef = self.cells.apply(dm_coef)
+        if self.pixel_map is not None:  # the mapped problem's dM is T dM
+            dm_coef = self.pixel_map.apply(dm_coef)
         if not self.free_top:
             dm_r[:, 3::20] = 0.0
             d_diag[:, 3::20] = 0.0

@@ -171,7 +171,7 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
     for hops in (0, mosaic_module.MOSAIC_HOPS):
         monkeypatch.setattr(mosaic_module, "MOSAIC_HOPS", hops)
         # the texture-tolerant fit (cells, reweighting; no texture column: the panel is plain)
-        prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), ())
+        prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant=True)
         fit = mosaic_module._fit_from(prepared, box, view, ModelParams())
         errors[hops] = math.hypot(fit.x - c[0], fit.y - c[1]) if not isinstance(fit, str) else fit
     assert errors[mosaic_module.MOSAIC_HOPS] <= 0.01, errors
