@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from validation.refine_dataset import TABLE3_IMAGES
+from validation.refine_dataset import MOSAIC, TABLE3_IMAGES
 
 #: Paper Table 3, rows in the order its text implies (compared in docs/validation.md):
 #: image -> (10-frame average, single frame).
@@ -33,7 +33,7 @@ PAPER_TABLE3 = {"i0": (0.10, 0.06), "i45": (0.59, 0.56), "i90": (0.36, 0.33), "i
                 "s0": (0.48, 0.47), "s1": (0.15, 0.13), "s2": (0.01, 0.006), "aolp": (0.09, 0.03),
                 "dolp": (0.86, 0.79)}
 IMAGE_LABELS = {"i0": "I0", "i45": "I45", "i90": "I90", "i135": "I135", "s0": "S0", "s1": "S1", "s2": "S2",
-                "aolp": "AoLP", "dolp": "DoLP"}
+                "aolp": "AoLP", "dolp": "DoLP", MOSAIC: "raw mosaic (model only)"}
 
 #: Paper Table 2: augmentation -> {representation: mAP50}.
 PAPER_TABLE2 = {
@@ -67,7 +67,8 @@ def average_frames(coco: dict, wanted: int = 10) -> int | None:
 
 
 def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float = 0.5, box_margin_px: float = 0.0,
-           with_crlb: bool = True, progress: bool = True, average: int = 10, use_view: bool = True):
+           with_crlb: bool = True, progress: bool = True, average: int = 10, use_view: bool = True,
+           mosaic: bool = True):
     """Run Table 3 on a dataset; returns ``(table, result, detections)``.
 
     ``table`` is a dict with ``rows`` (one per image and method: our detection rate and
@@ -75,7 +76,10 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     paper's two numbers), ``checks`` (:func:`ordering_checks`, :func:`crlb_checks`) and the settings;
     ``result`` is the :class:`validation.score.ScoreResult` of all runs (rejected fits'
     candidates scored too, as the diagnostic ``within_tolerance_rate``). ``use_view``: see
-    :func:`validation.refine_dataset.refine_dataset`.
+    :func:`validation.refine_dataset.refine_dataset`. ``mosaic``: one more row, the "model"
+    refiner's relief fit on the raw mosaic's own pixels (:mod:`detector.refine.mosaic`;
+    not in the paper, which refined demosaiced images only; it needs the view, so only
+    with ``use_view``, and "model" in ``methods``; ~10 s per marker and frame setting).
     """
     from validation.groundtruth import load_annotations
     from validation.refine_dataset import refine_dataset
@@ -86,7 +90,8 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     t0 = time.perf_counter()
     single_frame_only = min(int(im.get("burst", 1)) for im in coco["images"]) < 2 if coco["images"] else True
     settings = (1,) if single_frame_only else (n_avg, 1)  # a 1-frame burst has no average column
-    dets = refine_dataset(dataset, TABLE3_IMAGES, methods, settings, box_margin_px=box_margin_px,
+    images = TABLE3_IMAGES + ((MOSAIC,) if mosaic and use_view and "model" in methods else ())
+    dets = refine_dataset(dataset, images, methods, settings, box_margin_px=box_margin_px,
                           with_crlb=with_crlb, progress=progress, use_view=use_view)
     seconds = time.perf_counter() - t0
     result = score(coco, dets, ScoreConfig(tolerance_px=tolerance_px, score_rejected=True))
@@ -94,11 +99,14 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     avg_frames = sorted({d["n_frames"] for d in dets if d["n_frames"] != 1}) or [1]
     rows = []
     for method in methods:
-        for image in TABLE3_IMAGES:
+        for image in images:
+            if image == MOSAIC and method != "model":
+                continue
             avg = by_run.get(f"{image}/{method}/{max(avg_frames)}f", {})
             single = by_run.get(f"{image}/{method}/1f", {})
+            paper = PAPER_TABLE3.get(image, (None, None))  # the mosaic row: not in the paper
             rows.append({"image": IMAGE_LABELS[image], "image_type": image, "method": method,
-                         "paper_average": PAPER_TABLE3[image][0], "paper_single": PAPER_TABLE3[image][1],
+                         "paper_average": paper[0], "paper_single": paper[1],
                          **{f"{k}_{col}": row.get(k) for col, row in (("average", avg), ("single", single))
                             for k in ("detection_rate", "detection_rate_ci", "accepted_rate", "accepted_rate_ci",
                                       "within_tolerance_rate", "median", "n_markers", "crlb_rms", "crlb_median")}})
@@ -235,12 +243,14 @@ def table3_markdown(table: dict) -> str:
     for method in table["methods"]:
         head += [f"{method}: avg of {n}", f"{method}: single", f"{method}: accepted avg / single"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for image in TABLE3_IMAGES:
-        cells = [IMAGE_LABELS[image], f"{PAPER_TABLE3[image][0]:g}", f"{PAPER_TABLE3[image][1]:g}"]
+    for image in _table3_images(table):
+        paper = PAPER_TABLE3.get(image)
+        cells = [IMAGE_LABELS[image], *((f"{v:g}" for v in paper) if paper else ("–", "–"))]
         for method in table["methods"]:
-            r = next(r for r in table["rows"] if r["image_type"] == image and r["method"] == method)
-            cells += [_rate_cell(r, "detection_rate", "average"), _rate_cell(r, "detection_rate", "single"),
-                      f"{_num(r['accepted_rate_average'])} / {_num(r['accepted_rate_single'])}"]
+            r = next((r for r in table["rows"] if r["image_type"] == image and r["method"] == method), None)
+            cells += ["–", "–", "–"] if r is None else [
+                _rate_cell(r, "detection_rate", "average"), _rate_cell(r, "detection_rate", "single"),
+                f"{_num(r['accepted_rate_average'])} / {_num(r['accepted_rate_single'])}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -256,16 +266,23 @@ def table3_diagnostics_markdown(table: dict) -> str:
         head += [f"{method}: accepted", f"{method}: any estimate within τ", f"{method}: median error px"]
     head += ["Cramér-Rao bound, median px"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for image in TABLE3_IMAGES:
-        rows = [next(r for r in table["rows"] if r["image_type"] == image and r["method"] == m) for m in table["methods"]]
+    for image in _table3_images(table):
+        rows = [next((r for r in table["rows"] if r["image_type"] == image and r["method"] == m), None)
+                for m in table["methods"]]
         cells = [IMAGE_LABELS[image]]
         for r in rows:
-            cells += [_num(r["accepted_rate_average"]), _num(r["within_tolerance_rate_average"]),
-                      _num(r["median_average"])]
-        crlb = [r.get("crlb_median_average") for r in rows if r.get("crlb_median_average") is not None]
+            cells += ["–", "–", "–"] if r is None else [
+                _num(r["accepted_rate_average"]), _num(r["within_tolerance_rate_average"]), _num(r["median_average"])]
+        crlb = [r.get("crlb_median_average") for r in rows if r and r.get("crlb_median_average") is not None]
         cells.append(f"{crlb[0]:.3f}" if crlb and math.isfinite(crlb[0]) else "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _table3_images(table: dict) -> list[str]:
+    """The table's images in row order: the paper's, then the raw mosaic where it was run."""
+    present = {r["image_type"] for r in table["rows"]}
+    return [image for image in (*TABLE3_IMAGES, MOSAIC) if image in present]
 
 
 def _num(v) -> str:

@@ -93,7 +93,7 @@ class _Relief:
         # projected out of the data and of every column (an unknown constant per group, the
         # panel's texture at the cell's scale); and (n,) per pixel a weight, or None: the
         # residuals the model minimises are T (y - M c), see PixelMap
-        self.pixel_map = None if cells is None and weights is None else PixelMap(self.xx.size, cells, weights)
+        self.pixel_map = None if cells is None and weights is None else PixelMap(self.xx.size, cells, weights, kernel)
         # (n, k) columns that do not depend on the parameters (a texture image), appended to
         # the fitted design matrix with free amplitudes of their own, or None
         self.fixed = None if fixed_columns is None else np.ascontiguousarray(fixed_columns, np.float64).reshape(
@@ -125,9 +125,10 @@ class _Relief:
         ``m`` (n, 20) (``m`` itself for one image), and the data."""
         if self.stokes_factors is not None:
             f = self.stokes_factors
-            m = (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1)
             if self.pixel_map is not None:
-                m = self.pixel_map.apply(m)
+                m = self.pixel_map.expand(m, f)
+            else:
+                m = (f[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1)
         if self.fixed is not None:
             m = np.hstack([m, self.fixed])
         return m, self.data
@@ -407,8 +408,9 @@ class PixelMap:
     loss: fireflies and the weave's corners stop pulling).
     """
 
-    def __init__(self, n: int, groups=None, weights=None):
+    def __init__(self, n: int, groups=None, weights=None, kernel=None):
         self.grouped = groups is not None
+        self.kernel = kernel  # detector.refine._numba.relief, or None: numpy
         self.w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
         self.root_w = np.sqrt(self.w)
         groups = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups).ravel()
@@ -448,8 +450,22 @@ class PixelMap:
 
     def apply(self, values: np.ndarray) -> np.ndarray:
         """``T values`` for (n,) or (n, k) ``values``."""
+        if values.ndim == 2 and self.kernel is not None:
+            return self.expand(values, np.ones((values.shape[0], 1)))
         projected = self._less_means(values, self.w)
         return projected * (self.root_w if values.ndim == 1 else self.root_w[:, None])
+
+    def expand(self, m: np.ndarray, factors: np.ndarray) -> np.ndarray:
+        """``T`` of the (n, B k) matrix whose block ``b`` is ``factors[:, b]`` (n, B) times
+        ``m`` (n, k): a mosaic's fitted design matrix from its 20 columns and its pixels'
+        Stokes factors."""
+        if self.kernel is None:
+            return self.apply((factors[:, :, None] * m[:, None, :]).reshape(m.shape[0], -1))
+        out = np.empty((m.shape[0], factors.shape[1] * m.shape[1]))
+        self.kernel.expand_and_project(np.ascontiguousarray(m, dtype=np.float64),
+                                       np.ascontiguousarray(factors, dtype=np.float64), self._index, self.w,
+                                       self.root_w, self._w_sum, self.grouped, out)
+        return out
 
     def apply_transposed(self, values: np.ndarray) -> np.ndarray:
         """``T^T values`` for (n,) ``values``: ``P_w^T u = u - w A (A^T u / A^T w)``."""

@@ -46,6 +46,9 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
 @options.tolerance()
 @options.box_margin()
 @options.no_crlb()
+@click.option("--no-mosaic", is_flag=True,
+              help="Table 3 without its extra row, the model refiner's relief fit on the raw mosaic's own pixels "
+                   "(not in the paper; about 10 s per marker and frame setting on one core).")
 @options.arch(default="mobilenet", note="Table 2's (the paper: r50).")
 @options.deprecated_alias("--model", "--arch", "arch", type=click.Choice(list(ARCHITECTURES)))
 @click.option("--epochs", type=click.IntRange(min=1), default=2, show_default=True, help="Table 2 epochs per model.")
@@ -59,8 +62,8 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
 @click.option("--weights", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Local weights to start Table 2 models from (the paper fine-tuned COCO weights).")
 @options.no_progress()
-def command(out, which, dataset, count, overrides, workers, methods, tolerance, box_margin, no_crlb, arch, epochs,
-            image_size, batch_size, lr, proposals, weights, no_progress):
+def command(out, which, dataset, count, overrides, workers, methods, tolerance, box_margin, no_crlb, no_mosaic, arch,
+            epochs, image_size, batch_size, lr, proposals, weights, no_progress):
     """Reproduce the paper's Table 3 (accurate-centre rate per image, ground-truth boxes)
     and/or Table 2 (mAP50 per representation x augmentation) in simulation, and print
     them beside the paper's numbers.
@@ -81,7 +84,7 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
         dataset = _ensure_dataset(out, count, overrides, workers, progress)
     if which in ("3", "both"):
         table, result, dets = pt.table3(dataset, methods or ("hough", "model"), tolerance, box_margin,
-                                        with_crlb=not no_crlb, progress=progress)
+                                        with_crlb=not no_crlb, progress=progress, mosaic=not no_mosaic)
         table["dataset"] = str(dataset)
         (out / "table3_detections.json").write_text(json.dumps(dets))
         write_json_atomic(out / "table3.json", jsonable(table))
@@ -99,7 +102,7 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
     md, page = pt.write_documents(out)  # both tables that OUT holds, whichever this run made
     record_run(out, "paper-tables", {"table": which, "dataset": str(dataset), "count": count,
                                      "set": list(overrides), "methods": list(methods), "tolerance_px": tolerance,
-                                     "box_margin_px": box_margin, "crlb": not no_crlb, "model": arch,
-                                     "epochs": epochs, "image_size": image_size, "batch_size": batch_size,
+                                     "box_margin_px": box_margin, "crlb": not no_crlb, "mosaic": not no_mosaic,
+                                     "model": arch, "epochs": epochs, "image_size": image_size, "batch_size": batch_size,
                                      "lr": lr, "proposals": proposals, "weights": weights})
     click.echo(f"\nwritten: {md}, {page}")

@@ -37,17 +37,20 @@ def test_table3_command_writes_both_methods_beside_the_paper(tmp_path, tiny_data
     coco = json.loads((tiny_dataset / "annotations.json").read_text())
     assert table["average_frames"] == 3  # the burst is shorter than 10: all frames are averaged
     assert table["n_markers"] == len(coco["annotations"]) > 0
+    # the paper's nine images for both methods, then the model's fit on the raw mosaic
     assert [(r["image_type"], r["method"]) for r in table["rows"]] == \
-        [(i, m) for m in ("hough", "model") for i in pt.TABLE3_IMAGES]
+        [(i, m) for m in ("hough", "model") for i in pt.TABLE3_IMAGES] + [("mosaic", "model")]
     for r in table["rows"]:
-        assert (r["paper_average"], r["paper_single"]) == pt.PAPER_TABLE3[r["image_type"]]
+        assert (r["paper_average"], r["paper_single"]) == pt.PAPER_TABLE3.get(r["image_type"], (None, None))
         for col in ("average", "single"):
             assert 0.0 <= r[f"detection_rate_{col}"] <= r[f"accepted_rate_{col}"] <= 1.0
     dets = json.loads((out / "table3_detections.json").read_text())
-    assert len(dets) == len(coco["annotations"]) * 9 * 2 * 2  # markers x images x methods x frame settings
+    # markers x (images x methods + the mosaic) x frame settings
+    assert len(dets) == len(coco["annotations"]) * (9 * 2 + 1) * 2
     assert {d["n_frames"] for d in dets} == {1, 3}
     text = (out / "paper_tables.md").read_text()
     assert "| DoLP | 0.86 | 0.79 |" in text and "Full protocol" in text and "DoLP beats S0" in text
+    assert "| raw mosaic (model only) | – | – | – | – | – |" in text  # no paper figure, no hough fit
     assert (out / "table3_score" / "report.html").is_file() and (out / "index.html").is_file()
 
 

@@ -235,3 +235,39 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
                 for k in range(n_par):
                     dm_r[b, k, c] = acc_r[b, c, k]
                     d_diag[b, k, c] = acc_diag[b, c, k]
+
+
+@numba.njit(**_JIT)
+def expand_and_project(m, factors, index, weights, root_w, w_sum, grouped, out):
+    """``out = T (blocks of m times factors)``: :meth:`detector.refine.relief_model.PixelMap.apply`
+    of the fitted design matrix ``out[i, b k + c] = factors[i, b] m[i, c]`` (``m`` (n, k),
+    ``factors`` (n, B); ones (n, 1) for a plain matrix), its group's weighted mean taken away
+    (``index`` (n,) each pixel's group, ``w_sum`` (G,) the groups' weight sums; when
+    ``grouped``), then times ``root_w``. Two passes over the pixels; numpy's way (a gather by
+    a padded group table, the block product and the spread) copies the (n, B k) matrix five
+    times, ~9 ms of a mosaic fit's ~18 ms per evaluation."""
+    n, k = m.shape
+    n_blocks = factors.shape[1]
+    width = n_blocks * k
+    sums = np.zeros((w_sum.shape[0] if grouped else 0, width))
+    if grouped:
+        for i in range(n):
+            g = index[i]
+            for b in range(n_blocks):
+                fw = factors[i, b] * weights[i]
+                for c in range(k):
+                    sums[g, b * k + c] += fw * m[i, c]
+        for g in range(sums.shape[0]):
+            inv = 1.0 / w_sum[g]
+            for j in range(width):
+                sums[g, j] *= inv
+    for i in range(n):
+        g = index[i]
+        rw = root_w[i]
+        for b in range(n_blocks):
+            f = factors[i, b]
+            for c in range(k):
+                v = f * m[i, c]
+                if grouped:
+                    v -= sums[g, b * k + c]
+                out[i, b * k + c] = rw * v

@@ -4,6 +4,7 @@ hop and covariance guards (detector.refine.relief)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from detector.refine.relief import _centre_unconstrained
 from detector.refine.relief_model import PixelMap
@@ -54,6 +55,25 @@ def test_pixel_map_noise_factor_makes_projected_noise_unit_variance(rng):
     m = PixelMap(n, np.arange(n) // 4)
     residual = m.unweighted(m.apply(rng.normal(size=n)))
     assert abs(np.var(residual) - 1.0) < 3 * np.sqrt(2.0 / n) * (4 / 3) ** 0.5
+
+
+def test_pixel_map_numba_kernel_is_the_numpy_reference(rng):
+    """The compiled expansion and projection (``_numba.relief.expand_and_project``) gives
+    numpy's ``T`` of the blocks ``factors[:, b] * m`` to rounding, grouped or not, weighted
+    or not, and for a plain (n, k) matrix."""
+    pytest.importorskip("numba")
+    from detector.refine.backend import kernels
+
+    n = 500
+    groups = _groups(rng, n)
+    m, factors = rng.normal(size=(n, 20)), rng.normal(size=(n, 3))
+    for g, w in ((groups, None), (groups, rng.uniform(0.05, 1.0, n)), (None, rng.uniform(0.05, 1.0, n))):
+        reference, compiled = PixelMap(n, g, w), PixelMap(n, g, w, kernels("numba").relief)
+        np.testing.assert_allclose(compiled.expand(m, factors), reference.expand(m, factors), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(compiled.apply(m), reference.apply(m), rtol=0, atol=1e-12)
+    # and the reference is what it says: block b of the expansion is T (factors[:, b] m)
+    np.testing.assert_allclose(reference.expand(m, factors)[:, 20:40], reference.apply(factors[:, 1:2] * m),
+                               atol=1e-12)
 
 
 def test_a_centre_the_data_do_not_constrain_is_reported_unconstrained(rng):
