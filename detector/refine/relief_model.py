@@ -31,6 +31,9 @@ LINEAR_NAMES = ("a", "gx", "gy", "top", "wall1+", "wall1-", "wall2+", "wall2-", 
 #: (halos, the S0 plane) with a tiny residue whose amplitudes, and their derivatives, blew up
 #: (a centre's Jacobian column of 1e17 on make demo's renders at the 1e-9 ridge)
 CELL_RIDGE = 1e-4
+#: a Jacobian column whose norm is at most this fraction of the largest one's is rounding
+#: noise (a parameter the pixels do not see) and is made zeros (:meth:`_Relief.jacobian`)
+JACOBIAN_NOISE = 1e-9
 _RIDGE = 1e-9  # relative ridge on the feature amplitudes: a hidden wall's column is all zeros
 
 
@@ -344,8 +347,18 @@ class _Relief:
         ``dr = -(dM c + M dc)``, ``G dc = dM^T r - M^T dM c - dR c``; of a mosaic's pixels,
         ``M`` and ``dM`` are the blocks of the 20 columns times the pixels' Stokes factors.
         """
-        if self.kernel is not None:
-            return self._kernel_jacobian(q)
+        jac = self._kernel_jacobian(q) if self.kernel is not None else self._numpy_jacobian(q)
+        # a parameter the pixels do not see (the arm of a hidden cap) has a column of rounding
+        # noise (~1e-16 of the others), not of zeros: the optimiser's x_scale="jac" then gives
+        # it a trust region ~1e12 wide, and its steps, set by that noise, moved mosaic fits
+        # into other minima (make demo: a change of summation order moved a kept centre by
+        # 0.5 px); such columns are made zeros, which least_squares leaves at scale 1
+        norms = np.sqrt(np.einsum("ij,ij->j", jac, jac))
+        jac[:, norms <= JACOBIAN_NOISE * max(float(norms.max(initial=0.0)), 1e-300)] = 0.0
+        return jac
+
+    def _numpy_jacobian(self, q):
+        """:meth:`jacobian` by the numpy (dual) path."""
         cols, _ = self._columns(q, True)
         m = np.stack([c.v for c in cols], axis=1)
         m, y = self.fitted(m)

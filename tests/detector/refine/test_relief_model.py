@@ -76,6 +76,27 @@ def test_pixel_map_numba_kernel_is_the_numpy_reference(rng):
                                atol=1e-12)
 
 
+def test_a_jacobian_column_of_rounding_noise_is_made_zeros(rng):
+    """A parameter the pixels do not see has a Jacobian column of rounding noise (measured
+    1.5e-12 against 3e4 on a demo render), which the optimiser's ``x_scale="jac"`` would
+    scale by ~1e12: :meth:`_Relief.jacobian` makes it zeros, and leaves a small column
+    (1e-6 of the largest) that is a real derivative as it is."""
+    from detector.refine.relief_model import JACOBIAN_NOISE, _Relief
+
+    jac = rng.normal(size=(300, 5)) * np.array([3e4, 1e3, 1.0, 1.0, 1.0])
+    largest = np.linalg.norm(jac[:, 0])
+    jac[:, 2] *= 0.1 * JACOBIAN_NOISE * largest / np.linalg.norm(jac[:, 2])  # noise: 1e-10 of the largest
+    jac[:, 3] *= 1e-6 * largest / np.linalg.norm(jac[:, 3])  # a weak, real derivative
+    jac[:, 4] = 0.0
+    model = _Relief.__new__(_Relief)
+    model.kernel = object()
+    model._kernel_jacobian = lambda q: jac.copy()
+    out = model.jacobian(np.zeros(5))
+    np.testing.assert_array_equal(out[:, 2], 0.0)
+    np.testing.assert_array_equal(out[:, [0, 1, 3]], jac[:, [0, 1, 3]])
+    np.testing.assert_array_equal(out[:, 4], 0.0)
+
+
 def test_a_centre_the_data_do_not_constrain_is_reported_unconstrained(rng):
     """A Jacobian whose centre columns are 0 (a fit off the cross) leaves the centre free
     (pinv would report a variance of 0); a hidden cap's arm (its own column 0) does not;
