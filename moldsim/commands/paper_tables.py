@@ -32,8 +32,9 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
               help="Output folder: table3.{json,csv}, table3_detections.json, table3_score/ (full report), "
                    "table2.json, table2/<repr>-<aug>/, paper_tables.md, index.html.")
 @click.option("--table", "which", type=click.Choice(["2", "3", "both"]), default="both", show_default=True,
-              help="Which table(s). At the reduced budget on a shared 2-core CPU: Table 3 about 2 min after the "
-                   "dataset (about 9 min to generate), Table 2 about 2 min per model, 20 models.")
+              help="Which table(s). At the reduced budget on a shared 2-core CPU: Table 3 about 20 min after the "
+                   "dataset (about 9 min to generate) and up to ~1.5 h more for its raw-mosaic row (see "
+                   "--no-mosaic), Table 2 about 2 min per model, 20 models.")
 @click.option("--dataset", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="A dataset of scenes/paper.yaml; default: generate OUT/dataset at the reduced budget "
                    "(--count samples, render.resolution_scale=0.5).")
