@@ -49,7 +49,7 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
 @options.no_crlb()
 @click.option("--no-mosaic", is_flag=True,
               help="Table 3 without its extra row, the model refiner's relief fit on the raw mosaic's own pixels "
-                   "(not in the paper; about 10 s per marker and frame setting on one core).")
+                   "(not in the paper; 10-60 s per marker and frame setting on one core).")
 @options.arch(default="mobilenet", note="Table 2's (the paper: r50).")
 @options.deprecated_alias("--model", "--arch", "arch", type=click.Choice(list(ARCHITECTURES)))
 @click.option("--epochs", type=click.IntRange(min=1), default=2, show_default=True, help="Table 2 epochs per model.")
