@@ -79,7 +79,7 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     :func:`validation.refine_dataset.refine_dataset`. ``mosaic``: one more row, the "model"
     refiner's relief fit on the raw mosaic's own pixels (:mod:`detector.refine.mosaic`;
     not in the paper, which refined demosaiced images only; it needs the view, so only
-    with ``use_view``, and "model" in ``methods``; ~10 s per marker and frame setting).
+    with ``use_view``, and "model" in ``methods``; 10-60 s per marker and frame setting).
     """
     from validation.groundtruth import load_annotations
     from validation.refine_dataset import refine_dataset
@@ -247,7 +247,7 @@ def table3_markdown(table: dict) -> str:
         paper = PAPER_TABLE3.get(image)
         cells = [IMAGE_LABELS[image], *((f"{v:g}" for v in paper) if paper else ("–", "–"))]
         for method in table["methods"]:
-            r = next((r for r in table["rows"] if r["image_type"] == image and r["method"] == method), None)
+            r = _table3_row(table, image, method)
             cells += ["–", "–", "–"] if r is None else [
                 _rate_cell(r, "detection_rate", "average"), _rate_cell(r, "detection_rate", "single"),
                 f"{_num(r['accepted_rate_average'])} / {_num(r['accepted_rate_single'])}"]
@@ -267,8 +267,7 @@ def table3_diagnostics_markdown(table: dict) -> str:
     head += ["Cramér-Rao bound, median px"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for image in _table3_images(table):
-        rows = [next((r for r in table["rows"] if r["image_type"] == image and r["method"] == m), None)
-                for m in table["methods"]]
+        rows = [_table3_row(table, image, m) for m in table["methods"]]
         cells = [IMAGE_LABELS[image]]
         for r in rows:
             cells += ["–", "–", "–"] if r is None else [
@@ -283,6 +282,11 @@ def _table3_images(table: dict) -> list[str]:
     """The table's images in row order: the paper's, then the raw mosaic where it was run."""
     present = {r["image_type"] for r in table["rows"]}
     return [image for image in (*TABLE3_IMAGES, MOSAIC) if image in present]
+
+
+def _table3_row(table: dict, image: str, method: str) -> dict | None:
+    """The table's row of ``image`` and ``method``, or None (hough on the raw mosaic)."""
+    return next((r for r in table["rows"] if r["image_type"] == image and r["method"] == method), None)
 
 
 def _num(v) -> str:
