@@ -14,8 +14,13 @@ and the largest distance to the true top-face centre (``meta.json``'s ``top``), 
 mean time per marker (one thread; this machine, as loaded as it is). With ``-v`` every marker's line.
 ``--without tolerant|cells|texture|robust|hops`` (repeatable) turns the texture-tolerant mosaic
 fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only`` skips the per-angle rows.
+``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
+moved onto the true top-face centre (their axes as they are) and prints each one's distance
+and weighted residual variance beside the kept fit's: a kept fit off the truth whose
+residual is lower than those is the model's doing (the cost prefers it), one whose residual
+is higher is the search's.
 
-Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only]``
+Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only] [--from-truth]``
 (e.g. ``data/demo/samples/*``, or renders of ``scenes/checks/relief_heldout.yaml``).
 Prints figures; asserts nothing.
 """
@@ -50,6 +55,7 @@ def main() -> None:
     ap.add_argument("-v", "--verbose", action="store_true")
     ap.add_argument("--without", action="append", default=[], choices=sorted(_WITHOUT))
     ap.add_argument("--mosaic-only", action="store_true")
+    ap.add_argument("--from-truth", action="store_true")
     args = ap.parse_args()
     from detector.refine import mosaic
 
@@ -84,6 +90,9 @@ def main() -> None:
                 error = math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan
                 errors[way].append(error)
                 line.append(f"{way} {error:.3f}" + ("" if fit.accepted else f" ({fit.reason[:60]})"))
+                if way == "mosaic" and args.from_truth:
+                    line.append(f"kept residual {fit.residual_variance:.4g}; from the truth: "
+                                + _from_truth(capture, per_angle, box, view, m["top"]))
             if args.verbose:
                 print(f"{sample_dir.name} marker {m['marker_id']}: " + " | ".join(line))
     print(f"{len(args.samples)} sample(s), bursts of {sorted(frames)} frames; distance to the top-face centre, px:")
@@ -96,6 +105,30 @@ def main() -> None:
         name = {"dolp": "relief, DoLP (bilinear)", "s0": "relief, S0 (bilinear)", "mosaic": "relief, mosaic"}[way]
         print(f"| {name} | {ok.sum()}/{e.size} | {(e[ok] < 0.5).sum()} | {med} | {top} | "
               f"{1e3 * np.mean(times[way]):.0f} |")
+
+
+def _from_truth(capture, per_angle, box, view, top) -> str:
+    """The texture-tolerant mosaic fits from the box's start fits (those within the start
+    radius) moved onto ``top``: "distance px / residual" each, or the rejection."""
+    from detector.refine import mosaic
+    from detector.refine.model import ModelParams, refine_model
+
+    params, out = ModelParams(), []
+    texture = mosaic.texture_background(per_angle["s0"], box)
+    centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
+    for name in mosaic.START_IMAGES:
+        sink: list = []
+        refine_model(per_angle[name], box, params, view, relief_fits=sink)
+        for start_fit, origin in sink:
+            start = np.add(origin, start_fit.centre)
+            if math.dist(start, centre) > mosaic.START_RADIUS * min(box[2] - box[0], box[3] - box[1]):
+                continue
+            prepared = mosaic._prepare(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
+                                       np.subtract(top, start), True, texture)
+            fit = prepared if isinstance(prepared, str) else mosaic._fit_from(prepared, box, view, params)
+            out.append(f"{name} {fit[:40]}" if isinstance(fit, str) else
+                       f"{name} {math.hypot(fit.x - top[0], fit.y - top[1]):.3f} / {fit.residual_variance:.4g}")
+    return "; ".join(out) or "no start"
 
 
 if __name__ == "__main__":
