@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from simgen import groundtruth, io, sensor as sensor_model
 from simgen.instance import SceneInstance, build_instance
 from simgen.mitsuba_scene import scene_to_mitsuba, window_integrator
 from simgen.render import (JIT_VARIANT, load_scene, marker_windows, merge_windows, render_stokes,
-                           render_stokes_windows, select_variant)
+                           render_stokes_windows, repair_non_finite, select_variant)
 from simgen.scenario import Scenario, sample_rng
 from simgen.schema import Scene
 
@@ -42,6 +42,8 @@ class SampleResult:
     truths: list
     variant: str
     timings: dict
+    #: pixels whose render was not finite, rendered again (:func:`simgen.render.repair_non_finite`)
+    repairs: list = field(default_factory=list)
 
 
 #: Peak memory of one sample: a fixed part (Mitsuba, Dr.Jit's LLVM, the scene, Python) and
@@ -83,6 +85,27 @@ def render_marker_refined(mi_scene, scene_dict: dict, scene: Scene, boxes, seed:
     return merge_windows(stokes, windows, crops)
 
 
+def repair_render(mi_scene, scene_dict: dict, scene: Scene, stokes: np.ndarray, boxes, seed: int, index: int,
+                  variant: str) -> tuple[np.ndarray, list]:
+    """:func:`simgen.render.repair_non_finite` on a :func:`render_marker_refined` render: a
+    pixel is rendered again as it was first (in a marker's window at ``render.marker_spp``
+    with the windows' integrator, elsewhere at ``render.spp``), each time with a seed of
+    stream "repair"."""
+    h, w = stokes.shape[1:]
+    windows = [] if scene.render.marker_spp is None else marker_windows(boxes, w, h, scene.render.marker_margin_px)
+    integrator = window_integrator(scene_dict, scene.render) if windows else None
+    rng = sample_rng(seed, index, "repair")
+
+    def render_pixel(x: int, y: int, attempt: int) -> np.ndarray:
+        in_window = any(x0 <= x < x0 + ww and y0 <= y < y0 + hh for x0, y0, ww, hh in windows)
+        spp, integ = (scene.render.marker_spp, integrator) if in_window else (scene.render.spp, None)
+        crop = render_stokes_windows(mi_scene, scene_dict["sensor"], [(x, y, 1, 1)], spp,
+                                     [int(rng.integers(0, 2**31 - 1))], variant, integ)[0]
+        return crop[:, 0, 0]
+
+    return repair_non_finite(stokes, render_pixel)
+
+
 def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     """Render and annotate sample ``index`` of ``scenario`` with scenario seed ``seed``."""
     t0 = time.perf_counter()
@@ -98,6 +121,8 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     t3 = time.perf_counter()
     stokes = render_marker_refined(mi_scene, scene_dict, scene, [t.bbox for t in truths],
                                    seed, index, variant)
+    stokes, repairs = repair_render(mi_scene, scene_dict, scene, stokes, [t.bbox for t in truths], seed, index,
+                                    variant)
     t4 = time.perf_counter()
     cam = inst.camera
     stokes_e = sensor_model.irradiance_stokes_electrons(stokes, cam, scene.sensor, scene.camera.lens.diffraction)
@@ -115,7 +140,7 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     timings = {"scene_s": t1 - t0, "load_s": t2 - t1, "render_s": t4 - t3, "sensor_s": t5 - t4,
                "truth_s": (t3 - t2) + (t6 - t5)}
     return SampleResult(index=index, seed=seed, scene=scene, instance=inst, frames=frames, mean_e=mean_e, stokes_dn=stokes_dn,
-                        labels=labels, truths=truths, variant=variant, timings=timings)
+                        labels=labels, truths=truths, variant=variant, timings=timings, repairs=repairs)
 
 
 def sample_meta(res: SampleResult, scenario: Scenario) -> dict:
@@ -170,7 +195,9 @@ def sample_meta(res: SampleResult, scenario: Scenario) -> dict:
                       "ideal polarizer pixel = (S0 + S1 cos 2t + S2 sin 2t) / 2), per-angle frame",
         # no timings here: meta.json is reproducible byte for byte (they go to run_args.json)
         "render": {"variant": res.variant, "spp": scene.render.spp, "max_depth": scene.render.max_depth,
-                   "marker_spp": scene.render.marker_spp, "marker_margin_px": scene.render.marker_margin_px},
+                   "marker_spp": scene.render.marker_spp, "marker_margin_px": scene.render.marker_margin_px,
+                   # only where some were: a render with none writes the meta.json it always did
+                   **({"repaired_pixels": res.repairs} if res.repairs else {})},
         "versions": package_versions(),
     }
 

@@ -232,6 +232,52 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
     return out
 
 
+#: renders of a pixel whose first render is not finite before the sample fails
+REPAIR_RENDERS = 4
+
+
+def repair_non_finite(stokes: np.ndarray, render_pixel, renders: int = REPAIR_RENDERS) -> tuple[np.ndarray, list]:
+    """``stokes`` with every pixel that is not finite in some channel rendered again.
+
+    Mitsuba's path tracer now and then returns a NaN sample (seen: one pixel of a
+    12-Mpx ``scenes/paper.yaml`` render, all four Stokes channels; the pixel's mean is then
+    NaN, and the sensor's Poisson draw fails on it). The pixel is rendered again by itself
+    with another seed: an independent estimate of the same expectation, so the sample stays
+    unbiased where dropping or interpolating the pixel would not.
+
+    Parameters
+    ----------
+    stokes : (C, H, W) float render.
+    render_pixel : ``f(x, y, attempt) -> (C,)`` a new render of pixel ``(x, y)``.
+    renders : attempts per pixel.
+
+    Returns
+    -------
+    (stokes, repairs): a new array where any pixel was repaired (else ``stokes`` itself),
+    and per repaired pixel ``{"x", "y", "renders"}`` (mosaic px, renders it took).
+
+    Raises
+    ------
+    MoldsimError : a pixel still not finite after ``renders`` renders (the scene, not chance).
+    """
+    from moldsim.errors import MoldsimError
+
+    bad = np.argwhere(~np.all(np.isfinite(stokes), axis=0))
+    out, repairs = stokes, []
+    for y, x in bad:
+        for attempt in range(renders):
+            value = np.asarray(render_pixel(int(x), int(y), attempt), dtype=stokes.dtype)
+            if np.all(np.isfinite(value)):
+                break
+        else:
+            raise MoldsimError(f"the render's pixel (x {x}, y {y}) is not finite in {renders + 1} renders")
+        if out is stokes:
+            out = stokes.copy()
+        out[:, y, x] = value
+        repairs.append({"x": int(x), "y": int(y), "renders": attempt + 1})
+    return out, repairs
+
+
 def merge_windows(stokes: np.ndarray, windows, crops) -> np.ndarray:
     """``stokes`` (C, H, W) with each window's pixels replaced by its crop (C, h, w), in
     order (a later window wins where two overlap). Returns a new array."""

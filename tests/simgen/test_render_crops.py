@@ -10,6 +10,9 @@
    mean square that two independent renders have (a z-test, the standard error from the
    per-pixel spread); a window pasted one pixel off fails the same test.
 4. Same seed -> the same bytes; another seed -> another image.
+5. Repair: a pixel the render left not finite (Mitsuba's rare NaN sample) is rendered
+   again by itself: only those pixels, as often as it takes (up to ``REPAIR_RENDERS``),
+   and the re-rendered pixels have the expectation of the render's own (the same z-test).
 """
 
 from __future__ import annotations
@@ -200,3 +203,64 @@ def test_same_seed_same_bytes(small_scene, renderer):
     a, b, c = (render_marker_refined(ms, d, scene, boxes, seed, 1, renderer) for seed in (5, 5, 6))
     assert a.tobytes() == b.tobytes()
     assert a.tobytes() != c.tobytes()
+
+
+def test_repair_non_finite_renders_only_the_bad_pixels_again():
+    from simgen.render import repair_non_finite
+
+    stokes = np.ones((4, 5, 6), np.float32)
+    stokes[:, 1, 2] = np.nan
+    stokes[3, 4, 0] = np.inf
+    calls = []
+
+    def render_pixel(x, y, attempt):
+        calls.append((x, y, attempt))
+        return np.full(4, np.nan if (x, y, attempt) == (2, 1, 0) else 10.0 * x + y)
+
+    out, repairs = repair_non_finite(stokes, render_pixel)
+    assert calls == [(2, 1, 0), (2, 1, 1), (0, 4, 0)]
+    assert repairs == [{"x": 2, "y": 1, "renders": 2}, {"x": 0, "y": 4, "renders": 1}]
+    assert np.all(out[:, 1, 2] == 21.0) and np.all(out[:, 4, 0] == 4.0)
+    kept = np.ones((5, 6), bool)
+    kept[1, 2] = kept[4, 0] = False
+    assert np.all(out[:, kept] == 1.0)
+    assert np.isnan(stokes[0, 1, 2])  # the input is left as it was
+    clean = np.ones((4, 3, 3), np.float32)
+    same, none = repair_non_finite(clean, lambda *a: pytest.fail("a finite render rendered again"))
+    assert same is clean and none == []
+
+
+def test_repair_non_finite_fails_on_a_pixel_that_is_never_finite():
+    from moldsim.errors import MoldsimError
+    from simgen.render import REPAIR_RENDERS, repair_non_finite
+
+    stokes = np.zeros((4, 2, 2), np.float32)
+    stokes[:, 0, 1] = np.nan
+    calls = []
+    with pytest.raises(MoldsimError, match=r"pixel \(x 1, y 0\) is not finite"):
+        repair_non_finite(stokes, lambda x, y, a: calls.append(a) or np.full(4, np.nan))
+    assert calls == list(range(REPAIR_RENDERS))
+
+
+def test_repaired_pixels_have_the_renders_expectation(small_scene, renderer):
+    from simgen.pipeline import render_marker_refined, repair_render
+    from simgen.render import marker_windows
+
+    scene, d, ms, boxes = small_scene
+    m1, m2 = (render_marker_refined(ms, d, scene, boxes, 0, i, renderer) for i in (1, 2))
+    h, w = m1.shape[1:]
+    x0, y0, ww, hh = marker_windows(boxes, w, h, 0.0)[0]
+    cx, cy = x0 + ww // 2, y0 + hh // 2  # the marker's centre: its walls' edges, where a
+    holes = np.zeros((h, w), bool)  # pixel put in the wrong place would read another value
+    holes[cy - 2:cy + 2, cx - 2:cx + 2] = True
+    holes[4:6, 4:6] = True  # and some of the frame outside every window
+    broken = m1.copy()
+    broken[:, holes] = np.nan
+    repaired, repairs = repair_render(ms, d, scene, broken, boxes, 0, 1, renderer)
+    assert len(repairs) == holes.sum() and np.all(np.isfinite(repaired))
+    assert np.array_equal(repaired[:, ~holes], m1[:, ~holes])
+    a, b, c = (x[0].astype(np.float64)[holes] for x in (repaired, m1, m2))
+    # (repaired - m1)^2 against (m1 - m2)^2: the same expectation iff the re-rendered pixels
+    # are independent renders of the same pixels
+    assert abs(_z((a - b) ** 2 - (b - c) ** 2)) < 4
+    assert not np.any(a == b)  # rendered again, not copied back
