@@ -27,12 +27,14 @@ demo: setup
 	$(BIN)/moldsim generate scenes/default.yaml --count 6 --seed 0 --workers 1 --out $(DEMO) --resume
 	$(BIN)/moldsim preview scenes/default.yaml --index 0 --seed 0 --spp 16 --scale 0.5 --out $(DEMO)/preview.png
 	$(BIN)/moldsim score $(DEMO) --image dolp --image s0 --method model --method hough --out $(DEMO)-score --no-progress
+	$(BIN)/moldsim score $(DEMO) --image mosaic --method model --out $(DEMO)-score-mosaic --no-progress
 	$(BIN)/moldsim detect $(DEMO)/samples/* --out $(DEMO)/detections.json
 	$(BIN)/moldsim score $(DEMO) $(DEMO)/detections.json --out $(DEMO)-detect-score --no-progress
 	@echo
 	@echo "Dataset:     $(DEMO)/  (annotations: $(DEMO)/annotations.json, manifest: $(DEMO)/manifest.json)"
 	@echo "Preview:     $(DEMO)/preview.png"
 	@echo "Refiners:    $(DEMO)-score/report.html  (the refiners on the ground-truth boxes; summary.json beside it)"
+	@echo "Raw mosaic:  $(DEMO)-score-mosaic/report.html  (the relief fit on the raw mosaic's own pixels, the same boxes)"
 	@echo "Detections:  $(DEMO)/detections.json  (the shipped fast detector + the model refiner on DoLP)"
 	@echo "Detector:    $(DEMO)-detect-score/report.html  (detect -> refine -> score)"
 
@@ -46,4 +48,4 @@ bench: setup
 	$(BIN)/python benchmarks/bench_pipeline.py
 
 clean:
-	rm -rf $(VENV) $(DEMO) $(DEMO)-score $(DEMO)-detect-score .pytest_cache
+	rm -rf $(VENV) $(DEMO) $(DEMO)-score $(DEMO)-score-mosaic $(DEMO)-detect-score .pytest_cache

@@ -21,6 +21,23 @@ import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the pixel and angle conventions cited above)
 
+def one_blas_thread():
+    """A context in which BLAS / LAPACK (numpy's, scipy's) run on one thread (threadpoolctl).
+
+    The relief fits solve thousands of small least-squares problems (a few thousand rows,
+    tens of columns) per marker, too small for BLAS's threads to pay: measured, the mosaic
+    fit of ``make demo``'s sample 5 (5 boxes) took 146 s wall and 291 s CPU with OpenBLAS's
+    default two threads against 56 s and 58 s on one, the same fits (2-core machine). A
+    no-op where threadpoolctl is not installed."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a dependency of the project
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 NAN_COV = np.full((2, 2), np.nan)
 NAN_COV.setflags(write=False)
 NAN_COV4 = np.full((4, 4), np.nan)

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from detector.refine.accept import relief_shared_reason
-from detector.refine.common import CrossFit, check_box, direction_deg, rejected, robust_noise_sigma
+from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected, robust_noise_sigma
 from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import ModelParams, refine_model
 from detector.refine.relief import ReliefStart, fit_relief
@@ -149,7 +149,14 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     ------
     ValueError : ``mosaic`` not 2-D with even sides, ``saturated`` of another shape, a
         malformed box.
+
+    BLAS runs on one thread meanwhile (:func:`~detector.refine.common.one_blas_thread`).
     """
+    with one_blas_thread():
+        return _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle)
+
+
+def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle) -> CrossFit:
     mosaic = np.asarray(mosaic, dtype=np.float64)
     if mosaic.ndim != 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
         raise ValueError(f"mosaic must be 2-D with even sides, got shape {mosaic.shape}")

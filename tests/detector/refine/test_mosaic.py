@@ -233,3 +233,32 @@ def test_mosaic_fit_on_the_clean_renders_burst_meets_the_issue_goal(renderer, tm
     errors = np.array([float(r["err"]) for r in rows if r["accepted"] == "True"])
     assert errors.size >= 6, [r["reason"] for r in rows]
     assert np.median(errors) <= 0.1 and errors.max() <= 0.3, errors
+
+
+def test_the_mosaic_fit_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypatch):
+    """BLAS's threads do not pay on the relief fit's small problems (measured 2.6x the wall
+    time with two): inside the fit BLAS has one thread, afterwards what it had before."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from detector.refine import mosaic as mosaic_module
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    seen = []
+    fit_relief = mosaic_module.fit_relief
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return fit_relief(*args, **kwargs)
+
+    monkeypatch.setattr(mosaic_module, "fit_relief", spy)
+    mosaic, box, c, p = _mosaic_case(rng)
+    with threadpool_limits(limits=2, user_api="blas"):  # as on a 2-core machine by default
+        before = blas_threads()
+        fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
+        after = blas_threads()
+    assert fit.accepted and seen
+    assert before and all(n == 2 for n in before), before
+    assert all(n == 1 for threads in seen for n in threads), seen
+    assert after == before
