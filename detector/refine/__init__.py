@@ -24,7 +24,7 @@ Convention: pixels
 
 from __future__ import annotations
 
-from detector.refine.common import CrossFit, check_box, check_boxes, check_image
+from detector.refine.common import CrossFit, check_box, check_boxes, check_image, one_blas_thread
 from detector.refine.hough import HoughParams, refine_hough
 from detector.refine.model import ModelParams, refine_model
 from detector.refine.view import MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
@@ -48,9 +48,13 @@ def _method(method: str, params):
 
 
 def _call(function, method, pixels, box, params, view):
-    if view is not None and method == "model":
-        return function(pixels, box, params, view)
-    return function(pixels, box, params)
+    # BLAS on one thread: the fits' problems are small (measured: make demo's sample 5, five
+    # DoLP boxes with the view, 1.7 s on one thread against 20 s on OpenBLAS's two on a busy
+    # 2-core machine; detector.refine.common.one_blas_thread)
+    with one_blas_thread():
+        if view is not None and method == "model":
+            return function(pixels, box, params, view)
+        return function(pixels, box, params)
 
 
 def refine_cross(image, box, method: str = "model", params=None, view=None) -> CrossFit:

@@ -335,3 +335,33 @@ def test_refine_crosses_keeps_the_order_of_the_boxes(unit_crosses, rng):
     assert all(b[0] < f.x < b[2] for f, b in zip(fits, boxes))
     assert refine_crosses(big, np.zeros((0, 4))) == []
     assert fits[0].to_dict()["x"] == pytest.approx(fits[0].x)
+
+
+@pytest.mark.parametrize("method", ["model", "hough"])
+def test_refine_cross_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypatch, method):
+    """BLAS's threads do not pay on a refiner's small problems (measured: 12x the wall time
+    with two on a busy 2-core machine): inside the refiner BLAS has one thread, after it
+    what it had before."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import detector.refine as refine_module
+
+    def blas_threads():
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    seen = []
+    function, params_type = refine_module.METHODS[method]
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return function(*args, **kwargs)
+
+    monkeypatch.setitem(refine_module.METHODS, method, (spy, params_type))
+    image = draw_cross((64, 64), (31.3, 32.6), (10.0, 100.0), 3.0, 22.0, 1.0, 100.0, 20.0, rng, noise_sigma=2.0)
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        refine_cross(image, (8, 8, 56, 56), method=method)
+        after = blas_threads()
+    assert before and all(n == 2 for n in before), before
+    assert seen and all(n == 1 for threads in seen for n in threads), seen
+    assert after == before
