@@ -119,10 +119,9 @@ def render_sample(scenario: Scenario, index: int, seed: int) -> SampleResult:
     caster = groundtruth.RayCaster(mi_scene)
     truths = groundtruth.marker_truths(inst, caster)  # ray casts only: independent of the render
     t3 = time.perf_counter()
-    stokes = render_marker_refined(mi_scene, scene_dict, scene, [t.bbox for t in truths],
-                                   seed, index, variant)
-    stokes, repairs = repair_render(mi_scene, scene_dict, scene, stokes, [t.bbox for t in truths], seed, index,
-                                    variant)
+    boxes = [t.bbox for t in truths]
+    stokes = render_marker_refined(mi_scene, scene_dict, scene, boxes, seed, index, variant)
+    stokes, repairs = repair_render(mi_scene, scene_dict, scene, stokes, boxes, seed, index, variant)
     t4 = time.perf_counter()
     cam = inst.camera
     stokes_e = sensor_model.irradiance_stokes_electrons(stokes, cam, scene.sensor, scene.camera.lens.diffraction)
