@@ -21,25 +21,22 @@ import numpy as np
 
 from moldsim import conventions  # noqa: F401  (the pixel and angle conventions cited above)
 
+
 def one_blas_thread():
     """A context in which BLAS / LAPACK (numpy's, scipy's) run on one thread (threadpoolctl).
 
     The relief fits solve thousands of small least-squares problems (a few thousand rows,
     tens of columns) per marker, too small for BLAS's threads to pay: measured, the mosaic
     fit of ``make demo``'s sample 5 (5 boxes) took 146 s wall and 291 s CPU with OpenBLAS's
-    default two threads against 56 s and 58 s on one, the same fits (2-core machine). A
-    no-op where threadpoolctl is not installed. One controller, made at the first call
-    (numpy's and scipy's BLAS are loaded by then): ~0.03 ms per use against ~1 ms for
-    ``threadpool_limits``, which looks the libraries up every time."""
+    default two threads against 56 s and 58 s on one, the same fits (2-core machine). One
+    controller, made at the first call (numpy's and scipy's BLAS are loaded by then):
+    ~0.03 ms per use against ~1 ms for ``threadpool_limits``, which looks the libraries up
+    every time."""
     global _BLAS_CONTROLLER
     if _BLAS_CONTROLLER is None:
-        try:
-            import scipy.linalg  # noqa: F401  (its LAPACK/BLAS loaded before the look-up)
-            from threadpoolctl import ThreadpoolController
-        except ImportError:  # pragma: no cover - a dependency of the project
-            import contextlib
+        import scipy.linalg  # noqa: F401  (its LAPACK/BLAS loaded before the look-up)
+        from threadpoolctl import ThreadpoolController
 
-            return contextlib.nullcontext()
         _BLAS_CONTROLLER = ThreadpoolController()
     return _BLAS_CONTROLLER.limit(limits=1, user_api="blas")
 
