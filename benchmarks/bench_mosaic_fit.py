@@ -111,23 +111,19 @@ def _from_truth(capture, per_angle, box, view, top) -> str:
     """The texture-tolerant mosaic fits from the box's start fits (those within the start
     radius) moved onto ``top``: "distance px / residual" each, or the rejection."""
     from detector.refine import mosaic
-    from detector.refine.model import ModelParams, refine_model
+    from detector.refine.model import ModelParams
 
     params, out = ModelParams(), []
     texture = mosaic.texture_background(per_angle["s0"], box)
-    centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
-    for name in mosaic.START_IMAGES:
-        sink: list = []
-        refine_model(per_angle[name], box, params, view, relief_fits=sink)
-        for start_fit, origin in sink:
-            start = np.add(origin, start_fit.centre)
-            if math.dist(start, centre) > mosaic.START_RADIUS * min(box[2] - box[0], box[3] - box[1]):
-                continue
-            prepared = mosaic._prepare(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
-                                       np.subtract(top, start), True, texture)
-            fit = prepared if isinstance(prepared, str) else mosaic._fit_from(prepared, box, view, params)
-            out.append(f"{name} {fit[:40]}" if isinstance(fit, str) else
-                       f"{name} {math.hypot(fit.x - top[0], fit.y - top[1]):.3f} / {fit.residual_variance:.4g}")
+    for name, start_fit, origin in mosaic._start_fits(per_angle, box, params, view)[0]:
+        start = np.add(origin, start_fit.centre)
+        if mosaic._far_from_box_centre(start, box):
+            continue
+        prepared = mosaic._prepare(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
+                                   np.subtract(top, start), True, texture)
+        fit = prepared if isinstance(prepared, str) else mosaic._fit_from(prepared, box, view, params)
+        out.append(f"{name} {fit[:40]}" if isinstance(fit, str) else
+                   f"{name} {math.hypot(fit.x - top[0], fit.y - top[1]):.3f} / {fit.residual_variance:.4g}")
     return "; ".join(out) or "no start"
 
 

@@ -168,13 +168,7 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     params = params or ModelParams()
     if per_angle is None:
         per_angle = per_angle_images(mosaic, layout, saturated)
-    starts, reasons = [], []
-    for name in START_IMAGES:
-        sink: list = []
-        fit = refine_model(per_angle[name], box, params, view, relief_fits=sink)
-        starts += [(name, *s) for s in sink]
-        if not sink:
-            reasons.append(f"{name}: {fit.reason}")
+    starts, reasons = _start_fits(per_angle, box, params, view)
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
     # the plain fit first; where it is rejected (on a textured panel, by its residuals), the
@@ -187,6 +181,27 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     return best if best is not None else rejected(reason, box, "model")
 
 
+def _start_fits(per_angle: dict, box, params: ModelParams, view: MarkerView) -> tuple[list, list]:
+    """The mosaic fit's starts: every relief fit, accepted or not, of the per-angle
+    :data:`START_IMAGES` (``per_angle``: :func:`per_angle_images`) in ``box``, each as
+    ``(image name, ReliefFit, crop origin)``, and per image without one its reason."""
+    starts, reasons = [], []
+    for name in START_IMAGES:
+        sink: list = []
+        fit = refine_model(per_angle[name], box, params, view, relief_fits=sink)
+        starts += [(name, *s) for s in sink]
+        if not sink:
+            reasons.append(f"{name}: {fit.reason}")
+    return starts, reasons
+
+
+def _far_from_box_centre(centre, box) -> bool:
+    """Whether a start's ``centre`` (per-angle px) lies further than :data:`START_RADIUS` of
+    the box's shorter side from the box's centre (such a start is not tried)."""
+    box_centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
+    return math.dist(centre, box_centre) > START_RADIUS * min(box[2] - box[0], box[3] - box[1])
+
+
 def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: bool, texture=None):
     """``(best accepted fit or None, the first reason)`` of the mosaic's fits from
     ``starts``, plain or texture-tolerant (``texture``: its :func:`texture_background`, or
@@ -195,12 +210,11 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     the residual at the start (one evaluation each), is fitted in that order until
     :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept."""
     probes, reason, tried, far = [], "", [], 0
-    box_centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
-        if math.dist(centre, box_centre) > START_RADIUS * min(box[2] - box[0], box[3] - box[1]):
+        if _far_from_box_centre(centre, box):
             far += 1
             continue
         tried.append(centre)
