@@ -8,7 +8,13 @@ unmatched ground truth of the same class at IoU >= 0.5 (COCO's rule), per image.
   ``in_frame_fraction`` >= 0.99 where the annotations give them);
 * ``recall_all``: matched fraction of every annotated marker;
 * ``fp_per_image``: unmatched detections per image (a detection of a partly visible
-  annotated marker is a match, not a false positive).
+  annotated marker is a match, not a false positive);
+* ``false_positive_kinds``: what each unmatched detection is, so that a threshold can be
+  judged by what it lets through: ``duplicate`` (IoU >= 0.5 with a marker of its class
+  that a higher-scored detection matched), ``localization`` (its class's best IoU in
+  [0.1, 0.5): the right marker, a box too far off), ``class`` (IoU >= 0.1 with a marker of
+  another class only) and ``background`` (none of these); ``false_positives_by_class`` counts
+  them per detected category id.
 """
 
 from __future__ import annotations
@@ -47,6 +53,8 @@ def operating_point(coco: dict, detections: list[dict], image_ids, threshold: fl
         if int(d["image_id"]) in keep and d["score"] >= threshold:
             dets[int(d["image_id"])].append(d)
     fp, hit_all, hit_complete, n_complete, n_gt, missed = 0, 0, 0, 0, 0, []
+    kinds = {k: 0 for k in FP_KINDS}
+    by_class: dict[str, int] = {}
     for i in ids:
         g, ds = gts[i], sorted(dets[i], key=lambda d: -d["score"])
         matched = np.zeros(len(g), bool)
@@ -58,6 +66,8 @@ def operating_point(coco: dict, detections: list[dict], image_ids, threshold: fl
                     best, best_j = iou[k, j], j
             if best_j < 0:
                 fp += 1
+                kinds[_fp_kind(d, g, matched, iou[k] if iou is not None else np.zeros(len(g)))] += 1
+                by_class[str(int(d["category_id"]))] = by_class.get(str(int(d["category_id"])), 0) + 1
             else:
                 matched[best_j] = True
         for j, a in enumerate(g):
@@ -71,7 +81,22 @@ def operating_point(coco: dict, detections: list[dict], image_ids, threshold: fl
     return {"threshold": float(threshold), "recall_complete": hit_complete / n_complete if n_complete else float("nan"),
             "recall_all": hit_all / n_gt if n_gt else float("nan"), "fp_per_image": fp / len(ids) if ids else 0.0,
             "n_images": len(ids), "n_complete": n_complete, "n_gt": n_gt, "false_positives": fp,
-            "missed_complete": missed}
+            "false_positive_kinds": kinds, "false_positives_by_class": by_class, "missed_complete": missed}
+
+
+#: the kinds of false positive :func:`operating_point` tells apart (module docstring)
+FP_KINDS = ("duplicate", "localization", "class", "background")
+
+
+def _fp_kind(det: dict, gts: list[dict], matched: np.ndarray, ious: np.ndarray) -> str:
+    same = np.array([int(a["category_id"]) == int(det["category_id"]) for a in gts], bool)
+    if np.any(same & matched & (ious >= 0.5)):
+        return "duplicate"
+    if np.any(same & (ious >= 0.1)):
+        return "localization"
+    if np.any(~same & (ious >= 0.1)):
+        return "class"
+    return "background"
 
 
 def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_image: float = 0.05,

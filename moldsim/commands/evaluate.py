@@ -94,6 +94,9 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
                f"box(es); at threshold {op['threshold']:.2f}: recall of complete markers {op['recall_complete']:.4f} "
                f"({op['n_complete']}), recall {op['recall_all']:.4f}, "
                f"false positives per image {op['fp_per_image']:.4f}")
+    if op["false_positives"]:
+        click.echo("  false positives: " + ", ".join(f"{k} {n}" for k, n in op["false_positive_kinds"].items())
+                   + " (docs/fast_detector.md)")
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"

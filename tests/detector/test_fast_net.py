@@ -78,6 +78,22 @@ def test_operating_point_counts_matches_misses_and_false_positives():
     assert q["false_positives"] == 0 and q["recall_all"] == pytest.approx(1 / 3)
 
 
+def test_operating_point_tells_the_kinds_of_false_positive_apart():
+    dets = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.9},    # match
+            {"image_id": 1, "category_id": 1, "bbox": [1, 0, 10, 10], "score": 0.8},    # IoU 0.82 with it: duplicate
+            {"image_id": 1, "category_id": 2, "bbox": [22, 21, 4, 4], "score": 0.7},    # dot IoU 0.23: localization
+            {"image_id": 1, "category_id": 1, "bbox": [20, 20, 4, 4], "score": 0.6},    # a cross on the dot: class
+            {"image_id": 1, "category_id": 2, "bbox": [60, 60, 4, 4], "score": 0.5}]    # nothing there: background
+    p = operating_point(_coco(), dets, [1], 0.1)
+    assert p["false_positives"] == 4
+    assert p["false_positive_kinds"] == {"duplicate": 1, "localization": 1, "class": 1, "background": 1}
+    assert p["false_positives_by_class"] == {"1": 2, "2": 2}
+    # the dot found (IoU >= 0.5) makes the cross on it a class error still, not a duplicate
+    dets.append({"image_id": 1, "category_id": 2, "bbox": [20, 20, 4, 4], "score": 0.95})
+    q = operating_point(_coco(), dets, [1], 0.1)
+    assert q["false_positive_kinds"] == {"duplicate": 1, "localization": 1, "class": 1, "background": 1}
+
+
 def test_threshold_is_the_middle_of_the_best_interval():
     dets = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 10, 10], "score": 0.9},
             {"image_id": 1, "category_id": 2, "bbox": [20, 20, 4, 4], "score": 0.6},
