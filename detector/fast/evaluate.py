@@ -13,8 +13,14 @@ from __future__ import annotations
 from pathlib import Path
 
 
+#: score thresholds of the operating-point table ``moldsim evaluate`` prints
+SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
 def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False) -> dict:
-    """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, detections}``.
+    """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, sweep: [...],
+    detections}``; ``sweep`` is the operating point (without the missed list) at the score
+    thresholds :data:`SWEEP` and the detector's own, in increasing order.
 
     Parameters
     ----------
@@ -45,5 +51,10 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
     result["at_threshold"] = operating_point(coco, dets, ids, det.score_threshold)
+    result["sweep"] = []
+    for t in sorted({*SWEEP, round(float(det.score_threshold), 4)}):
+        point = operating_point(coco, dets, ids, t)
+        point.pop("missed_complete")
+        result["sweep"].append(point)
     result["detections"] = dets
     return result

@@ -94,9 +94,11 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
                f"box(es); at threshold {op['threshold']:.2f}: recall of complete markers {op['recall_complete']:.4f} "
                f"({op['n_complete']}), recall {op['recall_all']:.4f}, "
                f"false positives per image {op['fp_per_image']:.4f}")
-    if op["false_positives"]:
-        click.echo("  false positives: " + ", ".join(f"{k} {n}" for k, n in op["false_positive_kinds"].items())
-                   + " (docs/fast_detector.md)")
+    click.echo("  threshold  recall(complete)  FP/image  false positives: " + " / ".join(op["false_positive_kinds"]))
+    for p in result["sweep"]:
+        mark = " <- the threshold above" if p["threshold"] == round(float(det.score_threshold), 4) else ""
+        click.echo(f"  {p['threshold']:9.2f}  {p['recall_complete']:16.3f}  {p['fp_per_image']:8.3f}  "
+                   + " / ".join(str(n) for n in p["false_positive_kinds"].values()) + mark)
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"

@@ -39,8 +39,17 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
         res = CliRunner().invoke(main, ["evaluate", str(run / "model.pt"), str(tiny_dataset), "--out", str(ev),
                                         "--score-threshold", threshold, "--no-progress"])
         assert res.exit_code == 0, res.output
-        point = json.loads(ev.read_text())["at_threshold"]
+        result = json.loads(ev.read_text())
+        point = result["at_threshold"]
         assert point["threshold"] == float(threshold)
+        # the table: every SWEEP threshold and this one, in order; a higher threshold keeps a
+        # subset of the detections, so recall and false positives can only fall
+        sweep = result["sweep"]
+        assert [p["threshold"] for p in sweep] == sorted({0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, float(threshold)})
+        assert all(a["recall_all"] >= b["recall_all"] and a["false_positives"] >= b["false_positives"]
+                   for a, b in zip(sweep, sweep[1:]))
+        assert [p for p in sweep if p["threshold"] == float(threshold)][0]["false_positives"] == point["false_positives"]
+        assert "<- the threshold above" in res.output
         if threshold == "1":  # no score reaches 1: nothing matched, nothing false
             assert point["recall_all"] == 0.0 and point["false_positives"] == 0
 
