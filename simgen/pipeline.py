@@ -18,7 +18,7 @@ from moldsim import dataset_format as fmt
 from moldsim.dataset_format import LAYOUTS, SAMPLE_FORMAT
 from moldsim.fsio import published_folder
 from moldsim.provenance import package_versions, write_json_atomic
-from simgen import groundtruth, io, sensor as sensor_model
+from simgen import groundtruth, io, sensor as sensor_model, storage
 from simgen.instance import SceneInstance, build_instance
 from simgen.mitsuba_scene import scene_to_mitsuba, window_integrator
 from simgen.render import (JIT_VARIANT, load_scene, marker_windows, merge_windows, render_stokes,
@@ -217,8 +217,11 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
         # PNG encoding releases the GIL: the files are written in parallel.
         with ThreadPoolExecutor(max_workers=min(len(pngs), os.cpu_count() or 1)) as pool:
             done = [pool.submit(io.write_png16, p, img) for p, img in pngs]
+            stokes, scaled = res.stokes_dn[:3], 0
+            if layout == "compact":  # float16: a glint beyond its range is scaled, not made inf
+                stokes, scaled = storage.stokes_for_float16(stokes)
             dtype = np.float32 if layout == "full" else np.float16
-            io.write_exr(tmp / fmt.STOKES, {f"S{k}": res.stokes_dn[k] for k in range(3)}, dtype)
+            io.write_exr(tmp / fmt.STOKES, {f"S{k}": stokes[k] for k in range(3)}, dtype)
             if layout == "compact":
                 io.write_exr(tmp / fmt.MEAN_E, {"E": res.mean_e})
             for d in done:
@@ -227,6 +230,8 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
         if layout == "compact":
             meta["layout"] = {"name": "compact", "burst": "frames 1.. regenerated from mean_e.exr and the "
                               "sample's noise stream by simgen.storage.read_frames", "stokes_exr": "float16"}
+            if scaled:
+                meta["layout"]["stokes_scaled_pixels"] = scaled  # simgen.storage.stokes_for_float16
         files = sorted(p for p in tmp.rglob("*") if p.is_file())
         meta["files"] = {str(p.relative_to(tmp)): io.sha256_file(p) for p in files}
         write_json_atomic(tmp / fmt.META, meta)

@@ -12,6 +12,11 @@ Layouts (``moldsim generate --layout``):
   block by block from seeds taken from that stream in a fixed order, whatever the thread
   count). ``stokes.exr`` is float16 (relative precision 2^-11 = 4.9e-4, far below one
   frame's shot noise, >= 1 % even at full well; bytes per sample: docs/scale_out.md).
+  float16 ends at 65504: where a glint's noise-free S0 is beyond it (16x a 12-bit
+  sensor's full scale, a pixel the raw frame reads saturated) the pixel's Stokes vector is
+  scaled down to S0 = 65504, which keeps its DoLP and AoLP (:func:`stokes_for_float16`),
+  and ``meta.json``'s ``layout.stokes_scaled_pixels`` counts such pixels. (Cast as is, S0
+  became +inf beside a finite S1, S2: a DoLP of 0 in the glint.)
 
 The ``detector`` package reads ``raw.png`` + ``burst/*.png`` without the simulator; a
 compact sample gives it frame 0 only: read the burst with :func:`read_frames`.
@@ -26,6 +31,38 @@ import numpy as np
 
 from moldsim import dataset_format as fmt
 from moldsim.errors import MoldsimError
+
+
+#: the largest finite float16
+FLOAT16_MAX = float(np.finfo(np.float16).max)
+
+
+def stokes_for_float16(stokes: np.ndarray) -> tuple[np.ndarray, int]:
+    """Stokes images made storable as float16 without changing any pixel's polarization.
+
+    Parameters
+    ----------
+    stokes : (3, H, W) float S0, S1, S2 (any unit; S0 >= sqrt(S1^2 + S2^2)).
+
+    Returns
+    -------
+    (3, H, W) float32: where ``S0 > FLOAT16_MAX`` the pixel's three values times
+    ``FLOAT16_MAX / S0`` (so S0 is the largest float16 and the DoLP and AoLP are kept;
+    S1, S2 are then within range too), elsewhere the input; and the number of pixels so
+    scaled. Non-finite input stays as it is.
+    """
+    s = np.asarray(stokes)
+    if s.ndim != 3 or s.shape[0] != 3:
+        raise ValueError(f"stokes must be (3, H, W), got shape {s.shape}")
+    out = s.astype(np.float32, copy=True)
+    over = np.isfinite(out[0]) & (out[0] > FLOAT16_MAX)
+    n = int(over.sum())
+    if n:
+        factor = np.float32(FLOAT16_MAX) / out[0][over]
+        for k in range(3):
+            out[k][over] *= factor
+        out[0][over] = np.float32(FLOAT16_MAX)  # exactly, whatever the product's rounding
+    return out, n
 
 
 def sample_layout(sample_dir: str | Path) -> str:

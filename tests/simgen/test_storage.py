@@ -1,5 +1,6 @@
 """The compact layout: burst frames regenerated on read are byte-identical to a full write's
-files; float16 Stokes are the full write's float32 rounded; a dataset keeps its layout."""
+files; float16 Stokes are the full write's float32 rounded (a glint beyond float16's range
+scaled, its polarization kept); a dataset keeps its layout."""
 
 from pathlib import Path
 
@@ -10,8 +11,6 @@ import yaml
 from moldsim.errors import MoldsimError
 from simgen.io import read_exr, write_png16
 from simgen.scenario import scenario_from_dict
-
-pytestmark = pytest.mark.render
 
 TINY = yaml.safe_load((Path(__file__).resolve().parents[1] / "data" / "tiny_scene.yaml").read_text())
 SCENE = {**TINY, "sensor": {"burst": 3}}
@@ -28,6 +27,7 @@ def pair(tmp_path_factory, renderer):
     return root / "full", root / "compact"
 
 
+@pytest.mark.render
 def test_regenerated_frames_are_the_full_writes_bytes(pair, tmp_path):
     from simgen.storage import read_frames, sample_layout
 
@@ -46,6 +46,7 @@ def test_regenerated_frames_are_the_full_writes_bytes(pair, tmp_path):
         assert not np.array_equal(frames[1], frames[2])  # independent noise, not one frame copied
 
 
+@pytest.mark.render
 def test_half_float_stokes_are_the_float32_ones_rounded(pair):
     full, compact = pair
     for i in range(2):
@@ -55,6 +56,7 @@ def test_half_float_stokes_are_the_float32_ones_rounded(pair):
             assert np.array_equal(b[k], a[k].astype(np.float16).astype(np.float32)), k
 
 
+@pytest.mark.render
 def test_compact_dataset_verifies_keeps_its_layout_and_is_smaller(pair):
     from simgen.verify import verify_dataset
     from simgen.writer import generate_dataset
@@ -70,6 +72,7 @@ def test_compact_dataset_verifies_keeps_its_layout_and_is_smaller(pair):
     assert size(compact) < size(full)
 
 
+@pytest.mark.render
 def test_altered_mean_e_is_caught_by_frame_zero(pair, tmp_path):
     import shutil
 
@@ -82,3 +85,30 @@ def test_altered_mean_e_is_caught_by_frame_zero(pair, tmp_path):
     write_exr(d / "mean_e.exr", {"E": e * np.float32(1.5)})
     with pytest.raises(MoldsimError, match="differ from raw.png"):
         read_frames(d)
+
+
+def test_a_glint_beyond_half_floats_range_keeps_its_polarization(tmp_path):
+    """S0 above 65504 cast to float16 was +inf beside a finite S1, S2 (a DoLP of 0 in the
+    glint, seen in 2 of 95 compact training renders): it is scaled down instead."""
+    from simgen.io import write_exr
+    from simgen.storage import FLOAT16_MAX, stokes_for_float16
+
+    dolp, aolp = np.array([0.3, 0.05, 0.0, 0.8]), np.deg2rad([10.0, -70.0, 0.0, 45.0])
+    s0 = np.array([2e5, 7e4, 1e6, 1000.0])  # three beyond float16's range, one within
+    stokes = np.stack([s0, s0 * dolp * np.cos(2 * aolp), s0 * dolp * np.sin(2 * aolp)]).reshape(3, 1, 4)
+    out, n = stokes_for_float16(stokes)
+    assert n == 3 and out.dtype == np.float32
+    write_exr(tmp_path / "s.exr", {f"S{k}": out[k] for k in range(3)}, np.float16)
+    back = read_exr(tmp_path / "s.exr")
+    b = np.stack([back["S0"], back["S1"], back["S2"]])[:, 0]
+    assert np.all(np.isfinite(b))
+    np.testing.assert_array_equal(b[0], [FLOAT16_MAX, FLOAT16_MAX, FLOAT16_MAX, 1000.0])
+    got_dolp = np.hypot(b[1], b[2]) / b[0]
+    np.testing.assert_allclose(got_dolp, dolp, atol=2e-3)  # float16: 2^-11 relative
+    lit = dolp > 0
+    got_aolp = 0.5 * np.arctan2(b[2], b[1])
+    np.testing.assert_allclose(got_aolp[lit], aolp[lit], atol=np.deg2rad(0.5))
+    untouched, none = stokes_for_float16(stokes[:, :, 3:])
+    assert none == 0 and np.array_equal(untouched, stokes[:, :, 3:].astype(np.float32))
+    with pytest.raises(ValueError, match="3, H, W"):
+        stokes_for_float16(stokes[:2])
