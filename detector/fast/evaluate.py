@@ -19,8 +19,9 @@ SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False) -> dict:
     """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, sweep: [...],
-    detections}``; ``sweep`` is the operating point (without the missed list) at the score
-    thresholds :data:`SWEEP` and the detector's own, in increasing order.
+    detections}``: ``at_threshold`` the operating point at the detector's thresholds (one per
+    class where it has them), ``sweep`` the operating points (without the missed list) at
+    each of the single thresholds :data:`SWEEP`.
 
     Parameters
     ----------
@@ -50,9 +51,9 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
         dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine, score_threshold=0.01))
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
-    result["at_threshold"] = operating_point(coco, dets, ids, det.score_threshold)
+    result["at_threshold"] = operating_point(coco, dets, ids, det.thresholds_by_category())
     result["sweep"] = []
-    for t in sorted({*SWEEP, round(float(det.score_threshold), 4)}):
+    for t in SWEEP:
         point = operating_point(coco, dets, ids, t)
         point.pop("missed_complete")
         result["sweep"].append(point)

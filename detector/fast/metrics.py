@@ -38,10 +38,15 @@ def _complete(a: dict) -> bool:
     return a.get("visible_fraction", 1.0) >= 0.99 and a.get("in_frame_fraction", 1.0) >= 0.99
 
 
-def operating_point(coco: dict, detections: list[dict], image_ids, threshold: float) -> dict:
+def operating_point(coco: dict, detections: list[dict], image_ids, threshold) -> dict:
     """Recall and false positives of ``detections`` with score >= ``threshold`` (module
-    docstring) over ``image_ids``. Returns ``{threshold, recall_complete, recall_all,
-    fp_per_image, n_images, n_complete, n_gt, false_positives, missed_complete}``."""
+    docstring) over ``image_ids``; ``threshold`` a float, or ``{category_id: threshold}``
+    (one per class, :func:`choose_class_thresholds`). Returns ``{threshold, recall_complete,
+    recall_all, fp_per_image, n_images, n_complete, n_gt, false_positives, missed_complete}``."""
+    if isinstance(threshold, dict):
+        per = {int(k): float(v) for k, v in threshold.items()}
+        kept = [d for d in detections if d["score"] >= per.get(int(d["category_id"]), np.inf)]
+        return {**operating_point(coco, kept, image_ids, 0.0), "threshold": {str(k): v for k, v in per.items()}}
     ids = sorted(int(i) for i in image_ids)
     keep = set(ids)
     gts: dict[int, list] = {i: [] for i in ids}
@@ -125,3 +130,27 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
     best = max(p["recall_complete"] for p in ok)
     top = [p["threshold"] for p in ok if p["recall_complete"] >= best]
     return float(top[len(top) // 2]), sweep
+
+
+def choose_class_thresholds(coco: dict, detections: list[dict], image_ids, category_ids,
+                            max_fp_per_image: float = 0.05, grid=None) -> tuple[dict, dict]:
+    """One recommended score threshold per class, from validation data only.
+
+    :func:`choose_threshold`'s rule applied to each class alone (its markers, its
+    detections), each with an equal share of the false-positive budget
+    (``max_fp_per_image / len(category_ids)``), so that the classes' thresholds together keep
+    at most ``max_fp_per_image``. (One threshold for all let the dots' poorly placed boxes,
+    false positives of the "localization" kind, set the crosses' threshold too.)
+
+    Returns
+    -------
+    ``{category_id: threshold}``, ``{category_id: sweep}``.
+    """
+    cats = [int(c) for c in category_ids]
+    budget = float(max_fp_per_image) / max(1, len(cats))
+    thresholds, sweeps = {}, {}
+    for c in cats:
+        coco_c = {**coco, "annotations": [a for a in coco["annotations"] if int(a["category_id"]) == c]}
+        dets_c = [d for d in detections if int(d["category_id"]) == c]
+        thresholds[c], sweeps[c] = choose_threshold(coco_c, dets_c, image_ids, budget, grid)
+    return thresholds, sweeps

@@ -49,8 +49,13 @@ class FastDetector:
     Parameters
     ----------
     path : weights file; None = :data:`SHIPPED_WEIGHTS`.
-    score_threshold : None = the checkpoint's recommended threshold (chosen on validation).
+    score_threshold : one threshold for every class; None = the checkpoint's recommended
+        ones (chosen on validation: one per class where the checkpoint has them,
+        ``meta["class_score_thresholds"]``, else its single ``score_threshold``).
     threads : torch intra-op threads (None: leave torch's setting).
+
+    Attributes: ``thresholds`` ``{class name: threshold}`` in use; ``score_threshold`` the
+    lowest of them (what the decoder keeps before the per-class cut).
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
@@ -61,11 +66,18 @@ class FastDetector:
 
         self.path = Path(path) if path is not None else SHIPPED_WEIGHTS
         self.net, self.meta = load_fast(self.path)
-        self.score_threshold = float(self.meta["score_threshold"] if score_threshold is None else score_threshold)
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.class_names = list(self.meta["class_names"])
         self.category_ids = [int(c) for c in self.meta["category_ids"]]
+        per = self.meta.get("class_score_thresholds") if score_threshold is None else None
+        single = float(self.meta["score_threshold"] if score_threshold is None else score_threshold)
+        self.thresholds = {n: float(per[n]) if per else single for n in self.class_names}
+        self.score_threshold = min(self.thresholds.values())
+
+    def thresholds_by_category(self) -> dict:
+        """``{category_id: threshold}`` (for :func:`detector.fast.metrics.operating_point`)."""
+        return {c: self.thresholds[n] for n, c in zip(self.class_names, self.category_ids)}
 
     def boxes(self, x: np.ndarray, score_threshold: float | None = None):
         """Network + decoding on an input ``(2, h, w)`` -> boxes (N, 4) xyxy input px,
@@ -77,7 +89,12 @@ class FastDetector:
         thr = self.score_threshold if score_threshold is None else float(score_threshold)
         with torch.inference_mode():
             heat, box = self.net(torch.from_numpy(pad_to(x))[None])
-        return decode(heat[0], box[0], thr)
+        boxes, scores, labels = decode(heat[0], box[0], thr)
+        if score_threshold is None:  # each class at its own threshold
+            own = np.array([self.thresholds[n] for n in self.class_names])
+            keep = scores >= own[labels - 1]
+            boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        return boxes, scores, labels
 
     def detect_mosaic(self, mosaic: np.ndarray, layout, pixel_pitch_mm: float, black_level: float = 0.0,
                       refine: bool = True, refine_image: str = "dolp", method: str = "model", view=None,

@@ -268,7 +268,8 @@ def predict_items(net, items, category_ids, score_floor: float = 0.01) -> list[d
 
 
 def train_fast(cfg: FastTrainConfig) -> dict:
-    """Train per ``cfg``; returns ``{"model", "best_val_map50", "score_threshold", "seconds"}``."""
+    """Train per ``cfg``; returns ``{"model", "best_val_map50", "score_threshold" (the single
+    one), "class_score_thresholds" (in use), "seconds", "val_at_threshold" (at those), ...}``."""
     import torch
 
     from detector.dataset import split_image_ids
@@ -340,21 +341,37 @@ def train_fast(cfg: FastTrainConfig) -> dict:
             (out / "history.json").write_text(json.dumps(history, indent=2))
     seconds = time.perf_counter() - t_start
     return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["threshold"],
-            "seconds": seconds, "val_at_threshold": point, "history": history}
+            "class_score_thresholds": point.get("class_score_thresholds"), "seconds": seconds,
+            "val_at_threshold": point, "history": history}
 
 
 def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, dets, val_map50, rec) -> dict:
     """Choose the threshold on validation and write ``model.pt`` (+ threshold_sweep.json);
     returns the validation operating point at that threshold."""
-    from detector.fast.metrics import choose_threshold, operating_point
     from detector.fast.net import save_fast
 
-    ids = [it.image_id for it in val_items]
-    thr, sweep = choose_threshold(coco, dets, ids)
-    point = operating_point(coco, dets, ids, thr) if val_items else {"threshold": thr}
-    meta = {"class_names": class_names, "category_ids": category_ids, "width": cfg.width, "in_channels": 2,
-            "score_threshold": thr, "val_map50": val_map50, "step": rec["step"],
-            "val_at_threshold": {k: v for k, v in point.items() if k != "missed_complete"}, "train_args": args}
+    meta, sweep, point = choose_operating_point(coco, dets, [it.image_id for it in val_items], class_names,
+                                                category_ids)
+    meta.update({"width": cfg.width, "in_channels": 2, "val_map50": val_map50, "step": rec["step"],
+                 "train_args": args})
     save_fast(out / "model.pt", net, meta)
     (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
-    return point
+    return {**point, "threshold": meta["score_threshold"], "class_score_thresholds": meta["class_score_thresholds"]}
+
+
+def choose_operating_point(coco, dets, ids, class_names, category_ids):
+    """The recommended thresholds of a detector from its validation detections: one per class
+    (:func:`detector.fast.metrics.choose_class_thresholds`), and the single one of
+    :func:`~detector.fast.metrics.choose_threshold` beside it. Returns ``(meta entries,
+    sweeps, validation operating point at the per-class thresholds)``."""
+    from detector.fast.metrics import choose_class_thresholds, choose_threshold, operating_point
+
+    thr, sweep = choose_threshold(coco, dets, ids)
+    per, per_sweeps = choose_class_thresholds(coco, dets, ids, category_ids)
+    named = {name: per[int(c)] for name, c in zip(class_names, category_ids)}
+    point = operating_point(coco, dets, ids, per) if ids else {"threshold": per}
+    point = {k: v for k, v in point.items() if k != "missed_complete"}
+    meta = {"class_names": class_names, "category_ids": category_ids, "score_threshold": thr,
+            "class_score_thresholds": named, "val_at_threshold": point}
+    sweeps = {"single": sweep, **{name: per_sweeps[int(c)] for name, c in zip(class_names, category_ids)}}
+    return meta, sweeps, point

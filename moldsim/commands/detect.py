@@ -27,8 +27,9 @@ def _split_model(model_path, captures):
               help="Detections JSON (COCO results: image_id, category_id, bbox [x,y,w,h] per-angle px, score, "
                    "keypoints [x,y,v]); the arguments go to OUT with the suffix .run_args.json.")
 @click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
-              help="Minimum score kept. Default: the fast detector's recommended threshold (chosen on its "
-                   "validation split, stored in its weights), 0.05 for a Faster R-CNN model.")
+              help="Minimum score kept (0-1), for every class. Default: the fast detector's recommended "
+                   "thresholds, one per class (chosen on its validation split, stored in its weights), 0.05 "
+                   "for a Faster R-CNN model.")
 @click.option("--refine/--no-refine", default=True, show_default=True,
               help="Refine each box's centre with the accurate refiner (else the keypoint is the box centre).")
 @options.image(param="refine_image", choices=REFINE_IMAGES,
@@ -73,7 +74,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         if refine and refine_image not in ("dolp", "s0", "mosaic"):
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold)
-        meta, threshold = det.meta, det.score_threshold
+        meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
     else:
         from detector.infer import box_centre, detect_capture, refined_centre
         from detector.model import load_checkpoint

@@ -90,14 +90,16 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     result = evaluate_fast(det, dataset, ids, progress=progress)
     result.pop("detections")
     op = result["at_threshold"]
+    used = ", ".join(f"{n} {t:.2f}" for n, t in det.thresholds.items())
     click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), {result['n_gt']} ground-truth "
-               f"box(es); at threshold {op['threshold']:.2f}: recall of complete markers {op['recall_complete']:.4f} "
+               f"box(es); at the thresholds {used}: recall of complete markers {op['recall_complete']:.4f} "
                f"({op['n_complete']}), recall {op['recall_all']:.4f}, "
                f"false positives per image {op['fp_per_image']:.4f}")
     click.echo("  threshold  recall(complete)  FP/image  false positives: " + " / ".join(op["false_positive_kinds"]))
-    for p in result["sweep"]:
-        mark = " <- the threshold above" if p["threshold"] == round(float(det.score_threshold), 4) else ""
-        click.echo(f"  {p['threshold']:9.2f}  {p['recall_complete']:16.3f}  {p['fp_per_image']:8.3f}  "
+    rows = [(f"{p['threshold']:.2f}", p) for p in result["sweep"]] + [("in use", op)]
+    for label, p in rows:
+        mark = " <- the thresholds above" if p is op else ""
+        click.echo(f"  {label:>9}  {p['recall_complete']:16.3f}  {p['fp_per_image']:8.3f}  "
                    + " / ".join(str(n) for n in p["false_positive_kinds"].values()) + mark)
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")

@@ -75,9 +75,10 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, val_fraction,
             "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
             "dataset": described[0] if len(described) == 1 else described,
             "commit": commit, "seconds": round(result["seconds"], 1), "best_val_map50": result["best_val_map50"],
-            "score_threshold": result["score_threshold"],
+            "score_threshold": result["score_threshold"], "class_score_thresholds": result["class_score_thresholds"],
             "val_at_threshold": {k: v for k, v in result["val_at_threshold"].items() if k != "missed_complete"},
             "versions": package_versions()}
     (Path(out_dir) / "provenance.json").write_text(json.dumps(prov, indent=2, default=str))
-    click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f}, score threshold "
-               f"{result['score_threshold']:.2f}, {result['seconds'] / 60:.1f} min)")
+    per = ", ".join(f"{n} {t:.2f}" for n, t in (result["class_score_thresholds"] or {}).items())
+    click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f}, score thresholds "
+               f"{per}, {result['seconds'] / 60:.1f} min)")

@@ -41,15 +41,16 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
         assert res.exit_code == 0, res.output
         result = json.loads(ev.read_text())
         point = result["at_threshold"]
-        assert point["threshold"] == float(threshold)
-        # the table: every SWEEP threshold and this one, in order; a higher threshold keeps a
-        # subset of the detections, so recall and false positives can only fall
+        assert sorted(point["threshold"]) == ["1", "2"] and set(point["threshold"].values()) == {float(threshold)}
+        # the table: the SWEEP thresholds in order; a higher threshold keeps a subset of the
+        # detections, so recall and false positives can only fall, and the given threshold's
+        # point lies beyond the table's end (0.01 below 0.1, 1 above 0.9)
         sweep = result["sweep"]
-        assert [p["threshold"] for p in sweep] == sorted({0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, float(threshold)})
-        assert all(a["recall_all"] >= b["recall_all"] and a["false_positives"] >= b["false_positives"]
-                   for a, b in zip(sweep, sweep[1:]))
-        assert [p for p in sweep if p["threshold"] == float(threshold)][0]["false_positives"] == point["false_positives"]
-        assert "<- the threshold above" in res.output
+        assert [p["threshold"] for p in sweep] == [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+        for a, b in zip([point] + sweep if threshold == "0.01" else sweep + [point],
+                        sweep if threshold == "0.01" else sweep[1:] + [point]):
+            assert a["recall_all"] >= b["recall_all"] and a["false_positives"] >= b["false_positives"]
+        assert "<- the thresholds above" in res.output
         if threshold == "1":  # no score reaches 1: nothing matched, nothing false
             assert point["recall_all"] == 0.0 and point["false_positives"] == 0
 

@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from detector.fast.metrics import choose_threshold, iou_xywh, operating_point  # noqa: E402
+from detector.fast.metrics import choose_class_thresholds, choose_threshold, iou_xywh, operating_point  # noqa: E402
 from detector.fast.net import STRIDE, build_net, decode, is_fast_checkpoint, load_fast, save_fast  # noqa: E402
 from detector.fast.train import targets  # noqa: E402
 from moldsim.errors import ConfigError  # noqa: E402
@@ -103,3 +103,43 @@ def test_threshold_is_the_middle_of_the_best_interval():
     ok = [p["threshold"] for p in sweep if p["recall_complete"] == 1.0 and p["fp_per_image"] == 0]
     assert ok[0] == pytest.approx(0.21) and ok[-1] == pytest.approx(0.6)
     assert thr == pytest.approx(ok[len(ok) // 2])
+
+
+def test_class_thresholds_keep_the_dots_poor_boxes_from_setting_the_crosses_threshold():
+    # 10 images, each a cross and a dot; the crosses are found at 0.6, the dots at 0.9, and
+    # each image also has a dot box 0.85 beside its dot (IoU < 0.5: a localization error)
+    anns, dets = [], []
+    for i in range(1, 11):
+        anns += [{"image_id": i, "category_id": 1, "bbox": [0, 0, 20, 20]},
+                 {"image_id": i, "category_id": 2, "bbox": [50, 50, 4, 4]}]
+        dets += [{"image_id": i, "category_id": 1, "bbox": [0, 0, 20, 20], "score": 0.6},
+                 {"image_id": i, "category_id": 2, "bbox": [50, 50, 4, 4], "score": 0.9},
+                 {"image_id": i, "category_id": 2, "bbox": [52, 52, 4, 4], "score": 0.85}]
+    coco, ids = {"annotations": anns}, list(range(1, 11))
+    single, _ = choose_threshold(coco, dets, ids)
+    per, sweeps = choose_class_thresholds(coco, dets, ids, [1, 2])
+    assert 0.85 < single <= 0.9  # one threshold must pass over the dots' 0.85 boxes, and loses every cross
+    assert per[1] <= 0.6 and 0.85 < per[2] <= 0.9 and set(sweeps) == {1, 2}
+    p = operating_point(coco, dets, ids, per)
+    assert p["recall_complete"] == 1.0 and p["false_positives"] == 0 and p["threshold"] == {"1": per[1], "2": per[2]}
+    assert operating_point(coco, dets, ids, single)["recall_complete"] == 0.5
+
+
+def test_the_detector_cuts_each_class_at_its_own_threshold(tmp_path):
+    from detector.fast.pipeline import FastDetector
+
+    net = build_net(2, 2, 8).eval()
+    with torch.no_grad():  # constant outputs: cross score 0.7, dot 0.6 in every cell, boxes of 1 px
+        net.head[-1].weight.zero_()
+        net.head[-1].bias.copy_(torch.tensor([np.log(0.7 / 0.3), np.log(0.6 / 0.4), 0, 0, 0, 0]))
+    meta = {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.5}
+    x = np.zeros((2, 32, 32), np.float32)
+    for per, kept in (({"cross": 0.65, "dot": 0.65}, {1}), ({"cross": 0.75, "dot": 0.55}, {2}),
+                      ({"cross": 0.5, "dot": 0.5}, {1, 2})):
+        save_fast(tmp_path / "w.pt", net, {**meta, "class_score_thresholds": per})
+        det = FastDetector(tmp_path / "w.pt")
+        _, scores, labels = det.boxes(x)
+        assert set(labels.tolist()) == kept and det.score_threshold == min(per.values())
+        assert set(FastDetector(tmp_path / "w.pt", score_threshold=0.55).boxes(x)[2].tolist()) == {1, 2}
+    save_fast(tmp_path / "old.pt", net, meta)  # weights without per-class thresholds: the single one
+    assert FastDetector(tmp_path / "old.pt").thresholds == {"cross": 0.5, "dot": 0.5}

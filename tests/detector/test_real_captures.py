@@ -232,7 +232,9 @@ def _trained_detector() -> Path:
 def test_the_shipped_fast_detector_reports_no_markers_on_the_real_captures():
     from detector.fast.pipeline import SHIPPED_WEIGHTS, FastDetector
 
-    det = FastDetector(SHIPPED_WEIGHTS, threads=1)  # the shipped weights and their recommended threshold
+    # the shipped weights; every class at the lowest of their per-class recommended thresholds
+    # (det.score_threshold), stricter than each class's own
+    det = FastDetector(SHIPPED_WEIGHTS, threads=1)
     scored = {name: det.detect_capture(read_capture(_path(name), _camera()), refine=False, score_threshold=0.01)
               for name in NAMES}  # every peak, to print how close the highest came
     found = {n: [x for x in d if x["score"] >= det.score_threshold] for n, d in scored.items()}
