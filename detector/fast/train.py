@@ -340,14 +340,15 @@ def train_fast(cfg: FastTrainConfig) -> dict:
                 point = _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, dets, best, rec)
             (out / "history.json").write_text(json.dumps(history, indent=2))
     seconds = time.perf_counter() - t_start
-    return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["threshold"],
+    return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["single_score_threshold"],
             "class_score_thresholds": point.get("class_score_thresholds"), "seconds": seconds,
             "val_at_threshold": point, "history": history}
 
 
 def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, dets, val_map50, rec) -> dict:
-    """Choose the threshold on validation and write ``model.pt`` (+ threshold_sweep.json);
-    returns the validation operating point at that threshold."""
+    """Choose the thresholds on validation and write ``model.pt`` (+ threshold_sweep.json);
+    returns the validation operating point at the per-class thresholds (its ``threshold``),
+    with ``single_score_threshold`` and ``class_score_thresholds`` added."""
     from detector.fast.net import save_fast
 
     meta, sweep, point = choose_operating_point(coco, dets, [it.image_id for it in val_items], class_names,
@@ -356,7 +357,8 @@ def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, 
                  "train_args": args})
     save_fast(out / "model.pt", net, meta)
     (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
-    return {**point, "threshold": meta["score_threshold"], "class_score_thresholds": meta["class_score_thresholds"]}
+    return {**point, "single_score_threshold": meta["score_threshold"],
+            "class_score_thresholds": meta["class_score_thresholds"]}
 
 
 def choose_operating_point(coco, dets, ids, class_names, category_ids):

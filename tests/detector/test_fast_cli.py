@@ -24,6 +24,14 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     prov = json.loads((run / "provenance.json").read_text())
     assert prov["config"]["steps"] == 4 and prov["dataset"]["samples_done"] == 8
     assert 0.05 <= prov["score_threshold"] <= 0.95
+    # the validation point is the one at the per-class thresholds the weights carry
+    from detector.fast.net import load_fast
+
+    meta = load_fast(run / "model.pt")[1]
+    per = meta["class_score_thresholds"]
+    assert sorted(per) == ["cross", "dot"] and prov["class_score_thresholds"] == per
+    assert prov["val_at_threshold"]["threshold"] == {"1": per["cross"], "2": per["dot"]}
+    assert meta["val_at_threshold"]["threshold"] == prov["val_at_threshold"]["threshold"]
     assert [h["step"] for h in json.loads((run / "history.json").read_text())] == [2, 4]
     again = tmp_path / "again"  # continuing from those weights
     res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(again), "--steps", "2",
