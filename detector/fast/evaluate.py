@@ -33,7 +33,7 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     from detector.capture import read_capture
     from detector.dataset import load_dataset_index
     from detector.evaluate import coco_map50
-    from detector.fast.metrics import operating_point
+    from detector.fast.metrics import operating_point, sweep_thresholds
     from moldsim import dataset_format
 
     root = Path(dataset)
@@ -52,10 +52,6 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
     result["at_threshold"] = operating_point(coco, dets, ids, det.thresholds_by_category())
-    result["sweep"] = []
-    for t in SWEEP:
-        point = operating_point(coco, dets, ids, t)
-        point.pop("missed_complete")
-        result["sweep"].append(point)
+    result["sweep"] = sweep_thresholds(coco, dets, ids, SWEEP)
     result["detections"] = dets
     return result

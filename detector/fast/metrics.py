@@ -104,6 +104,16 @@ def _fp_kind(det: dict, gts: list[dict], matched: np.ndarray, ious: np.ndarray) 
     return "background"
 
 
+def sweep_thresholds(coco: dict, detections: list[dict], image_ids, thresholds) -> list[dict]:
+    """:func:`operating_point` at each of ``thresholds`` (floats), without the missed list."""
+    sweep = []
+    for t in thresholds:
+        p = operating_point(coco, detections, image_ids, float(t))
+        p.pop("missed_complete")
+        sweep.append(p)
+    return sweep
+
+
 def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_image: float = 0.05,
                      grid=None) -> tuple[float, list[dict]]:
     """The recommended score threshold, from validation data only.
@@ -121,11 +131,7 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
     if not ids:
         return 0.5, []
     grid = np.round(np.arange(0.05, 0.951, 0.01), 2) if grid is None else np.asarray(grid)
-    sweep = []
-    for t in grid:
-        p = operating_point(coco, detections, ids, float(t))
-        p.pop("missed_complete")
-        sweep.append(p)
+    sweep = sweep_thresholds(coco, detections, ids, grid)
     ok = [p for p in sweep if p["fp_per_image"] <= max_fp_per_image] or sweep
     best = max(p["recall_complete"] for p in ok)
     top = [p["threshold"] for p in ok if p["recall_complete"] >= best]
