@@ -341,7 +341,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
             (out / "history.json").write_text(json.dumps(history, indent=2))
     seconds = time.perf_counter() - t_start
     return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["single_score_threshold"],
-            "class_score_thresholds": point.get("class_score_thresholds"), "seconds": seconds,
+            "class_score_thresholds": point["class_score_thresholds"], "seconds": seconds,
             "val_at_threshold": point, "history": history}
 
 

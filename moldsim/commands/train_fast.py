@@ -79,6 +79,6 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, val_fraction,
             "val_at_threshold": {k: v for k, v in result["val_at_threshold"].items() if k != "missed_complete"},
             "versions": package_versions()}
     (Path(out_dir) / "provenance.json").write_text(json.dumps(prov, indent=2, default=str))
-    per = ", ".join(f"{n} {t:.2f}" for n, t in (result["class_score_thresholds"] or {}).items())
+    per = ", ".join(f"{n} {t:.2f}" for n, t in result["class_score_thresholds"].items())
     click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f}, score thresholds "
                f"{per}, {result['seconds'] / 60:.1f} min)")

@@ -132,18 +132,15 @@ def match(dets: list[dict], target_xy, margin_px: float) -> dict | None:
     return best
 
 
-def box_record(dets: list[dict], chosen: dict | None, meta: dict, recommended) -> dict:
+def box_record(dets: list[dict], chosen: dict | None, meta: dict, recommended: dict) -> dict:
     """Per view: detections, the chosen box, its IoU with the target's true box, and the
-    detections scoring at least the weights' ``recommended`` threshold (a float, or
-    ``{class name: threshold}``, :attr:`FastDetector.thresholds`) that match no
+    detections scoring at least the weights' ``recommended`` threshold of their class
+    (``{class name: threshold}``, :attr:`FastDetector.thresholds`) that match no
     marker of the view (IoU < 0.5 with every true box: false positives as the detector's
     own evaluation counts them; below it the decoder's weak peaks are not detections)."""
     truths = [t["bbox"] for t in meta["markers"] if t.get("bbox") is not None]
     target = meta["markers"][0].get("bbox")
-    def cut(d):
-        return recommended.get(d["class"], recommended["cross"]) if isinstance(recommended, dict) else recommended
-
-    fp = sum(1 for d in dets if d["score"] >= cut(d) and all(iou(d["bbox"], t) < 0.5 for t in truths))
+    fp = sum(1 for d in dets if d["score"] >= recommended[d["class"]] and all(iou(d["bbox"], t) < 0.5 for t in truths))
     return {"detections": len(dets), "false_positives": fp,
             "box": None if chosen is None else [float(c) for c in chosen["bbox"]],
             "box_score": None if chosen is None else float(chosen["score"]),
