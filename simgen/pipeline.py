@@ -217,12 +217,12 @@ def write_sample(res: SampleResult, scenario: Scenario, samples_dir: Path, layou
         # PNG encoding releases the GIL: the files are written in parallel.
         with ThreadPoolExecutor(max_workers=min(len(pngs), os.cpu_count() or 1)) as pool:
             done = [pool.submit(io.write_png16, p, img) for p, img in pngs]
-            stokes, scaled = res.stokes_dn[:3], 0
-            if layout == "compact":  # float16: a glint beyond its range is scaled, not made inf
-                stokes, scaled = storage.stokes_for_float16(stokes)
-            dtype = np.float32 if layout == "full" else np.float16
-            io.write_exr(tmp / fmt.STOKES, {f"S{k}": stokes[k] for k in range(3)}, dtype)
-            if layout == "compact":
+            scaled = 0
+            if layout == "full":
+                io.write_exr(tmp / fmt.STOKES, {f"S{k}": res.stokes_dn[k] for k in range(3)}, np.float32)
+            else:  # float16: a glint beyond its range is scaled, not made inf
+                stokes, scaled = storage.stokes_for_float16(res.stokes_dn[:3])
+                io.write_exr(tmp / fmt.STOKES, {f"S{k}": stokes[k] for k in range(3)}, np.float16)
                 io.write_exr(tmp / fmt.MEAN_E, {"E": res.mean_e})
             for d in done:
                 d.result()

@@ -58,9 +58,7 @@ def stokes_for_float16(stokes: np.ndarray) -> tuple[np.ndarray, int]:
     over = np.isfinite(out[0]) & (out[0] > FLOAT16_MAX)
     n = int(over.sum())
     if n:
-        factor = np.float32(FLOAT16_MAX) / out[0][over]
-        for k in range(3):
-            out[k][over] *= factor
+        out[:, over] *= np.float32(FLOAT16_MAX) / out[0][over]
         out[0][over] = np.float32(FLOAT16_MAX)  # exactly, whatever the product's rounding
     return out, n
 
