@@ -15,9 +15,11 @@ Each is refined on the noise-free S0 and DoLP of ``stokes.exr`` and on the S0 an
 its 10-frame burst (``raw.png`` + ``burst/``, read as ``moldsim score`` reads it), in the
 ground-truth boxes, with ``method="model"`` three ways (``relief="off"``: the 2-D cross;
 ``view=``: the relief fit with the sample's view; ``relief="image"``: the relief fit with
-p estimated from the image); it prints, per render, image and way, the markers accepted,
+p estimated from the image, marker by marker, pooled over the image's markers by
+``refine_crosses``, and from the panel's pose fitted to the markers' sizes with the
+camera's intrinsics known: :mod:`detector.refine.height_field`); it prints, per render, image and way, the markers accepted,
 the median and the largest distance to the top-face centre, the mean time per marker, and,
-for the fit from the image alone, the median and largest |p - p_view| of its accepted
+for the fits from the image alone, the median and largest |p - p_view| of its accepted
 markers (the estimated projected height vector against the view's at the true top-face
 centre; issue 10's goal: <= 0.3 px).
 
@@ -62,7 +64,7 @@ def render(work: Path, scene: Path, name: str, extra: list[str], overrides: list
 def measure(sample: Path, image_only: bool = True) -> list[tuple]:
     from detector.capture import read_capture
     from detector.polarimetry import image_by_name
-    from detector.refine import ModelParams, refine_cross, view_from_sample_meta
+    from detector.refine import ModelParams, estimate_panel, refine_cross, refine_crosses, view_from_sample_meta
     from simgen.io import read_exr
 
     meta = json.loads((sample / "meta.json").read_text())
@@ -73,26 +75,38 @@ def measure(sample: Path, image_only: bool = True) -> list[tuple]:
     ways = {"2-D cross": dict(params=ModelParams(relief="off")), "relief, view": dict(view=view)}
     if image_only:
         ways["relief, image"] = dict(params=ModelParams(relief="image"))
-    images = [(f"{name}, {source}", image_by_name(s0, s1, s2, name))
+        ways["relief, image, pooled"] = dict(params=ModelParams(relief="image"), pooled=True)
+        ways["relief, image + K, panel"] = dict(params=ModelParams(relief="image"), pooled=True,
+                                                intrinsics=(view.K, view.dist))
+    images = [(f"{name}, {source}", image_by_name(s0, s1, s2, name), s0)
               for source, (s0, s1, s2) in (("noise-free", noise_free), (f"{burst.n_frames} frames", burst.stokes("bilinear")))
               for name in ("s0", "dolp")]
+    boxes = [(x, y, x + w, y + h) for x, y, w, h in (m["bbox"] for m in meta["markers"])]
+    if image_only:  # the panel's pose from the same capture's S0 (sizes measured best there), for any image
+        ways["relief, panel from S0 + K"] = dict(panel_from_s0=True)
     rows = []
-    for label, img in images:
+    for label, img, s0 in images:
         for way, kwargs in ways.items():
-            errors, times, p_errors = [], [], []
-            for m in meta["markers"]:
-                x, y, w, h = m["bbox"]
-                t0 = time.perf_counter()
-                fit = refine_cross(img, (x, y, x + w, y + h), **kwargs)
-                times.append(time.perf_counter() - t0)
+            kwargs = dict(kwargs)
+            t0 = time.perf_counter()
+            if kwargs.pop("panel_from_s0", False):
+                panel = estimate_panel(s0, boxes, (view.K, view.dist))
+                fits = refine_crosses(img, boxes, view=panel.view) if panel else []
+            elif kwargs.pop("pooled", False):  # every box of the image at once: p pooled over them
+                fits = refine_crosses(img, boxes, **kwargs)
+            else:
+                fits = [refine_cross(img, box, **kwargs) for box in boxes]
+            ms = 1e3 * (time.perf_counter() - t0) / len(boxes)
+            errors, p_errors = [math.nan] * (len(boxes) - len(fits)), []  # no panel: every marker lost
+            for fit, m in zip(fits, meta["markers"]):
                 errors.append(math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan)
-                if fit.accepted and way == "relief, image":
+                if fit.accepted and (way.startswith("relief, image") or "panel" in way):
                     p_view = view.height_vector(*m["top"])
                     p_errors.append(math.hypot(fit.height_vector[0] - p_view[0], fit.height_vector[1] - p_view[1]))
             e = np.array(errors)
             ok = e[np.isfinite(e)]
             rows.append((label, way, ok.size, e.size, np.median(ok) if ok.size else math.nan,
-                         ok.max() if ok.size else math.nan, 1e3 * np.mean(times),
+                         ok.max() if ok.size else math.nan, ms,
                          (np.median(p_errors), np.max(p_errors)) if p_errors else (math.nan, math.nan)))
     return rows
 

@@ -25,12 +25,13 @@ Convention: pixels
 from __future__ import annotations
 
 from detector.refine.common import CrossFit, check_box, check_boxes, check_image, one_blas_thread
+from detector.refine.height_field import estimate_panel, refine_pooled
 from detector.refine.hough import HoughParams, refine_hough
 from detector.refine.model import ModelParams, refine_model
 from detector.refine.view import MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["CrossFit", "HoughParams", "MarkerDims", "MarkerView", "ModelParams", "METHODS", "refine_cross",
+__all__ = ["CrossFit", "estimate_panel", "HoughParams", "MarkerDims", "MarkerView", "ModelParams", "METHODS", "refine_cross",
            "refine_crosses", "view_for_capture", "view_from_sample_meta"]
 
 METHODS = {"hough": (refine_hough, HoughParams), "model": (refine_model, ModelParams)}
@@ -86,14 +87,20 @@ def refine_cross(image, box, method: str = "model", params=None, view=None) -> C
     return _call(function, method, check_image(image), check_box(box), params, view)
 
 
-def refine_crosses(image, boxes, method: str = "model", params=None, view=None) -> list[CrossFit]:
+def refine_crosses(image, boxes, method: str = "model", params=None, view=None, intrinsics=None) -> list[CrossFit]:
     """:func:`refine_cross` for many boxes of one image.
 
     Parameters
     ----------
     image : (H, W) numpy array (as :func:`refine_cross`).
     boxes : (N, 4) array-like of ``(x0, y0, x1, y1)``; N may be 0.
-    method, params, view : as :func:`refine_cross`.
+    method, params, view : as :func:`refine_cross`. With ``method="model"``,
+        ``params.relief == "image"`` and no view, the markers' projected height vectors
+        are pooled over the image (``params.relief_pool``,
+        :func:`detector.refine.height_field.refine_pooled`).
+    intrinsics : None, or ``(K (3, 3), dist (5,))`` of the image's pixels (a calibrated
+        camera whose pose is unknown): with ``relief="image"`` and no view, the panel's
+        pose is fitted to the markers' sizes and gives each its ``p``.
 
     Returns
     -------
@@ -101,4 +108,8 @@ def refine_crosses(image, boxes, method: str = "model", params=None, view=None) 
     """
     function, params = _method(method, params)
     pixels = check_image(image)
-    return [_call(function, method, pixels, box, params, view) for box in check_boxes(boxes)]
+    boxes = check_boxes(boxes)
+    if method == "model" and view is None and params.relief == "image" and params.relief_pool:
+        with one_blas_thread():
+            return refine_pooled(pixels, boxes, params, intrinsics)
+    return [_call(function, method, pixels, box, params, view) for box in boxes]

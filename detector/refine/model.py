@@ -148,6 +148,11 @@ class ModelParams:
         cross fails the chi^2 and arm tests on a relief seen obliquely) [True].
     mismatch_rel_relief : the relief fit's model-mismatch allowance, as a fraction of its
         strongest wall's intensity [0.15].
+    relief_pool : with ``relief="image"`` and no view, :func:`detector.refine.refine_crosses`
+        pools the markers over the image (:mod:`detector.refine.height_field`: every marker
+        of one panel has the same height): their ``p`` into one field, or, given the
+        camera's intrinsics, their sizes into the panel's pose; then refits each marker
+        with ``p`` from it [True]. :func:`detector.refine.refine_cross` (one box) cannot.
     """
 
     profile: str = "auto"
@@ -184,6 +189,7 @@ class ModelParams:
     max_relief_shift_px: float = 4.0
     relief_rescue: bool = True
     mismatch_rel_relief: float = 0.15
+    relief_pool: bool = True
 
     def __post_init__(self):
         if self.profile not in PROFILES + ("auto",):

@@ -34,7 +34,8 @@ HELP = {
                 "the shipped camera of the file's size.",
     "--view": "Give the model refiner each capture's view (camera and panel pose: a sample's meta.json, or "
               "--view-file), which predicts each marker's projected height vector (px) so that the centre is "
-              "the top face's; --no-view fits the relief from the image alone.",
+              "the top face's; --no-view keeps the 2-D cross fit (its centre lies on the visible wall, 1-3 px "
+              "from the top face's off-axis), for comparison.",
     "--view-file": "JSON/YAML with a meta.json's camera (K_per_angle, distortion, world_to_camera; mm) and scene "
                    "(panel.curvature_radius_mm, markers.geometry) fields: the view of a real capture, for every "
                    "capture.",

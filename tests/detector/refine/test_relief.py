@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from detector.refine import ModelParams, refine_cross
+from detector.refine import ModelParams, refine_cross, refine_crosses
 from detector.refine.view import LocalView, MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
 from detector.testing.synthetic import draw_relief_cross
 from moldsim.errors import ConfigError
@@ -240,14 +240,12 @@ def test_relief_fit_on_the_clean_render_meets_the_issue_goal(clean_render_errors
 
 @pytest.mark.slow
 @pytest.mark.render
-@pytest.mark.xfail(reason="issue 10's goal (p from the image alone within 0.3 px of the view's) not reached: "
-                          "bench_relief.py on 4096-spp-window renders, noise-free S0, median |p - p_view| 0.35 px "
-                          "development straight, 0.46 / 0.80 px held-out (docs/refiner.md); this test's render "
-                          "(its windows at 256 spp with path, at 085286d) 0.50 px over 5 of 7", strict=True,
-                   raises=AssertionError)
-def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render):
-    """The relief fit with p free (``relief="image"``) on the clean render's noise-free S0:
-    its p against the view's at the true top-face centre, median over the accepted
+@pytest.mark.parametrize("intrinsics", [False, True], ids=["image-alone", "intrinsics"])
+def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render, intrinsics):
+    """The relief fit with p free (``relief="image"``) on the clean render's noise-free S0,
+    its markers pooled by ``refine_crosses`` (``detector.refine.height_field``: one p field
+    over the image, or, with the camera's intrinsics, the panel's pose from the markers'
+    sizes): its p against the view's at the true top-face centre, median over the accepted
     markers (at least 5 of 7), within issue 10's 0.3 px."""
     sample, meta = clean_render
     from simgen.io import read_exr
@@ -255,12 +253,12 @@ def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render):
     stokes = read_exr(sample / "stokes.exr")
     s0 = stokes["S0"].astype(np.float64)
     view = view_from_sample_meta(meta)
-    gaps = []
-    for m in meta["markers"]:
-        x, y, w, h = m["bbox"]
-        fit = refine_cross(s0, (x, y, x + w, y + h), params=ModelParams(relief="image"))
-        if fit.accepted:
-            gaps.append(float(np.hypot(*(np.asarray(fit.height_vector) - view.height_vector(*m["top"])))))
+    boxes = [(x, y, x + w, y + h) for x, y, w, h in (m["bbox"] for m in meta["markers"])]
+    fits = refine_crosses(s0, boxes, params=ModelParams(relief="image"),
+                          intrinsics=(view.K, view.dist) if intrinsics else None)
+    gaps = [float(np.hypot(*(np.asarray(fit.height_vector) - view.height_vector(*m["top"]))))
+            for fit, m in zip(fits, meta["markers"]) if fit.accepted]
+    assert all(fit.quality.get("pooled_markers", 0) >= 5 for fit in fits if fit.accepted)
     assert len(gaps) >= 5 and np.median(gaps) <= 0.3, gaps
 
 
