@@ -55,6 +55,10 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
             raise ValueError("refined_centre needs the capture")
         view = view_for_capture(capture.source, view_file, capture.crop_origin) \
             if use_view and method == "model" else None
+        if view is not None:  # intrinsics alone: the panel's pose from the markers on S0
+            from detector.refine.height_field import resolve_view
+
+            view = resolve_view(view, np.asarray(capture.stokes(demosaic)[0], dtype=np.float64), boxes)
         if image == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
             from detector.refine.mosaic import refine_crosses_mosaic
 

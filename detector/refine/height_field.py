@@ -207,7 +207,7 @@ def refine_pooled(pixels: np.ndarray, boxes, params, intrinsics=None) -> list:
     first, own = _first_fits(pixels, boxes, params)
     accepted = [i for i, f in enumerate(first) if f.accepted]
     centres = [(first[i].x, first[i].y) for i in accepted]
-    panel = None if intrinsics is None else _panel_of(first, own, intrinsics, params)
+    panel = None if intrinsics is None else _panel_of(pixels, boxes, first, own, intrinsics, params)
     if panel is not None:
         views = [panel.view] * len(boxes)
         pooled = dict(pooled_markers=float(panel.n_markers), pooled_inliers=float(panel.inliers),
@@ -247,11 +247,34 @@ def _first_fits(pixels, boxes, params):
     return first, own
 
 
-def _panel_of(first, own, intrinsics, params):
+def _panel_of(pixels, boxes, first, own, intrinsics, params):
+    """The panel fitted to the image-only fits' arm lengths (and p), then once more to the
+    arm lengths of every marker refitted with that panel's view: with the walls placed by
+    the view, a fit's arm ends are better placed (analytic relief crosses: each arm to
+    ~0.2 px against ~0.3-1 px from the image alone; on the capture of
+    test_refine_cli.py's intrinsics test, the lengths' RMS error 1.7 % -> 0.6 % and the
+    facing panel's tilt 2.5 -> 0.3 deg)."""
+    from detector.refine.model import refine_model
+
+    def lengths(fits):
+        return [(f.arms[0] + f.arms[1], f.arms[2] + f.arms[3]) for f in fits]
+
     accepted = [i for i, f in enumerate(first) if f.accepted]
-    return fit_panel([(first[i].x, first[i].y) for i in accepted], [own[i].phis for i in accepted],
-                     [(own[i].arms[0] + own[i].arms[1], own[i].arms[2] + own[i].arms[3]) for i in accepted],
-                     *intrinsics, params.marker, [first[i].height_vector for i in accepted])
+    panel = fit_panel([(first[i].x, first[i].y) for i in accepted], [own[i].phis for i in accepted],
+                      lengths(own[i] for i in accepted), *intrinsics, params.marker,
+                      [first[i].height_vector for i in accepted])
+    if panel is None:
+        return None
+    centres, phis, measured = [], [], []
+    for box in boxes:
+        sink: list = []
+        fit = refine_model(pixels, box, params, panel.view, relief_fits=sink)
+        if fit.accepted and sink:
+            centres.append((fit.x, fit.y))
+            phis.append(sink[-1][0].phis)
+            measured.extend(lengths([sink[-1][0]]))
+    again = fit_panel(centres, phis, measured, *intrinsics, params.marker)
+    return panel if again is None else again
 
 
 def estimate_panel(image, boxes, intrinsics, params=None):
@@ -276,8 +299,24 @@ def estimate_panel(image, boxes, intrinsics, params=None):
 
     params = ModelParams() if params is None else params
     with one_blas_thread():
-        first, own = _first_fits(check_image(image), check_boxes(boxes), params)
-        return _panel_of(first, own, intrinsics, params)
+        pixels, boxes = check_image(image), check_boxes(boxes)
+        first, own = _first_fits(pixels, boxes, params)
+        return _panel_of(pixels, boxes, first, own, intrinsics, params)
+
+
+def resolve_view(view, s0, boxes):
+    """The view to refine with: ``view`` itself, or, where it is a
+    :class:`~detector.refine.view.CameraIntrinsics` (a calibrated camera, pose unknown),
+    the :class:`~detector.refine.view.MarkerView` of the panel's pose fitted to the markers
+    of ``boxes`` on ``s0`` (:func:`estimate_panel`; None where it cannot be fitted: then
+    the 2-D fit is kept, as without a view)."""
+    from detector.refine.model import ModelParams
+    from detector.refine.view import CameraIntrinsics
+
+    if not isinstance(view, CameraIntrinsics) or len(boxes) == 0:
+        return None if isinstance(view, CameraIntrinsics) else view
+    panel = estimate_panel(s0, boxes, (view.K, view.dist), ModelParams(marker=view.dims))
+    return None if panel is None else panel.view
 
 
 #: the camera looking straight at the panel (world z toward the camera, y flipped): the

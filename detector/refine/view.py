@@ -186,11 +186,23 @@ class MarkerView:
         return result
 
 
-def view_from_sample_meta(meta: dict, source: str = dataset_format.META) -> MarkerView:
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """A calibrated camera whose pose (and the panel's) is not known: per-angle ``K``
+    (3, 3), OpenCV ``dist`` (5,) and the markers' ``dims``. The refiner fits the panel's
+    pose to the markers' sizes (:func:`detector.refine.height_field.resolve_view`)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    dims: MarkerDims
+
+
+def view_from_sample_meta(meta: dict, source: str = dataset_format.META, pose: bool = True):
     """The :class:`MarkerView` of a simgen sample (its ``meta.json``, parsed).
 
     Uses ``camera.K_per_angle``, ``camera.distortion``, ``camera.world_to_camera``,
-    ``scene.panel.curvature_radius_mm`` and ``scene.markers.geometry``.
+    ``scene.panel.curvature_radius_mm`` and ``scene.markers.geometry``. With ``pose=False``
+    and no ``camera.world_to_camera``, the :class:`CameraIntrinsics` alone.
 
     Raises
     ------
@@ -201,7 +213,7 @@ def view_from_sample_meta(meta: dict, source: str = dataset_format.META) -> Mark
         K = np.asarray(cam["K_per_angle"], dtype=np.float64)
         d = cam["distortion"]
         dist = np.array([d["k1"], d["k2"], d["p1"], d["p2"], d["k3"]], dtype=np.float64)
-        w2c = np.asarray(cam["world_to_camera"], dtype=np.float64)
+        w2c = np.asarray(cam["world_to_camera"], dtype=np.float64) if pose or "world_to_camera" in cam else None
         scene = meta["scene"]
         panel = scene["panel"]
         geom = scene["markers"]["geometry"]
@@ -213,17 +225,20 @@ def view_from_sample_meta(meta: dict, source: str = dataset_format.META) -> Mark
         raise ConfigError(f"{source}: {exc.args[0]}: missing (needed for the marker's view)") from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: camera/scene: malformed ({exc})") from None
-    if K.shape != (3, 3) or w2c.shape != (4, 4):
+    if K.shape != (3, 3) or (w2c is not None and w2c.shape != (4, 4)):
         raise ConfigError(f"{source}: camera.K_per_angle / world_to_camera: wrong shape")
+    if w2c is None:
+        return CameraIntrinsics(K, dist, dims)
     return MarkerView(K, dist, w2c, float(radius) if radius else None, dims)
 
 
-def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0, 0)) -> MarkerView | None:
-    """The view a capture carries, or None.
+def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0, 0)):
+    """The view a capture carries (:class:`MarkerView`), or None.
 
     ``view_file`` (a JSON or YAML file with a sample meta.json's ``camera`` and ``scene``
     fields, see :func:`view_from_sample_meta`: how a real capture's calibrated camera and
-    panel pose are given) wins; else a simgen sample folder's ``meta.json`` (``capture``
+    panel pose are given; without ``camera.world_to_camera`` it gives the
+    :class:`CameraIntrinsics` alone, a calibrated camera whose pose is unknown) wins; else a simgen sample folder's ``meta.json`` (``capture``
     the folder, or a frame inside it) when it records the camera pose; else None.
     ``crop_origin`` (sensor pixels, even) shifts the principal point for a cropped file.
 
@@ -256,13 +271,14 @@ def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0,
     camera = meta.get("camera")
     if view_file is None and not (isinstance(camera, dict) and "world_to_camera" in camera):
         return None  # a sample folder whose meta.json records no camera pose carries no view
-    view = view_from_sample_meta(meta, str(source))
+    view = view_from_sample_meta(meta, str(source), pose=view_file is None)
     x0, y0 = crop_origin
     if x0 or y0:  # per-angle pixels are half the sensor's
         K = view.K.copy()
         K[0, 2] -= x0 / 2.0
         K[1, 2] -= y0 / 2.0
-        view = MarkerView(K, view.dist, view.world_to_camera, view.curvature_radius_mm, view.dims)
+        view = (CameraIntrinsics(K, view.dist, view.dims) if isinstance(view, CameraIntrinsics)
+                else MarkerView(K, view.dist, view.world_to_camera, view.curvature_radius_mm, view.dims))
     return view
 
 

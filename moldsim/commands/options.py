@@ -38,7 +38,8 @@ HELP = {
               "from the top face's off-axis), for comparison.",
     "--view-file": "JSON/YAML with a meta.json's camera (K_per_angle, distortion, world_to_camera; mm) and scene "
                    "(panel.curvature_radius_mm, markers.geometry) fields: the view of a real capture, for every "
-                   "capture.",
+                   "capture. Without camera.world_to_camera (a calibrated camera, pose unknown) the panel's pose is "
+                   "fitted to the markers' sizes on S0 (3 or more markers).",
     "--tolerance": "Accurate-centre tolerance tau, per-angle px (one value per 2x2 superpixel; 0.5 px = one "
                    "sensor pixel).",
     "--no-crlb": "Skip the Cramer-Rao bounds (faster).",

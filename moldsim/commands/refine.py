@@ -59,6 +59,10 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
                            "--view-file)")
     raw = read_capture(capture, camera_path)
     params = (ModelParams if method == "model" else HoughParams)(margin_px=box_margin)
+    if view is not None:  # intrinsics alone (no pose): the panel's pose from the markers on S0
+        from detector.refine.height_field import resolve_view
+
+        view = resolve_view(view, raw.stokes(REFINE_DEMOSAIC)[0], boxes)
     if image_name == "mosaic":
         from detector.refine.mosaic import refine_crosses_mosaic
 

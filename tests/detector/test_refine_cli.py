@@ -199,3 +199,64 @@ def test_the_faster_rcnn_paths_mosaic_centres_are_the_mosaic_fits(tmp_path):
     fit = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view_for_capture(d), saturated=raw.saturated)[0]
     np.testing.assert_array_equal(got, [[fit.x, fit.y]])
 
+
+
+def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
+    """A capture of five relief crosses on a panel facing the camera (drawn at the view's
+    p, widths and draft) and a view file with the camera's intrinsics but no pose:
+    ``moldsim refine --view-file`` fits the panel's pose to the markers' sizes on S0
+    (``detector.refine.height_field.resolve_view``) and meets issue 10's goal for the
+    top-face centres (median <= 0.1 px, max <= 0.3 px), where ``--no-view``'s 2-D cross sits
+    on the visible walls (the off-axis ones > 0.5 px away)."""
+    import yaml
+
+    from detector.refine.view import MarkerDims, MarkerView
+    from detector.testing.synthetic import draw_relief_cross
+
+    dims, (h, w) = MarkerDims(), (750, 1024)
+    K = [[1811.6, 0, 511.5], [0, 1811.6, 374.5], [0, 0, 1.0]]
+    w2c = [[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 550.0], [0, 0, 0, 1]]
+    view = MarkerView(np.array(K), np.zeros(5), np.array(w2c), None, dims)
+    img = np.full((h, w), 1500.0)
+    truth, boxes = [], []
+    for k, (u, v) in enumerate([(110.0, 100.0), (900.0, 120.0), (520.0, 380.0), (130.0, 640.0), (880.0, 650.0)]):
+        centre = np.array([u, v]) + rng.uniform(-0.5, 0.5, 2)
+        phi = np.radians(15.0 + 13 * k)
+        (g, _) = view.bar_geometry(*centre, [-phi, -phi - np.pi / 2])
+        ox, oy = int(centre[0]) - 40, int(centre[1]) - 40
+        img[oy:oy + 81, ox:ox + 81] = draw_relief_cross(
+            (81, 81), centre - (ox, oy), (np.degrees(phi), np.degrees(phi) + 90), g.width,
+            dims.size_mm / 2 * g.width / dims.bar_width_mm, g.draft, view.height_vector(*centre), 0.15, 1500.0,
+            rng.uniform(-900.0, -400.0, 4))
+        truth.append(centre)
+        boxes.append({"bbox": [ox + 3, oy + 3, 75, 75]})
+    img += rng.normal(0.0, 10.0, img.shape)
+    d = tmp_path / "capture"
+    d.mkdir()
+    mosaic = np.zeros((2 * h, 2 * w), np.uint16)
+    for r in range(2):
+        for c in range(2):  # unpolarized: every polarizer reads S0/2
+            mosaic[r::2, c::2] = np.clip(np.rint(img / 2), 0, 4095).astype(np.uint16)
+    cv2.imwrite(str(d / "raw.png"), mosaic)
+    (d / "meta.json").write_text(json.dumps({"camera": {"width_px": 2 * w, "height_px": 2 * h, "bit_depth": 12,
+                                                        "mosaic_layout": [[90, 45], [135, 0]], "pixel_pitch_mm": 0.00345},
+                                             "sensor": {"black_level_dn": 0, "burst": 1}}))
+    cam = tmp_path / "camera.yaml"
+    cam.write_text(yaml.safe_dump({
+        "camera": {"K_per_angle": K, "distortion": {"k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "k3": 0.0}},
+        "scene": {"panel": {"curvature_radius_mm": None}, "markers": {"geometry": {
+            "size_mm": dims.size_mm, "bar_width_mm": dims.bar_width_mm, "height_mm": dims.height_mm,
+            "draft_deg": dims.draft_deg}}}}))
+    (tmp_path / "boxes.json").write_text(json.dumps(boxes))
+    errors = {}
+    for flags in (["--view-file", str(cam)], ["--no-view"]):
+        out = tmp_path / f"fits{flags[0]}.json"
+        r = subprocess.run([sys.executable, "-m", "moldsim.cli", "refine", str(d), "--boxes", str(tmp_path / "boxes.json"),
+                            "--image", "s0", *flags, "--out", str(out)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        fits = json.loads(out.read_text())["fits"]
+        assert all(f["accepted"] for f in fits), [f["reason"] for f in fits]
+        errors[flags[0]] = [float(np.hypot(f["x"] - c[0], f["y"] - c[1])) for f, c in zip(fits, truth)]
+    with_k = errors["--view-file"]
+    assert np.median(with_k) <= 0.1 and max(with_k) <= 0.3, with_k
+    assert min(e for e, c in zip(errors["--no-view"], truth) if np.hypot(*(c - (511.5, 374.5))) > 300) > 0.5, errors
