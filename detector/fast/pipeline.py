@@ -108,7 +108,9 @@ class FastDetector:
             grid factor, :func:`detector.fast.prep.grid_factor`); black_level : DN.
         refine : refine each cross's centre (else the box centre, v = 2).
         refine_image : "dolp" or "s0"; method : "model" or "hough" (:mod:`detector.refine`).
-        view : optional :class:`detector.refine.view.MarkerView` of the full frame.
+        view : optional :class:`detector.refine.view.MarkerView` of the full frame, or its
+            :class:`~detector.refine.view.CameraIntrinsics` alone (the panel's pose is then
+            fitted to the detected crosses on S0).
         timings : if a dict, seconds per stage are added to it.
 
         Returns
@@ -122,6 +124,8 @@ class FastDetector:
         boxes, scores, labels = self.boxes(x, score_threshold)
         boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
         t2 = time.perf_counter()
+        if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
+            view = self._panel_view(mosaic, layout, black_level, view, boxes, labels)
         out = []
         for b, s, lab in zip(boxes, scores, labels):
             name = self.class_names[int(lab) - 1]
@@ -136,6 +140,18 @@ class FastDetector:
             for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("refine", t3 - t2)):
                 timings[k] = timings.get(k, 0.0) + v
         return out
+
+    def _panel_view(self, mosaic, layout, black_level, intrinsics, boxes, labels):
+        """A :class:`detector.refine.view.CameraIntrinsics` (no pose) made a view: the
+        panel's pose fitted to the detected crosses on the frame's S0
+        (:func:`detector.refine.height_field.resolve_view`), or None."""
+        from detector.demosaic import REFINE_DEMOSAIC
+        from detector.refine.height_field import resolve_view
+
+        crosses = boxes[np.array([self.class_names[int(lab) - 1] == "cross" for lab in labels], dtype=bool)]
+        h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
+        s0, _ = crop_image(mosaic, layout, (0, 0, w - 1, h - 1), "s0", black_level, 0.0, REFINE_DEMOSAIC)
+        return resolve_view(intrinsics, np.asarray(s0, dtype=np.float64), crosses)
 
     @staticmethod
     def _refine(mosaic, layout, box, black_level, image, method, view, fallback):

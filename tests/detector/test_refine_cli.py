@@ -201,13 +201,10 @@ def test_the_faster_rcnn_paths_mosaic_centres_are_the_mosaic_fits(tmp_path):
 
 
 
-def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
+def _panel_capture(tmp_path, rng):
     """A capture of five relief crosses on a panel facing the camera (drawn at the view's
-    p, widths and draft) and a view file with the camera's intrinsics but no pose:
-    ``moldsim refine --view-file`` fits the panel's pose to the markers' sizes on S0
-    (``detector.refine.height_field.resolve_view``) and meets issue 10's goal for the
-    top-face centres (median <= 0.1 px, max <= 0.3 px), where ``--no-view``'s 2-D cross sits
-    on the visible walls (the off-axis ones > 0.5 px away)."""
+    p, widths and draft; unpolarized) and a view file with the camera's intrinsics but no
+    pose: ``(capture folder, view file, boxes [x, y, w, h], top-face centres, true view)``."""
     import yaml
 
     from detector.refine.view import MarkerDims, MarkerView
@@ -229,7 +226,7 @@ def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
             dims.size_mm / 2 * g.width / dims.bar_width_mm, g.draft, view.height_vector(*centre), 0.15, 1500.0,
             rng.uniform(-900.0, -400.0, 4))
         truth.append(centre)
-        boxes.append({"bbox": [ox + 3, oy + 3, 75, 75]})
+        boxes.append([ox + 3, oy + 3, 75, 75])
     img += rng.normal(0.0, 10.0, img.shape)
     d = tmp_path / "capture"
     d.mkdir()
@@ -247,7 +244,17 @@ def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
         "scene": {"panel": {"curvature_radius_mm": None}, "markers": {"geometry": {
             "size_mm": dims.size_mm, "bar_width_mm": dims.bar_width_mm, "height_mm": dims.height_mm,
             "draft_deg": dims.draft_deg}}}}))
-    (tmp_path / "boxes.json").write_text(json.dumps(boxes))
+    return d, cam, boxes, truth, view
+
+
+def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
+    """``moldsim refine --view-file`` with the camera's intrinsics but no pose fits the
+    panel's pose to the markers' sizes on S0 (``detector.refine.height_field.resolve_view``)
+    and meets issue 10's goal for the top-face centres (median <= 0.1 px, max <= 0.3 px),
+    where ``--no-view``'s 2-D cross sits on the visible walls (the off-axis ones > 0.5 px
+    away)."""
+    d, cam, boxes, truth, _ = _panel_capture(tmp_path, rng)
+    (tmp_path / "boxes.json").write_text(json.dumps([{"bbox": b} for b in boxes]))
     errors = {}
     for flags in (["--view-file", str(cam)], ["--no-view"]):
         out = tmp_path / f"fits{flags[0]}.json"
@@ -260,3 +267,26 @@ def test_refine_cli_with_intrinsics_alone_fits_the_panels_pose(tmp_path, rng):
     with_k = errors["--view-file"]
     assert np.median(with_k) <= 0.1 and max(with_k) <= 0.3, with_k
     assert min(e for e, c in zip(errors["--no-view"], truth) if np.hypot(*(c - (511.5, 374.5))) > 300) > 0.5, errors
+
+
+def test_the_fast_detector_makes_intrinsics_a_view_from_its_crosses(tmp_path, rng):
+    """The fast detector's refinement given intrinsics alone fits the panel to its cross
+    boxes on the frame's S0 (dots left out): the view it makes predicts each marker's p as
+    the true view does, to 0.1 px (a third of issue 10's 0.3 px goal for p), and with no
+    cross there is no view."""
+    from types import SimpleNamespace
+
+    from detector.capture import read_capture
+    from detector.fast.pipeline import FastDetector
+    from detector.refine import view_for_capture
+
+    d, cam, boxes, truth, view = _panel_capture(tmp_path, rng)
+    raw = read_capture(d)
+    intrinsics = view_for_capture(d, cam)
+    xyxy = np.array([[x, y, x + w, y + h] for x, y, w, h in boxes] + [[300.0, 300.0, 310.0, 310.0]])
+    labels = np.array([1] * len(boxes) + [2])
+    det = SimpleNamespace(class_names=("cross", "dot"))
+    made = FastDetector._panel_view(det, raw.mosaic, raw.layout, 0.0, intrinsics, xyxy, labels)
+    for c in truth:
+        assert np.hypot(*(made.height_vector(*c) - view.height_vector(*c))) <= 0.1
+    assert FastDetector._panel_view(det, raw.mosaic, raw.layout, 0.0, intrinsics, xyxy[-1:], labels[-1:]) is None
