@@ -17,6 +17,13 @@ field's value (:class:`FieldView`), as with a known view. Neglected: the second 
 ``h / Z`` (0.3 % of ``p`` at 550 mm), lens distortion's change of scale (0.5 % at the
 corners for k1 = -0.02), and a curved panel's turning normal (``v`` moves across it).
 
+With the camera's intrinsics known (a calibrated camera whose pose is not), the markers'
+sizes do better (:func:`fit_panel`, :func:`estimate_panel`): a marker's size fixes its
+depth, the change of size across the image and its foreshortening the panel's tilt, and
+the pose makes a :class:`~detector.refine.view.MarkerView` like a known one. The
+single-marker ``p`` is weak because the top face reads like the panel: a bar seen
+obliquely shows one wall strip, the same whichever of its edges is the top face's.
+
 Convention: pixels
     From :mod:`moldsim.conventions`: x right, y down, integer = pixel centre, in the
     coordinates of the image the markers were refined in.
@@ -25,7 +32,7 @@ Convention: pixels
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -200,8 +207,6 @@ def refine_pooled(pixels: np.ndarray, boxes, params, intrinsics=None) -> list:
     -------
     list of :class:`~detector.refine.common.CrossFit`, in the order of ``boxes``.
     """
-    from dataclasses import replace
-
     from detector.refine.model import refine_model
 
     first, own = _first_fits(pixels, boxes, params)
@@ -232,11 +237,9 @@ def refine_pooled(pixels: np.ndarray, boxes, params, intrinsics=None) -> list:
 def _first_fits(pixels, boxes, params):
     """Every box refined with p from the image alone: the CrossFits and, for each accepted
     one, its relief fit (else None)."""
-    from dataclasses import replace as with_fields
-
     from detector.refine.model import refine_model
 
-    params = with_fields(params, relief="image")
+    params = replace(params, relief="image")
     first, own = [], []
     for box in boxes:
         sink: list = []
