@@ -246,7 +246,9 @@ def test_height_vector_from_the_image_alone_agrees_with_the_view(clean_render, i
     its markers pooled by ``refine_crosses`` (``detector.refine.height_field``: one p field
     over the image, or, with the camera's intrinsics, the panel's pose from the markers'
     sizes): its p against the view's at the true top-face centre, median over the accepted
-    markers (at least 5 of 7), within issue 10's 0.3 px."""
+    markers (at least 5 of 7), within issue 10's 0.3 px. A development render (the
+    pooling was chosen on this scene); on the held-out renders the field from the image
+    alone reads 0.24-1.67 px and the panel 0.08-0.51 px (docs/refiner.md)."""
     sample, meta = clean_render
     from simgen.io import read_exr
 
