@@ -50,22 +50,25 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
     def centre(boxes: np.ndarray, capture: Capture | None = None) -> np.ndarray:
         from detector.polarimetry import image_by_name
         from detector.refine import refine_crosses, view_for_capture
+        from detector.refine.view import CameraIntrinsics
 
         if capture is None:
             raise ValueError("refined_centre needs the capture")
         view = view_for_capture(capture.source, view_file, capture.crop_origin) \
             if use_view and method == "model" else None
-        if view is not None:  # intrinsics alone: the panel's pose from the markers on S0
+        stokes = None
+        if isinstance(view, CameraIntrinsics):  # intrinsics alone: the panel's pose from the markers on S0
             from detector.refine.height_field import resolve_view
 
-            view = resolve_view(view, np.asarray(capture.stokes(demosaic)[0], dtype=np.float64), boxes)
+            stokes = capture.stokes(demosaic)
+            view = resolve_view(view, np.asarray(stokes[0], dtype=np.float64), boxes)
         if image == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
             from detector.refine.mosaic import refine_crosses_mosaic
 
             fits = refine_crosses_mosaic(capture.mosaic, capture.layout, np.asarray(boxes, dtype=np.float64), view,
                                          saturated=capture.saturated)
         else:
-            img = image_by_name(*capture.stokes(demosaic), image)
+            img = image_by_name(*(stokes or capture.stokes(demosaic)), image)
             fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64),
                                   method=method, view=view)
         return np.array([[f.x, f.y] for f in fits], dtype=np.float64).reshape(-1, 2)

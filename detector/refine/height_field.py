@@ -234,16 +234,16 @@ def refine_pooled(pixels: np.ndarray, boxes, params, intrinsics=None) -> list:
     return out
 
 
-def _first_fits(pixels, boxes, params):
-    """Every box refined with p from the image alone: the CrossFits and, for each accepted
-    one, its relief fit (else None)."""
+def _first_fits(pixels, boxes, params, view=None):
+    """Every box refined with the relief fit (p from the image alone, or from ``view``):
+    the CrossFits and, for each accepted one, its relief fit (else None)."""
     from detector.refine.model import refine_model
 
     params = replace(params, relief="image")
     first, own = [], []
     for box in boxes:
         sink: list = []
-        fit = refine_model(pixels, box, params, None, relief_fits=sink)
+        fit = refine_model(pixels, box, params, view, relief_fits=sink)
         first.append(fit)
         # an accepted fit's relief fit is the last one made (model.py returns on acceptance)
         own.append(sink[-1][0] if fit.accepted and sink else None)
@@ -257,26 +257,16 @@ def _panel_of(pixels, boxes, first, own, intrinsics, params):
     ~0.2 px against ~0.3-1 px from the image alone; on the capture of
     test_refine_cli.py's intrinsics test, the lengths' RMS error 1.7 % -> 0.6 % and the
     facing panel's tilt 2.5 -> 0.3 deg)."""
-    from detector.refine.model import refine_model
+    def fitted(fits, relief, with_p):
+        kept = [i for i, f in enumerate(fits) if f.accepted]
+        return fit_panel([(fits[i].x, fits[i].y) for i in kept], [relief[i].phis for i in kept],
+                         [(relief[i].arms[0] + relief[i].arms[1], relief[i].arms[2] + relief[i].arms[3]) for i in kept],
+                         *intrinsics, params.marker, [fits[i].height_vector for i in kept] if with_p else None)
 
-    def lengths(fits):
-        return [(f.arms[0] + f.arms[1], f.arms[2] + f.arms[3]) for f in fits]
-
-    accepted = [i for i, f in enumerate(first) if f.accepted]
-    panel = fit_panel([(first[i].x, first[i].y) for i in accepted], [own[i].phis for i in accepted],
-                      lengths(own[i] for i in accepted), *intrinsics, params.marker,
-                      [first[i].height_vector for i in accepted])
+    panel = fitted(first, own, True)
     if panel is None:
         return None
-    centres, phis, measured = [], [], []
-    for box in boxes:
-        sink: list = []
-        fit = refine_model(pixels, box, params, panel.view, relief_fits=sink)
-        if fit.accepted and sink:
-            centres.append((fit.x, fit.y))
-            phis.append(sink[-1][0].phis)
-            measured.extend(lengths([sink[-1][0]]))
-    again = fit_panel(centres, phis, measured, *intrinsics, params.marker)
+    again = fitted(*_first_fits(pixels, boxes, params, panel.view), False)  # p came from the view: not data
     return panel if again is None else again
 
 
@@ -316,8 +306,10 @@ def resolve_view(view, s0, boxes):
     from detector.refine.model import ModelParams
     from detector.refine.view import CameraIntrinsics
 
-    if not isinstance(view, CameraIntrinsics) or len(boxes) == 0:
-        return None if isinstance(view, CameraIntrinsics) else view
+    if not isinstance(view, CameraIntrinsics):
+        return view
+    if len(boxes) == 0:
+        return None
     panel = estimate_panel(s0, boxes, (view.K, view.dist), ModelParams(marker=view.dims))
     return None if panel is None else panel.view
 

@@ -49,6 +49,7 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
     except ImportError as exc:
         raise MoldsimError(f"detector.capture / detector.polarimetry unavailable: {exc}") from None
     from detector.refine import HoughParams, ModelParams, refine_crosses, view_for_capture
+    from detector.refine.view import CameraIntrinsics
 
     boxes = read_boxes(boxes_path)
     if image_name == "mosaic" and method != "model":
@@ -59,16 +60,18 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
                            "--view-file)")
     raw = read_capture(capture, camera_path)
     params = (ModelParams if method == "model" else HoughParams)(margin_px=box_margin)
-    if view is not None:  # intrinsics alone (no pose): the panel's pose from the markers on S0
+    stokes = None
+    if isinstance(view, CameraIntrinsics):  # intrinsics alone (no pose): the panel's pose from the markers on S0
         from detector.refine.height_field import resolve_view
 
-        view = resolve_view(view, raw.stokes(REFINE_DEMOSAIC)[0], boxes)
+        stokes = raw.stokes(REFINE_DEMOSAIC)
+        view = resolve_view(view, stokes[0], boxes)
     if image_name == "mosaic":
         from detector.refine.mosaic import refine_crosses_mosaic
 
         fits = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view, params, raw.saturated)
     else:
-        s0, s1, s2 = raw.stokes(REFINE_DEMOSAIC)
+        s0, s1, s2 = stokes or raw.stokes(REFINE_DEMOSAIC)
         image = image_by_name(s0, s1, s2, image_name)
         fits = refine_crosses(image, boxes, method=method, params=params, view=view)
     args = {"capture": str(capture), "boxes": str(boxes_path), "image": image_name, "method": method,
