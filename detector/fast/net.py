@@ -1,7 +1,7 @@
 """The fast detector's network: a small CenterNet-style heat-map model (torch).
 
 CenterNet (Zhou, Wang & Krähenbühl, "Objects as Points", arXiv:1904.07850) predicts, on a
-grid of output stride ``STRIDE`` of its input, one centre heat map per class, plus each
+grid of output stride ``S`` of its input (:data:`STRIDE` = 4, or 2 with a third FPN level), one centre heat map per class, plus each
 object's box size and the sub-cell offset of its centre. Ours is a few hundred times
 smaller than a Faster R-CNN ResNet-50: plain 3x3 convolutions with batch norm down to
 stride 16 for context (a dilated one there), upsampled back to stride 4 with skip
@@ -10,7 +10,7 @@ additions (a two-level FPN), one shared head; ~50 k parameters, ~0.3 GFLOP on a
 torch on these CPUs, forward and backward.) torchvision has no CenterNet, hence the
 hand-written head and decoder (each a few lines).
 
-Outputs per grid cell at stride ``STRIDE``: ``heat`` (K class logits), ``size`` (w, h of
+Outputs per grid cell at stride ``S``: ``heat`` (K class logits), ``size`` (w, h of
 the box in input pixels, as log), ``offset`` (dx, dy of the centre in output cells).
 
 Checkpoints (:func:`save_fast`) hold the weights and a ``meta`` dict (format, classes,
@@ -34,8 +34,16 @@ FAST_FORMAT = "moldsim-fast-detector/1"
 STRIDE = 4
 
 
-def build_net(num_classes: int = 2, in_channels: int = 2, width: int = 16):
-    """The network (module docstring); ``width`` = channels at stride 4 (2x at 8, 3x at 16)."""
+#: output strides the network can be built with
+STRIDES = (2, 4)
+
+
+def build_net(num_classes: int = 2, in_channels: int = 2, width: int = 16, stride: int = STRIDE):
+    """The network (module docstring); ``width`` = channels at stride 4 (2x at 8, 3x at 16).
+
+    ``stride`` 2 adds a third FPN level on the first (stride-2) features, ``width // 2``
+    channels, with a head of ``width`` channels there: the heat-map peaks and offsets on a
+    grid twice as fine (for the dots, 4-6 input px wide), ~30 % more FLOPs."""
     import torch
     from torch import nn
 
@@ -44,29 +52,42 @@ def build_net(num_classes: int = 2, in_channels: int = 2, width: int = 16):
                              nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
     w = int(width)
+    if int(stride) not in STRIDES:
+        raise ConfigError(f"fast detector: stride must be one of {STRIDES}, got {stride}")
+    fine = int(stride) == 2
 
     class CentreNet(nn.Module):
         def __init__(self):
             super().__init__()
+            # s4[0] is the stride-2 stage (one Sequential keeps the shipped weights' names)
             self.s4 = nn.Sequential(cbr(in_channels, w // 2, 2), cbr(w // 2, w, 2), cbr(w, w))
             self.s8 = nn.Sequential(cbr(w, 2 * w, 2), cbr(2 * w, 2 * w))
             self.s16 = nn.Sequential(cbr(2 * w, 3 * w, 2), cbr(3 * w, 3 * w, dilation=2), cbr(3 * w, 3 * w))
             self.lat16 = nn.Conv2d(3 * w, 2 * w, 1)
             self.lat8 = nn.Conv2d(2 * w, w, 1)
             self.fuse = cbr(w, w)
-            self.head = nn.Sequential(cbr(w, 2 * w), nn.Conv2d(2 * w, num_classes + 4, 1))
+            if fine:
+                self.lat4 = nn.Conv2d(w, w // 2, 1)
+                self.fuse2 = cbr(w // 2, w // 2)
+                self.head = nn.Sequential(cbr(w // 2, w), nn.Conv2d(w, num_classes + 4, 1))
+            else:
+                self.head = nn.Sequential(cbr(w, 2 * w), nn.Conv2d(2 * w, num_classes + 4, 1))
             self.num_classes = num_classes
+            self.stride = int(stride)
             with torch.no_grad():  # CenterNet's prior: heat maps start near p = 0.01
                 self.head[-1].bias[:num_classes].fill_(-4.6)
 
         def forward(self, x):
             up = nn.functional.interpolate
-            f4 = self.s4(x)
+            f2 = self.s4[0](x)
+            f4 = self.s4[2](self.s4[1](f2))
             f8 = self.s8(f4)
             f16 = self.s16(f8)
             p8 = f8 + up(self.lat16(f16), size=f8.shape[-2:], mode="nearest")
-            p4 = self.fuse(f4 + up(self.lat8(p8), size=f4.shape[-2:], mode="nearest"))
-            out = self.head(p4)
+            p = self.fuse(f4 + up(self.lat8(p8), size=f4.shape[-2:], mode="nearest"))
+            if fine:
+                p = self.fuse2(f2 + up(self.lat4(p), size=f2.shape[-2:], mode="nearest"))
+            out = self.head(p)
             k = self.num_classes
             return out[:, :k], out[:, k:]  # (N, K, h, w) logits; (N, 4, h, w): log w, log h, dx, dy
 
@@ -84,7 +105,7 @@ def pad_to(x: np.ndarray, multiple: int = 16) -> np.ndarray:
     return out
 
 
-def decode(heat_logits, box, score_threshold: float, max_objects: int = 100):
+def decode(heat_logits, box, score_threshold: float, max_objects: int = 100, stride: int = STRIDE):
     """Peaks of the heat maps -> boxes in input pixels.
 
     Parameters
@@ -92,6 +113,7 @@ def decode(heat_logits, box, score_threshold: float, max_objects: int = 100):
     heat_logits : (K, h, w) torch tensor of one image; box : (4, h, w).
     score_threshold : minimum sigmoid score kept.
     max_objects : most detections returned (highest scores).
+    stride : the network's output stride (its ``stride`` attribute; the checkpoint's meta).
 
     Returns
     -------
@@ -112,8 +134,8 @@ def decode(heat_logits, box, score_threshold: float, max_objects: int = 100):
     cell = idx % (h * w)
     v, u = cell // w, cell % w
     b = box.reshape(4, -1)[:, cell]
-    cx = STRIDE * (u.to(b.dtype) + 0.5 + b[2]) - 0.5
-    cy = STRIDE * (v.to(b.dtype) + 0.5 + b[3]) - 0.5
+    cx = stride * (u.to(b.dtype) + 0.5 + b[2]) - 0.5
+    cy = stride * (v.to(b.dtype) + 0.5 + b[3]) - 0.5
     bw, bh = torch.exp(b[0].clamp(max=8.0)), torch.exp(b[1].clamp(max=8.0))
     boxes = torch.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], dim=1)
     return boxes.double().numpy(), scores.double().numpy(), labels.numpy().astype(np.int64) + 1
@@ -126,7 +148,7 @@ def save_fast(path: str | Path, net, meta: dict) -> None:
     missing = [k for k in ("class_names", "category_ids", "width", "score_threshold") if k not in meta]
     if missing:
         raise ValueError(f"fast detector meta lacks {missing}")
-    payload = {"format": FAST_FORMAT, "stride": STRIDE, **meta,
+    payload = {"format": FAST_FORMAT, "stride": int(getattr(net, "stride", STRIDE)), **meta,
                "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}}
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -165,7 +187,8 @@ def load_fast(path: str | Path):
     if obj.get("format") != FAST_FORMAT:
         raise ConfigError(f"{p}: format: not a {FAST_FORMAT} checkpoint")
     meta = {k: v for k, v in obj.items() if k != "state_dict"}
-    net = build_net(len(meta["class_names"]), int(meta.get("in_channels", 2)), int(meta["width"]))
+    net = build_net(len(meta["class_names"]), int(meta.get("in_channels", 2)), int(meta["width"]),
+                    int(meta.get("stride", STRIDE)))
     net.load_state_dict(obj["state_dict"])
     net.eval()
     return net, meta

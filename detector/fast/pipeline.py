@@ -89,7 +89,7 @@ class FastDetector:
         thr = self.score_threshold if score_threshold is None else float(score_threshold)
         with torch.inference_mode():
             heat, box = self.net(torch.from_numpy(pad_to(x))[None])
-        boxes, scores, labels = decode(heat[0], box[0], thr)
+        boxes, scores, labels = decode(heat[0], box[0], thr, stride=self.net.stride)
         if score_threshold is None:  # each class at its own threshold
             own = np.array([self.thresholds[n] for n in self.class_names])
             keep = scores >= own[labels - 1]

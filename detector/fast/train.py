@@ -17,7 +17,7 @@ transposed at random (S0 and DoLP are scalars: a mirror or a transpose of the im
 valid image), with channel 0 scaled by a log-uniform gain in [0.7, 1.4].
 
 Loss (CenterNet): the penalty-reduced focal loss on the heat maps (alpha 2, beta 4) with
-Gaussian targets of sigma = max(0.8, box side / (6 STRIDE)) cells; L1 on log-size and
+Gaussian targets of sigma = max(0.8, box side / (6 S)) cells (S the output stride); L1 on log-size and
 centre offset at each box's centre cell, weight 1 each.
 """
 
@@ -46,6 +46,7 @@ class FastTrainConfig:
     crop: int = 160
     lr: float = 2e-3
     width: int = 16
+    stride: int = 4  # output stride of the heat maps (detector.fast.net.STRIDES: 4, or 2)
     seed: int = 0
     split_seed: int = 0
     split_fractions: tuple = (0.85, 0.15, 0.0)
@@ -151,16 +152,16 @@ def load_datasets(roots):
     return items, ({**first[0], "images": images, "annotations": annotations}, first[1], first[2])
 
 
-def targets(boxes, labels, shape, num_classes: int):
-    """CenterNet targets on the stride-4 grid of an input of ``shape`` (h, w).
+def targets(boxes, labels, shape, num_classes: int, stride: int = 4):
+    """CenterNet targets on the output grid (``stride`` input px a cell) of an input of
+    ``shape`` (h, w).
 
     Returns
     -------
-    heat (K, h/4, w/4) float32 Gaussian peaks; reg (4, ...) log w, log h, dx, dy;
-    mask (h/4, w/4) float32 = 1 at each box's centre cell.
+    heat (K, h/S, w/S) float32 Gaussian peaks; reg (4, ...) log w, log h, dx, dy;
+    mask (h/S, w/S) float32 = 1 at each box's centre cell.
     """
-    from detector.fast.net import STRIDE
-
+    STRIDE = int(stride)
     h, w = shape[0] // STRIDE, shape[1] // STRIDE
     heat = np.zeros((num_classes, h, w), np.float32)
     reg = np.zeros((4, h, w), np.float32)
@@ -258,7 +259,7 @@ def predict_items(net, items, category_ids, score_floor: float = 0.01) -> list[d
         for it in items:
             image_id, f = it.image_id, it.factor
             heat, box = net(torch.from_numpy(pad_to(it.input()))[None])
-            boxes, scores, labels = decode(heat[0], box[0], score_floor)
+            boxes, scores, labels = decode(heat[0], box[0], score_floor, stride=net.stride)
             boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], 1)
             for b, s, lab in zip(boxes, scores, labels):
                 dets.append({"image_id": image_id, "category_id": int(category_ids[lab - 1]),
@@ -294,14 +295,15 @@ def train_fast(cfg: FastTrainConfig) -> dict:
     val_items = [it for it in items if it.image_id in set(split["val"])]
     args = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     record_run(out, "train-fast", args, folder=True, split_sizes={k: len(v) for k, v in split.items()})
-    net = build_net(len(class_names), 2, cfg.width)
+    net = build_net(len(class_names), 2, cfg.width, cfg.stride)
     if cfg.init is not None:
         from detector.fast.net import load_fast
 
         start, start_meta = load_fast(cfg.init)
-        if start_meta["class_names"] != class_names or int(start_meta["width"]) != cfg.width:
-            raise ConfigError(f"{cfg.init}: classes/width {start_meta['class_names']}/{start_meta['width']} differ "
-                              f"from the dataset's/--width {class_names}/{cfg.width}")
+        theirs = (start_meta["class_names"], int(start_meta["width"]), int(start_meta.get("stride", 4)))
+        if theirs != (class_names, cfg.width, cfg.stride):
+            raise ConfigError(f"{cfg.init}: classes/width/stride {theirs[0]}/{theirs[1]}/{theirs[2]} differ "
+                              f"from the dataset's/--width/--stride {class_names}/{cfg.width}/{cfg.stride}")
         net.load_state_dict(start.state_dict())
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
@@ -312,7 +314,7 @@ def train_fast(cfg: FastTrainConfig) -> dict:
         xs, hs, rs, ms = [], [], [], []
         for _ in range(cfg.batch_size):
             x, b, lab = _crop(train_items[rng.integers(len(train_items))], rng, cfg.crop, cfg.relight, cfg.distractors)
-            h, r, m = targets(b, lab, x.shape[1:], len(class_names))
+            h, r, m = targets(b, lab, x.shape[1:], len(class_names), cfg.stride)
             xs.append(x), hs.append(h), rs.append(r), ms.append(m)
         x, heat, reg, mask = (torch.from_numpy(np.stack(a)) for a in (xs, hs, rs, ms))
         logits, pred = net(x)

@@ -21,6 +21,9 @@ from moldsim.commands import options
               help="Peak AdamW learning rate (one-cycle schedule).")
 @click.option("--width", type=click.IntRange(min=4), default=16, show_default=True,
               help="Channels of the network at output stride 4 (2x at 8, 3x at 16).")
+@click.option("--stride", type=click.Choice(["4", "2"]), default="4", show_default=True,
+              help="Output stride of the heat maps, px of the input grid: 2 adds a finer FPN level "
+                   "(dots are 4-6 grid px wide; ~30 %% more FLOPs).")
 @click.option("--val-fraction", type=click.FloatRange(0.0, 0.9), default=0.15, show_default=True,
               help="Fraction of the images held out for validation (model selection and the threshold).")
 @click.option("--val-every", type=click.IntRange(min=1), default=250, show_default=True,
@@ -34,7 +37,7 @@ from moldsim.commands import options
               help="Start from these fast-detector weights (continue a run; the schedule starts afresh).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
 @options.no_progress()
-def command(datasets, out_dir, steps, batch_size, crop, lr, width, val_fraction, val_every, seed, split_seed,
+def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_fraction, val_every, seed, split_seed,
             distractors, init, threads, no_progress):
     """Train the fast CenterNet-style detector on DATASETS (one or more dataset folders, e.g.
     renders at two resolution scales: their images are pooled, then split train/val).
@@ -57,7 +60,7 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, val_fraction,
     check_out_folder(out_dir)
     dataset_arg = str(datasets[0]) if len(datasets) == 1 else tuple(map(str, datasets))
     cfg = FastTrainConfig(dataset=dataset_arg, out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop, lr=lr,
-                          width=width, seed=seed, split_seed=split_seed,
+                          width=width, stride=int(stride), seed=seed, split_seed=split_seed,
                           split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init,
                           distractors=distractors,
                           threads=threads, progress=not no_progress)

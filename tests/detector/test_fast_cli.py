@@ -41,6 +41,18 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(tmp_path / "bad"), "--steps", "2",
                                     "--width", "8", "--init", str(run / "model.pt"), "--no-progress"])
     assert res.exit_code == 2 and "model.pt" in res.output and "width" in res.output
+    res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(tmp_path / "bad2"), "--steps", "2",
+                                    "--stride", "2", "--init", str(run / "model.pt"), "--no-progress"])
+    assert res.exit_code == 2 and "stride" in res.output
+    fine = tmp_path / "fine"  # the stride-2 network trains, is saved as such, and detects
+    res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(fine), "--steps", "2",
+                                    "--batch-size", "2", "--crop", "32", "--stride", "2", "--threads", "1",
+                                    "--no-progress"])
+    assert res.exit_code == 0 and load_fast(fine / "model.pt")[0].stride == 2, res.output
+    res = CliRunner().invoke(main, ["detect", str(tiny_dataset / "samples" / "000003"), "--model",
+                                    str(fine / "model.pt"), "--out", str(tmp_path / "fine.json"),
+                                    "--score-threshold", "0", "--no-view"])
+    assert res.exit_code == 0 and json.loads((tmp_path / "fine.json").read_text()), res.output
 
     for threshold in ("0.01", "1"):  # the operating point at a threshold of one's own, not the model's
         ev = tmp_path / f"eval{threshold}.json"

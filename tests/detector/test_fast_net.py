@@ -13,13 +13,14 @@ from detector.fast.train import targets  # noqa: E402
 from moldsim.errors import ConfigError  # noqa: E402
 
 
-def test_decode_inverts_the_training_targets():
+@pytest.mark.parametrize("stride", [STRIDE, 2])
+def test_decode_inverts_the_training_targets(stride):
     boxes = np.array([[10.0, 20.0, 34.0, 40.0], [60.5, 8.25, 66.5, 14.25]])
     labels = np.array([1, 2])
-    heat, reg, mask = targets(boxes, labels, (64, 96), 2)
-    assert heat.shape == (2, 64 // STRIDE, 96 // STRIDE) and mask.sum() == 2
+    heat, reg, mask = targets(boxes, labels, (64, 96), 2, stride)
+    assert heat.shape == (2, 64 // stride, 96 // stride) and mask.sum() == 2
     logit = torch.from_numpy(np.log(np.clip(heat, 1e-6, 1 - 1e-6) / (1 - np.clip(heat, 1e-6, 1 - 1e-6))))
-    got, scores, got_labels = decode(logit, torch.from_numpy(reg), 0.5)
+    got, scores, got_labels = decode(logit, torch.from_numpy(reg), 0.5, stride=stride)
     order = np.argsort(got_labels)
     np.testing.assert_allclose(got[order], boxes, atol=1e-4)
     assert got_labels[order].tolist() == [1, 2] and np.all(scores > 0.99)
@@ -36,17 +37,20 @@ def test_decode_keeps_one_peak_per_blob_above_the_threshold():
                                         4 * STRIDE + 1.5 + 0.5, 4 * STRIDE + 1.5 + 0.5])
 
 
-def test_checkpoint_round_trip(tmp_path):
+@pytest.mark.parametrize("stride", [STRIDE, 2])
+def test_checkpoint_round_trip(tmp_path, stride):
     torch.manual_seed(0)
-    net = build_net(2, 2, 8).eval()
+    net = build_net(2, 2, 8, stride).eval()
     x = torch.rand(1, 2, 64, 80)
+    heat, box = net(x)
+    assert heat.shape == (1, 2, 64 // stride, 80 // stride) and box.shape == (1, 4, 64 // stride, 80 // stride)
     p = tmp_path / "w.pt"
     save_fast(p, net, {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.4})
     net2, meta = load_fast(p)
     with torch.no_grad():
         for a, b in zip(net(x), net2(x)):
             torch.testing.assert_close(a, b, rtol=0, atol=0)
-    assert meta["score_threshold"] == 0.4 and is_fast_checkpoint(p)
+    assert meta["score_threshold"] == 0.4 and meta["stride"] == stride == net2.stride and is_fast_checkpoint(p)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
     assert not is_fast_checkpoint(junk)
