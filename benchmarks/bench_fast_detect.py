@@ -92,7 +92,7 @@ def main(argv=None) -> None:
     det = FastDetector(a.model)
     args = (mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, cam.black_level_dn)
     det.detect_mosaic(*args)  # warm-up (numba kernels of the refiner, torch's first call)
-    fast, stages = [], {"polarimetry": [], "network": [], "refine": []}
+    fast, stages = [], {"polarimetry": [], "network": [], "dots": [], "refine": []}
     for _ in range(a.repeats):
         tm = {}
         t0 = time.perf_counter()

@@ -2,10 +2,12 @@
 
 Stages (each timed by :meth:`FastDetector.detect_mosaic`): ``polarimetry`` (the network
 input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass and
-decoding), ``refine`` (per cross: the full-resolution DoLP inside its box,
+decoding), ``dots`` (where the per-angle image is finer than the network's grid, each dot's
+box moved onto its top face in the full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
+``refine`` (per cross: the full-resolution DoLP inside its box,
 :func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
 ``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
-Dots keep their box centre.
+Dots keep their (re-centred) box centre.
 
 Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
 bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined (or dot)
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from detector.fast.dots import MIN_GRID_FACTOR
 from detector.fast.prep import crop_image, crop_mosaic, grid_factor, grid_to_per_angle, network_input
 from moldsim.paths import assets_dir
 
@@ -53,18 +56,22 @@ class FastDetector:
         ones (chosen on validation: one per class where the checkpoint has them,
         ``meta["class_score_thresholds"]``, else its single ``score_threshold``).
     threads : torch intra-op threads (None: leave torch's setting).
+    recentre_dots : move each dot's box onto its top face at full per-angle resolution
+        where that is finer than the grid (:mod:`detector.fast.dots`); False: the network's
+        boxes as they are.
 
     Attributes: ``thresholds`` ``{class name: threshold}`` in use; ``score_threshold`` the
     lowest of them (what the decoder keeps before the per-class cut).
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
-                 threads: int | None = None):
+                 threads: int | None = None, recentre_dots: bool = True):
         import torch
 
         from detector.fast.net import load_fast
 
         self.path = Path(path) if path is not None else SHIPPED_WEIGHTS
+        self.recentre_dots = bool(recentre_dots)
         self.net, self.meta = load_fast(self.path)
         if threads is not None:
             torch.set_num_threads(int(threads))
@@ -124,6 +131,9 @@ class FastDetector:
         boxes, scores, labels = self.boxes(x, score_threshold)
         boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
         t2 = time.perf_counter()
+        if self.recentre_dots and f >= MIN_GRID_FACTOR:
+            boxes = self._recentre_dots(mosaic, layout, black_level, boxes, labels)
+        t2b = time.perf_counter()
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
             view = self._panel_view(mosaic, layout, black_level, view, boxes, labels)
         out = []
@@ -137,8 +147,23 @@ class FastDetector:
                         "score": float(s), "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
         t3 = time.perf_counter()
         if timings is not None:
-            for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("refine", t3 - t2)):
+            for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("dots", t2b - t2), ("refine", t3 - t2b)):
                 timings[k] = timings.get(k, 0.0) + v
+        return out
+
+    def _recentre_dots(self, mosaic, layout, black_level, boxes, labels):
+        """``boxes`` with each dot's moved (same size) onto :func:`detector.fast.dots.recentre_dot`'s point."""
+        from detector.fast.dots import recentre_dot
+
+        out = boxes.copy()
+        for k, (b, lab) in enumerate(zip(boxes, labels)):
+            if self.class_names[int(lab) - 1] != "dot":
+                continue
+            margin = max(b[2] - b[0], b[3] - b[1])  # the search radius and the blurs' context
+            s0, (ox, oy) = crop_image(mosaic, layout, b, "s0", black_level, margin)
+            x, y = recentre_dot(s0, (b[0] - ox, b[1] - oy, b[2] - ox, b[3] - oy))
+            dx, dy = x + ox - 0.5 * (b[0] + b[2]), y + oy - 0.5 * (b[1] + b[3])
+            out[k] = b + np.array([dx, dy, dx, dy])
         return out
 
     def _panel_view(self, mosaic, layout, black_level, intrinsics, boxes, labels):
