@@ -152,6 +152,32 @@ def load_datasets(roots):
     return items, ({**first[0], "images": images, "annotations": annotations}, first[1], first[2])
 
 
+def pooled_split(train_args: dict, dataset) -> dict[str, list[int]] | None:
+    """The train/val/test image ids *of* ``dataset`` in the split a run made of its pooled
+    datasets (:func:`load_datasets`: ids offset by ``k * POOLED_ID_STRIDE``, then
+    :func:`detector.dataset.split_image_ids` over the finished samples of all of them), in
+    ``dataset``'s own ids; None when ``dataset`` is not one of the run's
+    (``train_args["dataset"]``, compared as resolved paths)."""
+    from detector.dataset import load_dataset_index, split_image_ids
+
+    roots = train_args.get("dataset")
+    roots = [roots] if isinstance(roots, str) else list(roots or [])
+    want = Path(dataset).resolve()
+    if want not in [Path(r).resolve() for r in roots]:
+        return None
+    k_want = [Path(r).resolve() for r in roots].index(want)
+    ids = []
+    for k, root in enumerate(roots):
+        manifest, coco = load_dataset_index(Path(root))
+        done = dataset_format.done_dirs(manifest)
+        ids += [int(im["id"]) + k * POOLED_ID_STRIDE for im in coco["images"]
+                if str(Path(im["file_name"]).parent) in done]
+    split = split_image_ids(ids, tuple(train_args.get("split_fractions", (0.85, 0.15, 0.0))),
+                            int(train_args.get("split_seed", 0)))
+    lo = k_want * POOLED_ID_STRIDE
+    return {name: [i - lo for i in v if lo <= i < lo + POOLED_ID_STRIDE] for name, v in split.items()}
+
+
 def targets(boxes, labels, shape, num_classes: int, stride: int = 4):
     """CenterNet targets on the output grid (``stride`` input px a cell) of an input of
     ``shape`` (h, w).

@@ -13,7 +13,8 @@ from moldsim.commands import options
 @click.option("--split", type=click.Choice(["train", "val", "test", "all"]), default=None,
               help="Split of the deterministic 65/15/20 partition (seeded by the model's training split seed); "
                    "default: test. For a fast detector (`moldsim train-fast`) the default is all: its held-out "
-                   "data is a dataset of its own.")
+                   "data is a dataset of its own; its val is the run's own validation images of DATASET (the "
+                   "split of every dataset it pooled, DATASET must be one of them).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Result JSON (default: evaluate-<split>.json next to MODEL); the arguments go to OUT with the "
                    "suffix .run_args.json.")
@@ -21,9 +22,12 @@ from moldsim.commands import options
 @click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
               help="Fast detector only: the recall and false positives per image at this score threshold (0-1) "
                    "instead of at the model's recommended one; mAP50 does not depend on it.")
+@click.option("--no-recentre-dots", is_flag=True,
+              help="Fast detector only: score the network's dot boxes as they are, without moving them onto the "
+                   "dot's top face at full resolution (docs/fast_detector.md).")
 @options.tta()
 @options.no_progress()
-def command(model_path, dataset, split, out_path, batch_size, score_threshold, tta, no_progress):
+def command(model_path, dataset, split, out_path, batch_size, score_threshold, no_recentre_dots, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -37,11 +41,13 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, t
             from moldsim.errors import ConfigError
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
-        return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold)
-    if score_threshold is not None:
-        from moldsim.errors import ConfigError
+        return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold,
+                              not no_recentre_dots)
+    for flag, given in (("--score-threshold", score_threshold is not None), ("--no-recentre-dots", no_recentre_dots)):
+        if given:
+            from moldsim.errors import ConfigError
 
-        raise ConfigError("--score-threshold: only for a fast detector (Faster R-CNN's mAP50 uses every box)")
+            raise ConfigError(f"{flag}: only for a fast detector")
     split = split or "test"
 
     from detector.dataset import MoldsimDetectionDataset
@@ -70,23 +76,29 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, t
                                  "batch_size": batch_size, "tta": tta}, folder=False)
 
 
-def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None):
+def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=True):
     import json
     from pathlib import Path
 
     from detector.dataset import load_dataset_index, split_image_ids
     from detector.fast.evaluate import evaluate_fast
     from detector.fast.pipeline import FastDetector
+    from detector.fast.train import pooled_split
     from moldsim import __version__
     from moldsim.provenance import record_run
 
-    det = FastDetector(model_path, score_threshold)
+    det = FastDetector(model_path, score_threshold, recentre_dots=recentre_dots)
     ids = None
     if split != "all":
         targs = det.meta.get("train_args", {})
-        _, coco = load_dataset_index(Path(dataset))
-        ids = split_image_ids([im["id"] for im in coco["images"]], tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
-                              int(targs.get("split_seed", 0)))[split]
+        pooled = pooled_split(targs, dataset) if isinstance(targs.get("dataset"), list) else None
+        if pooled is not None:  # the run pooled several datasets: their joint split, DATASET's share
+            ids = pooled[split]
+        else:
+            _, coco = load_dataset_index(Path(dataset))
+            ids = split_image_ids([im["id"] for im in coco["images"]],
+                                  tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
+                                  int(targs.get("split_seed", 0)))[split]
     result = evaluate_fast(det, dataset, ids, progress=progress)
     result.pop("detections")
     op = result["at_threshold"]
@@ -105,6 +117,8 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
-                               "fast": True, "moldsim_version": __version__, **result}, indent=2))
+                               "fast": True, "recentre_dots": recentre_dots, "moldsim_version": __version__, **result},
+                              indent=2))
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
-                                 "score_threshold": score_threshold}, folder=False, fast=True)
+                                 "score_threshold": score_threshold, "recentre_dots": recentre_dots},
+                folder=False, fast=True)

@@ -46,3 +46,33 @@ def test_bad_input_is_refused():
         recentre_dot(np.ones((2, 8, 8)), (1, 1, 4, 4))
     with pytest.raises(ValueError, match="empty box"):
         recentre_dot(np.ones((8, 8)), (4, 1, 4, 5))
+
+
+@pytest.mark.parametrize("pitch_mm, moved", [(0.00345, True), (0.0069, False)])
+def test_the_detector_moves_a_dot_box_only_where_the_image_is_finer_than_its_grid(rng, monkeypatch, pitch_mm,
+                                                                                  moved):
+    """``detect_mosaic`` with the network's output replaced by one dot box, off by a third of its
+    width: at grid factor 4 (3.45 um pixels) the box and keypoint move onto the drawn disc, at
+    factor 2 they stay where the network put them."""
+    pytest.importorskip("torch")
+    from detector.fast import pipeline
+    from detector.fast.prep import grid_factor
+
+    centre, radius = np.array([61.3, 58.6]), 6.0
+    per_angle = 1000.0 * _dot(rng, centre, radius, shape=(128, 128), crescent=False, noise=0.0)
+    mosaic = np.repeat(np.repeat(per_angle / 2, 2, axis=0), 2, axis=1).astype(np.uint16)  # unpolarized
+    f = grid_factor(pitch_mm)
+    w = 2.6 * radius
+    bc = centre + np.array([w / 3, -w / 4])
+    box_grid = ((np.array([bc[0] - w / 2, bc[1] - w / 2, bc[0] + w / 2, bc[1] + w / 2]) + 0.5) / f - 0.5)[None]
+    det = pipeline.FastDetector(threads=1)
+    monkeypatch.setattr(det, "boxes", lambda x, thr=None: (box_grid, np.array([0.9]), np.array([2])))
+    (found,) = det.detect_mosaic(mosaic, [[90, 45], [135, 0]], pitch_mm, refine=False)
+    x, y, bw, bh = found["bbox"]
+    box_centre = np.array([x + bw / 2, y + bh / 2])
+    assert (bw, bh) == pytest.approx((w, w))
+    np.testing.assert_allclose(found["keypoints"][:2], box_centre)
+    if moved:
+        assert np.hypot(*(box_centre - centre)) <= 1.0
+    else:
+        np.testing.assert_allclose(box_centre, bc, atol=1e-9)

@@ -58,3 +58,21 @@ def test_train_fast_on_two_datasets_records_both(make_tiny, tmp_path):
     assert [d["path"] for d in prov["dataset"]] == [str(a), str(b)]
     assert [d["samples_done"] for d in prov["dataset"]] == [3, 3]
     assert json.loads((run / "run_args.json").read_text())[-1]["args"]["dataset"] == [str(a), str(b)]
+    # `moldsim evaluate --split val` of a pooled run scores exactly the run's validation images
+    # of that dataset: the two datasets' shares partition the split the trainer made
+    from detector.dataset import split_image_ids
+    from detector.fast.net import load_fast
+    from detector.fast.train import POOLED_ID_STRIDE, load_datasets, pooled_split
+
+    targs = load_fast(run / "model.pt")[1]["train_args"]
+    items, _ = load_datasets([a, b])
+    made = split_image_ids([it.image_id for it in items], (0.66, 0.34, 0.0), 0)
+    shares = [pooled_split(targs, d) for d in (a, b)]
+    for name in ("train", "val"):
+        assert sorted(shares[0][name] + [i + POOLED_ID_STRIDE for i in shares[1][name]]) == made[name]
+    assert len(shares[0]["val"]) + len(shares[1]["val"]) == 2  # 34 % of 6 images
+    assert pooled_split(targs, tmp_path) is None  # not one of the run's datasets
+    res = CliRunner().invoke(main, ["evaluate", str(run / "model.pt"), str(b), "--split", "val", "--out",
+                                    str(tmp_path / "ev.json"), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "ev.json").read_text())["n_images"] == len(shares[1]["val"])
