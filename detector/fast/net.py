@@ -1,11 +1,11 @@
 """The fast detector's network: a small CenterNet-style heat-map model (torch).
 
 CenterNet (Zhou, Wang & Krähenbühl, "Objects as Points", arXiv:1904.07850) predicts, on a
-grid of output stride ``S`` of its input (:data:`STRIDE` = 4, or 2 with a third FPN level), one centre heat map per class, plus each
-object's box size and the sub-cell offset of its centre. Ours is a few hundred times
-smaller than a Faster R-CNN ResNet-50: plain 3x3 convolutions with batch norm down to
-stride 16 for context (a dilated one there), upsampled back to stride 4 with skip
-additions (a two-level FPN), one shared head; ~50 k parameters, ~0.3 GFLOP on a
+grid of output stride ``S`` of its input (:data:`STRIDE` = 4, or 2 with a third FPN level),
+one centre heat map per class, plus each object's box size and the sub-cell offset of its
+centre. Ours is a few hundred times smaller than a Faster R-CNN ResNet-50: plain 3x3
+convolutions with batch norm down to stride 16 for context (a dilated one there),
+upsampled back to stride 4 with skip additions (a two-level FPN), one shared head; ~50 k parameters, ~0.3 GFLOP on a
 512 x 384 input. (Depthwise-separable blocks have fewer FLOPs but ran 1.5-2x slower in
 torch on these CPUs, forward and backward.) torchvision has no CenterNet, hence the
 hand-written head and decoder (each a few lines).

@@ -2,8 +2,9 @@
 
 Stages (each timed by :meth:`FastDetector.detect_mosaic`): ``polarimetry`` (the network
 input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass and
-decoding), ``dots`` (where the per-angle image is finer than the network's grid, each dot's
-box moved onto its top face in the full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
+decoding), ``dots`` (where the per-angle image is at least ``MIN_GRID_FACTOR`` = 4 times
+finer than the network's grid, each dot's box moved onto its top face in the
+full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
 ``refine`` (per cross: the full-resolution DoLP inside its box,
 :func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
 ``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
@@ -57,8 +58,8 @@ class FastDetector:
         ``meta["class_score_thresholds"]``, else its single ``score_threshold``).
     threads : torch intra-op threads (None: leave torch's setting).
     recentre_dots : move each dot's box onto its top face at full per-angle resolution
-        where that is finer than the grid (:mod:`detector.fast.dots`); False: the network's
-        boxes as they are.
+        where that is at least ``MIN_GRID_FACTOR`` times finer than the grid
+        (:mod:`detector.fast.dots`); False: the network's boxes as they are.
 
     Attributes: ``thresholds`` ``{class name: threshold}`` in use; ``score_threshold`` the
     lowest of them (what the decoder keeps before the per-class cut).

@@ -17,8 +17,8 @@ transposed at random (S0 and DoLP are scalars: a mirror or a transpose of the im
 valid image), with channel 0 scaled by a log-uniform gain in [0.7, 1.4].
 
 Loss (CenterNet): the penalty-reduced focal loss on the heat maps (alpha 2, beta 4) with
-Gaussian targets of sigma = max(0.8, box side / (6 S)) cells (S the output stride); L1 on log-size and
-centre offset at each box's centre cell, weight 1 each.
+Gaussian targets of sigma = max(0.8, box side / (6 S)) cells (S the output stride); L1 on
+log-size and centre offset at each box's centre cell, weight 1 each.
 """
 
 from __future__ import annotations
@@ -187,8 +187,8 @@ def targets(boxes, labels, shape, num_classes: int, stride: int = 4):
     heat (K, h/S, w/S) float32 Gaussian peaks; reg (4, ...) log w, log h, dx, dy;
     mask (h/S, w/S) float32 = 1 at each box's centre cell.
     """
-    STRIDE = int(stride)
-    h, w = shape[0] // STRIDE, shape[1] // STRIDE
+    S = int(stride)
+    h, w = shape[0] // S, shape[1] // S
     heat = np.zeros((num_classes, h, w), np.float32)
     reg = np.zeros((4, h, w), np.float32)
     mask = np.zeros((h, w), np.float32)
@@ -196,11 +196,11 @@ def targets(boxes, labels, shape, num_classes: int, stride: int = 4):
     for b, lab in zip(boxes, labels):
         bw, bh = b[2] - b[0], b[3] - b[1]
         cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
-        u, v = (cx + 0.5) / STRIDE - 0.5, (cy + 0.5) / STRIDE - 0.5  # in output cells
+        u, v = (cx + 0.5) / S - 0.5, (cy + 0.5) / S - 0.5  # in output cells
         iu, iv = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
         if not (0 <= iu < w and 0 <= iv < h) or bw < 1 or bh < 1:
             continue
-        sigma = max(0.8, min(bw, bh) / (6 * STRIDE))
+        sigma = max(0.8, min(bw, bh) / (6 * S))
         g = np.exp(-((xx - iu) ** 2 + (yy - iv) ** 2) / (2 * sigma * sigma)).astype(np.float32)
         np.maximum(heat[lab - 1], g, out=heat[lab - 1])
         reg[:, iv, iu] = (np.log(bw), np.log(bh), u - iu, v - iv)
