@@ -15,6 +15,10 @@ runs, "cpu" the same as "best" in process CPU time (not counting the time the pr
 waits for a core on a loaded machine). The one-off cost of the numba kernels (importing
 numba, compiling them or loading them from numba's cache) is measured before and
 reported apart; it is not in the per-marker times.
+``--relief``: the relief fit (with a view, and from the image alone) on drawn relief
+crosses, by the analytic Jacobian with the numba kernel (the default), the same without the
+centre-settled stop (scipy's tolerances alone), the numpy path, and 2-point finite
+differences (the first implementation).
 Goal: model <= 2 ms per marker (the paper's implementation took ~40 ms per marker).
 
 ``--rendered`` times the same methods instead on the rendered crosses of
@@ -187,9 +191,14 @@ def rendered(args) -> None:
         print(f"{name:12} {best:8.2f} {mean:8.2f}  {per}")
 
 
+def _forced(function, forced: dict):
+    """``function`` with the keyword arguments ``forced`` over the caller's (a
+    functools.partial's would yield to the caller's own ``backend=``)."""
+    return lambda *args, **kwargs: function(*args, **{**kwargs, **forced})
+
+
 def relief(args) -> None:
     """Milliseconds per marker of the relief fit, three implementations (see module docstring)."""
-    from functools import partial
     from unittest import mock
 
     from detector.refine import ModelParams, model, refine_cross
@@ -209,14 +218,15 @@ def relief(args) -> None:
         image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
                                   dims.draft_extension_mm * scale, p, 0.15, 1.0, walls) + rng.normal(0, 0.03, (81, 81))
         cases.append((image, (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)))
-    implementations = {"analytic+numba": dict(backend="auto"), "analytic/numpy": dict(backend="numpy"),
-                       "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
+    # "scipy tolerances": without the centre-settled stop (fit_relief's centre_tol None)
+    implementations = {"analytic+numba": dict(backend="auto"), "numba, scipy tol": dict(backend="auto", centre_tol=None),
+                       "analytic/numpy": dict(backend="numpy"), "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
     if relief_kernel("auto") is None:
-        del implementations["analytic+numba"]
+        del implementations["analytic+numba"], implementations["numba, scipy tol"]
     modes = {"view": lambda c: dict(view=c[2]), "image": lambda c: dict(params=ModelParams(relief="image"))}
     for how in modes.values():  # warm-up: the relief kernel compiled or loaded from numba's cache
         for kwargs in implementations.values():
-            with mock.patch.object(model, "fit_relief", partial(fit_relief, **kwargs)):
+            with mock.patch.object(model, "fit_relief", _forced(fit_relief, kwargs)):
                 refine_cross(cases[0][0], cases[0][1], **how(cases[0]))
     times = {(m, i): np.zeros((len(cases), args.repeats)) for m in modes for i in implementations}
     centres = {(m, i): np.full((len(cases), 2), np.nan) for m in modes for i in implementations}
@@ -225,7 +235,7 @@ def relief(args) -> None:
         for r in range(args.repeats):
             for mode, how in modes.items():
                 for name, kwargs in implementations.items():
-                    with mock.patch.object(model, "fit_relief", partial(fit_relief, **kwargs)):
+                    with mock.patch.object(model, "fit_relief", _forced(fit_relief, kwargs)):
                         t0 = time.perf_counter()
                         fit = refine_cross(case[0], case[1], **how(case))
                         times[mode, name][k, r] = time.perf_counter() - t0

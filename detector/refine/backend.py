@@ -4,7 +4,7 @@
 :mod:`detector.refine.start` and :mod:`detector.refine.solve`); :class:`NumbaBackend`
 runs the same steps as compiled loops (:mod:`detector.refine._numba`: the whole
 Levenberg-Marquardt loop in one call, the coarse start after the image gradients, the
-band selection, the arm figures), ~4x faster per marker. The two give the same fits to
+band selection, the arm figures, the texture-tolerant fit's Radon sums), ~4x faster per marker. The two give the same fits to
 rounding (1e-9 is tested). ``ModelParams.backend`` picks one: :func:`get_backend`.
 
 Convention: pixels
@@ -62,9 +62,22 @@ class NumpyBackend:
         mask = cross.band_mask(vec, xx, yy, margin_sigmas, margin_px) & np.isfinite(data)
         return xx[mask], yy[mask], data[mask]
 
+    def band_mask(self, vec, xx, yy, margin_sigmas: float, margin_px: float) -> np.ndarray:
+        """:func:`detector.refine.cross.band_mask` (bool (N,))."""
+        return cross.band_mask(vec, xx, yy, margin_sigmas, margin_px)
+
+    def normal_equations(self, problem, q):
+        """``(cost, J^T J, J^T r, data residual)`` of a :class:`detector.refine.solve.Problem`
+        at ``q`` (:meth:`~detector.refine.solve.Problem.normal_equations`)."""
+        return problem.normal_equations(q)
+
     def coarse_start(self, pixels, xx, yy, finite, binned, min_separation_deg: float, phis=None):
         """:func:`detector.refine.start.coarse_start`."""
         return start.coarse_start(pixels, xx, yy, finite, binned, min_separation_deg, phis)
+
+    def radon_directions(self, values, bx, by, min_separation_deg: float):
+        """:func:`detector.refine.start.radon_directions` (the texture-tolerant fit's axes)."""
+        return start.radon_directions(values, bx, by, min_separation_deg)
 
     def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
         """:func:`detector.refine.solve.levenberg_marquardt`."""
@@ -98,6 +111,20 @@ class NumbaBackend(NumpyBackend):
     def select_band(self, vec, xx, yy, data, margin_sigmas: float, margin_px: float):
         return self.kern.select_band(vec, xx, yy, data, margin_sigmas * vec[S] + margin_px)
 
+    def band_mask(self, vec, xx, yy, margin_sigmas: float, margin_px: float) -> np.ndarray:
+        return self.kern.band_mask(vec, xx, yy, margin_sigmas * vec[S] + margin_px)
+
+    def normal_equations(self, problem, q):
+        n, p = problem.data.size, q.shape[0]
+        weighted = problem.sqrt_weights is not None
+        residual, hessian, gradient, jt = np.empty(n), np.empty((p, p)), np.empty(p), np.empty((p, n))
+        prior_weights = np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy()
+        cost = self.kern.normal_equations(
+            np.asarray(q, dtype=np.float64), problem.xx, problem.yy, problem.data,
+            problem.sqrt_weights if weighted else np.ones(n), weighted, PROFILES.index(problem.profile),
+            problem.prior_centre, prior_weights, True, residual, hessian, gradient, jt)
+        return float(cost), hessian, gradient, residual
+
     def coarse_start(self, pixels, xx, yy, finite, binned, min_separation_deg: float, phis=None):
         residual = start.centred(pixels, finite)
         if phis is None:
@@ -114,6 +141,12 @@ class NumbaBackend(NumpyBackend):
         if status:
             return start.COARSE_REASONS[status]
         return vec, "double_edge" if double_edge else "bar"
+
+    def radon_directions(self, values, bx, by, min_separation_deg: float):
+        angles = np.radians((np.arange(start.RADON_COUNT) + 0.5) * start.RADON_STEP_DEG)
+        sines, cosines, reach = np.sin(angles), np.cos(angles), start.radon_reach(bx, by)
+        return start.radon_directions(values, bx, by, min_separation_deg,
+                                      lambda v, x, y: self.kern.radon_sums(v, x, y, sines, cosines, reach))
 
     def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
         weighted = problem.sqrt_weights is not None

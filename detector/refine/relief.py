@@ -70,6 +70,49 @@ __all__ = ["LINEAR_NAMES", "ReliefFit", "ReliefStart", "fit_relief", "relief_ker
 
 START_CANDIDATES = 2  # per bar, the grid's best top-axis offsets at least 0.75 px apart (with a view)
 _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
+#: the relief fit stops once the centre's remaining error, bounded from its last two
+#: steps, is below this fraction of the centre's own standard deviation
+CENTRE_TOL_SIGMA = 0.01
+#: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
+SETTLE_RATE = 0.85
+_SETTLED = -2  # least_squares' status when the callback stopped it
+
+
+class _CentreSettled:
+    """The relief fit's stopping rule, as ``least_squares``' callback and Jacobian.
+
+    The iterations converge linearly (with the exact Jacobian too: a near-degenerate
+    direction of the arms, blur and centre whose residual curvature is a large part of the
+    Gauss-Newton Hessian; measured rates 0.5-0.85, the steps zigzagging), so scipy's
+    ``ftol`` 1e-10 runs many steps of 1e-5 px. After each accepted step the centre's
+    remaining error is bounded by its last two steps, ``max(step_k, step_k-1) * RATE / (1 -
+    RATE)`` (:data:`SETTLE_RATE`), and the fit stops (StopIteration) when that is below
+    ``tol`` times the centre's standard deviation at the new point (from the Jacobian just
+    evaluated there and the residuals' variance). ``tol`` None: never (scipy's tolerances)."""
+
+    def __init__(self, jac, x0, tol: float | None):
+        self.jac, self.tol = jac, tol
+        self.last, self.steps, self.J = np.array(x0[:2], dtype=np.float64), [math.inf], None
+
+    def jacobian(self, q):
+        self.J = self.jac(q)
+        return self.J
+
+    def __call__(self, intermediate_result):
+        centre = np.asarray(intermediate_result.x[:2], dtype=np.float64)
+        step = float(np.hypot(*(centre - self.last)))
+        if self.tol is None or step == 0.0 or self.J is None:  # a rejected step: x did not move
+            return
+        self.last, self.steps = centre.copy(), [self.steps[-1], step]
+        residual = np.asarray(intermediate_result.fun)
+        dof = max(residual.size - self.J.shape[1], 1)
+        try:
+            cov = np.linalg.inv(self.J.T @ self.J)[:2, :2] * float(residual @ residual) / dof
+        except np.linalg.LinAlgError:
+            return
+        sigma = math.sqrt(max(float(np.trace(cov)), 0.0))
+        if max(self.steps) * SETTLE_RATE / (1.0 - SETTLE_RATE) < self.tol * sigma:
+            raise StopIteration
 
 
 @dataclass
@@ -275,7 +318,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
                max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
                stokes_factors=None, cells=None, fixed_columns=None, hops: int = 0,
-               robust_rounds: int = 0) -> ReliefFit | str:
+               robust_rounds: int = 0, centre_tol: float | None = CENTRE_TOL_SIGMA) -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -317,6 +360,10 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         hops across the bars: the cost scanned across each bar (:func:`hop_costs`), the fit
         run again from the lowest point where that is lower by more than
         :data:`HOP_MIN_GAIN`, kept where it ends lower.
+    centre_tol : with the analytic Jacobian, the optimiser stops once the centre's
+        remaining error (extrapolated from its steps) is below this fraction of its standard
+        deviation (:class:`_CentreSettled`: about half the iterations); None: scipy's
+        tolerances alone (``xtol`` 1e-8, ``ftol`` 1e-10) [:data:`CENTRE_TOL_SIGMA`].
     robust_rounds : refits with Cauchy weights (scale :data:`~detector.refine.texture.CAUCHY`
         robust sigmas of the residuals at the previous fit), each from the previous fit;
         the covariance is then that of the last weighted problem.
@@ -381,9 +428,12 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         q_flat[:2] = [start.cx, start.cy]
         starts.append(q_flat)
     def run(model, q):
-        return least_squares(model.residual, q, jac=model.jacobian if jacobian == "analytic" else jacobian,
-                             bounds=(lower, upper), method="trf", x_scale="jac",
-                             max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+        if jacobian != "analytic":
+            return least_squares(model.residual, q, jac=jacobian, bounds=(lower, upper), method="trf",
+                                 x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+        settled = _CentreSettled(model.jacobian, q, centre_tol)
+        return least_squares(model.residual, q, jac=settled.jacobian, bounds=(lower, upper), method="trf",
+                             x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10, callback=settled)
 
     def hop(model, best):
         for _ in range(hops if geometry is not None else 0):
@@ -435,7 +485,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     arm_amplitudes, arm_signals = _arm_figures(model, best.x, m, geom, coef, residual)
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
-                     residual_variance=residual_variance, n_pixels=int(residual.size), success=bool(best.success),
+                     residual_variance=residual_variance, n_pixels=int(residual.size),
+                     success=bool(best.success or best.status == _SETTLED),
                      view=geometry is not None,
                      quality={"relief_nfev": float(best.nfev),
                               "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},

@@ -249,25 +249,44 @@ def start_geometry(signal, xx, yy, phis, offsets, bars, centre) -> np.ndarray:
     return vec
 
 
-def radon_directions(values: np.ndarray, bx: np.ndarray, by: np.ndarray, min_separation_deg: float):
+#: the Radon search's directions: this many, degrees apart (a 60 px bar's peak is ~2 degrees wide)
+RADON_COUNT, RADON_STEP_DEG = 180, 1.0
+
+
+def radon_sums(v: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """Per direction ``(k + 0.5) RADON_STEP_DEG`` (k < :data:`RADON_COUNT`) the sums of ``v``
+    (N,) over the unit bins of the across-coordinate ``-sin(phi) x + cos(phi) y`` (rounded
+    to the nearest integer), bin ``j`` at ``j - reach``: (RADON_COUNT, 2 reach + 1), ``reach``
+    the crop's half-diagonal plus one. The reference of the compiled
+    :func:`detector.refine._numba.start.radon_sums` (the same sums, bit for bit)."""
+    angles = np.radians((np.arange(RADON_COUNT) + 0.5) * RADON_STEP_DEG)
+    across = np.outer(-np.sin(angles), bx) + np.outer(np.cos(angles), by)  # (count, N)
+    reach = radon_reach(bx, by)
+    index = np.rint(across).astype(np.intp) + reach
+    nbins = 2 * reach + 1
+    return np.bincount((index + nbins * np.arange(RADON_COUNT)[:, None]).ravel(),
+                       np.broadcast_to(v, index.shape).ravel(), RADON_COUNT * nbins).reshape(RADON_COUNT, nbins)
+
+
+def radon_reach(bx: np.ndarray, by: np.ndarray) -> int:
+    """:func:`radon_sums`' bins reach: the largest |across-coordinate|, rounded up, plus one."""
+    return math.ceil(math.hypot(np.abs(bx).max(), np.abs(by).max())) + 1
+
+
+def radon_directions(values: np.ndarray, bx: np.ndarray, by: np.ndarray, min_separation_deg: float,
+                     sums=radon_sums):
     """The two axis directions (radians, image frame) of the longest straight lines of a
     (binned, positive) image: for every direction (1 degree steps) the sums of
-    ``values - median`` along the lines of that direction, in unit bins across it; a
+    ``values - median`` along the lines of that direction, in unit bins across it
+    (``sums``: :func:`radon_sums` or its compiled twin); a
     direction's score is its largest (lightly smoothed) sum. The top score, and the top
     score at least ``min_separation_deg`` away from it, parabolically refined. Unlike
     the gradient histogram this weighs a line by its length times its contrast, so a
     faint long bar beats short texture segments and the sides of a bright bar."""
     finite = np.isfinite(values)
     v = np.where(finite, values - quantile(values[finite], 0.5), 0.0)
-    count, step = 180, 1.0  # directions, degrees apart (a 60 px bar's peak is ~2 degrees wide)
-    angles = np.radians((np.arange(count) + 0.5) * step)
-    # a line along image direction phi has its across-coordinate -sin(phi) x + cos(phi) y
-    across = np.outer(-np.sin(angles), bx) + np.outer(np.cos(angles), by)  # (count, N)
-    reach = math.ceil(math.hypot(np.abs(bx).max(), np.abs(by).max())) + 1
-    index = np.rint(across).astype(np.intp) + reach
-    nbins = 2 * reach + 1
-    sums = np.bincount((index + nbins * np.arange(count)[:, None]).ravel(), np.broadcast_to(v, index.shape).ravel(),
-                       count * nbins).reshape(count, nbins)
+    count, step = RADON_COUNT, RADON_STEP_DEG
+    sums = sums(v, bx, by)
     sums = 0.25 * sums[:, :-2] + 0.5 * sums[:, 1:-1] + 0.25 * sums[:, 2:]
     score = smooth(sums.max(axis=1), 1.0, wrap=True)
     first = int(np.argmax(score))

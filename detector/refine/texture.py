@@ -32,10 +32,10 @@ import numpy as np
 
 from detector.refine.accept import Outcome, better, judge_texture, texture_early_reason
 from detector.refine.common import NAN_COV, quantile, robust_noise_sigma
-from detector.refine.cross import (BX, BY, C2, CX, CY, L1M, L1P, L2M, L2P, PHI1, PHI2, PROFILES, A, C, W, W2, band_mask,
+from detector.refine.cross import (BX, BY, C2, CX, CY, L1M, L1P, L2M, L2P, PHI1, PHI2, PROFILES, A, C, W, W2,
                                    bar_peak, extend, overlap_extent)
 from detector.refine.solve import PRIOR_WEIGHT, Problem, solve
-from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, radon_directions, smooth
+from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, smooth
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 CAUCHY = 2.385  # Cauchy loss scale in residual sigmas: 95 % efficient on Gaussian noise
@@ -151,7 +151,7 @@ def fit_texture(pixels, finite, xx, yy, params, box_local, half_extent, backend)
     h, w = pixels.shape
     _, _, bx, by = grids(h, w)
     binned = binned_crop(magnitude)
-    phis = radon_directions(binned, bx, by, params.min_axis_separation_deg)
+    phis = backend.radon_directions(binned, bx, by, params.min_axis_separation_deg)
     start = backend.coarse_start(magnitude, xx, yy, finite, (binned, bx, by), params.min_axis_separation_deg, phis)
     if isinstance(start, str):
         return start
@@ -170,7 +170,7 @@ def fit_texture(pixels, finite, xx, yy, params, box_local, half_extent, backend)
             single = vec.copy()
             single[[L1P, L1M] if k else [L2P, L2M]] = -1e6  # the other bar dropped
             width = vec[W2] if k else vec[W]
-            on = band_mask(single, xx, yy, 0.0, 0.5 * min(width, 2.0) - 0.5 * width) & finite.ravel()
+            on = backend.band_mask(single, xx, yy, 0.0, 0.5 * min(width, 2.0) - 0.5 * width) & finite.ravel()
             signs.append(1 if quantile(white.ravel()[on], 0.5) >= quantile(-black.ravel()[on], 0.5) else -1)
         polarity = signs[0] if signs[0] == signs[1] else 0
         if polarity not in polarity_data:
@@ -195,7 +195,7 @@ def fit_texture(pixels, finite, xx, yy, params, box_local, half_extent, backend)
         vec0 = vec.copy()
         iterations = 0
         sqrt_w = None
-        outside = ~band_mask(vec, xx, yy, 4.0, 4.0) & np.isfinite(data_all)
+        outside = ~backend.band_mask(vec, xx, yy, 4.0, 4.0) & np.isfinite(data_all)
         clutter = mad_sigma(data_all[outside] - quantile(data_all[outside], 0.5)) if outside.sum() >= 50 else 0.0
         reference = max(clutter, noise)
         early = ""
@@ -243,16 +243,15 @@ def _judged(vec, profile, tophat, xx, yy, params, box_local, half_extent, noise,
     if not np.all(np.isfinite(vec)):
         return Outcome(vec, profile, "fit diverged", NAN_COV, math.nan, math.inf, {})
     data_all = tophat.ravel()
-    band = band_mask(vec, xx, yy, 3.5, 2.0) & np.isfinite(data_all)
-    sx, sy, sd = xx[band], yy[band], data_all[band]
+    sx, sy, sd = backend.select_band(vec, xx, yy, data_all, 3.5, 2.0)
     model = backend.evaluate(vec, sx, sy, profile)
     residual = model - sd
     local = mad_sigma(residual)  # the band's residual scale
-    outside = ~band_mask(vec, xx, yy, 4.0, 4.0) & np.isfinite(data_all)
+    outside = ~backend.band_mask(vec, xx, yy, 4.0, 4.0) & np.isfinite(data_all)
     clutter = mad_sigma(data_all[outside] - quantile(data_all[outside], 0.5)) if outside.sum() >= 50 else local
     sqrt_w = cauchy_sqrt_weights(residual, max(local, scale_floor))
     problem = Problem(sx, sy, sd, profile, vec0, prior_weight, 0.5 * max(tophat.shape), sqrt_w)
-    _, hessian, _, weighted = problem.normal_equations(problem.to_internal(vec))
+    _, hessian, _, weighted = backend.normal_equations(problem, problem.to_internal(vec))
     residual_variance = float(weighted @ weighted) / max(sd.size - vec.shape[0], 1)
     try:
         cov = residual_variance * np.linalg.inv(hessian)[:2, :2]

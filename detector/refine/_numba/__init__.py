@@ -17,11 +17,11 @@ from detector.refine._numba.fit import (W, S, C, L1P, BAR, DOUBLE_EDGE, arm_figu
                                         centre_covariance_block, evaluate, levenberg_marquardt, normal_equations,
                                         select_band)
 from detector.refine._numba import relief
-from detector.refine._numba.start import axis_directions, binned_mean, coarse_start
+from detector.refine._numba.start import axis_directions, binned_mean, coarse_start, radon_sums
 
 __all__ = ["arm_figures", "axis_directions", "band_mask", "binned_mean", "centre_covariance_block", "coarse_start",
-           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "relief",
-           "select_band"]
+           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "radon_sums",
+           "relief", "select_band"]
 
 
 def compile_all() -> None:
@@ -51,6 +51,7 @@ def compile_all() -> None:
     binned_mean(xx * 0.7, data)
     phis = axis_directions(xx, yy, xx, kernel, 30.0)
     coarse_start(data, phis, xx, yy, data, xx, yy, kernel, kernel, 0.25)
+    radon_sums(data, xx, yy, np.sin(phis), np.cos(phis), 30)
     _compile_relief()
 
 
@@ -72,4 +73,4 @@ def _compile_relief() -> None:
 def dispatchers():
     """The compiled functions (numba dispatchers), for compile statistics."""
     return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures,
-            centre_covariance_block, binned_mean, axis_directions, coarse_start, relief.relief_columns)
+            centre_covariance_block, binned_mean, axis_directions, coarse_start, radon_sums, relief.relief_columns)

@@ -327,3 +327,20 @@ def coarse_start(flat, phis, xx, yy, values, bx, by, heavy_kernel, light_kernel,
         return 3, vec, double_edge
     vec[C], vec[A], vec[BX], vec[BY] = solution[0], solution[1], solution[2], solution[3]
     return 0, vec, double_edge
+
+
+@numba.njit(**_JIT)
+def radon_sums(v, bx, by, sines, cosines, reach):
+    """:func:`detector.refine.start.radon_sums` as one loop (no (count, N) arrays): ``sines``,
+    ``cosines`` of its directions, ``reach`` its :func:`~detector.refine.start.radon_reach`.
+    Each sum is accumulated in the reference's order (its bincount's), from the same
+    products, so the two agree bit for bit."""
+    count, n = sines.size, v.size
+    nbins = 2 * reach + 1
+    out = np.zeros((count, nbins))
+    for k in range(count):
+        minus_sin, cos = -sines[k], cosines[k]
+        for i in range(n):
+            out[k, int(np.rint(minus_sin * bx[i] + cos * by[i])) + reach] += v[i]
+    return out
+

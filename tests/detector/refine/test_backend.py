@@ -136,6 +136,45 @@ def test_compiled_coarse_start_agrees_with_numpy(rng):
 
 
 @needs_numba
+def test_compiled_radon_search_is_the_numpy_reference_bit_for_bit(rng):
+    """The texture-tolerant fit's axis search: the compiled Radon sums equal the reference's
+    bincount exactly (same products, same order), so the axes are the same numbers, on
+    crops of odd and even sides (the bins' half-pixel offsets) with NaN pixels."""
+    from detector.refine import start
+
+    numpy_backend, numba_backend = backend.get_backend("numpy"), backend.get_backend("numba")
+    angles = np.radians((np.arange(start.RADON_COUNT) + 0.5) * start.RADON_STEP_DEG)
+    for (image, box), side in zip(crops(rng, 8), (64, 63, 80, 41, 64, 57, 72, 64)):
+        pixels = np.asarray(image, dtype=np.float64)[:side, :side].copy()
+        pixels[rng.random(pixels.shape) < 0.02] = np.nan
+        _, _, bx, by = grids(*pixels.shape)
+        values = binned_crop(pixels)
+        v = np.where(np.isfinite(values), values, 0.0)
+        reach = start.radon_reach(bx, by)
+        np.testing.assert_array_equal(numba_backend.kern.radon_sums(v, bx, by, np.sin(angles), np.cos(angles), reach),
+                                      start.radon_sums(v, bx, by))
+        assert (numba_backend.radon_directions(values, bx, by, 30.0)
+                == numpy_backend.radon_directions(values, bx, by, 30.0))
+
+
+@needs_numba
+def test_compiled_band_mask_is_the_numpy_reference(rng):
+    """``backend.band_mask`` (the texture-tolerant fit's bands) selects the same pixels
+    either way, for plain and extended vectors and margins in sigmas and pixels."""
+    numpy_backend, numba_backend = backend.get_backend("numpy"), backend.get_backend("numba")
+    xx, yy, _, _ = grids(SIZE, SIZE)
+    for k in range(20):
+        vec = np.array([*rng.uniform(-3, 3, 2), *rng.uniform(0, math.pi, 2), rng.uniform(1, 4), rng.uniform(0.4, 2),
+                        10.0, 0.0, 0.0, 0.0, *rng.uniform(5, 30, 4)])
+        if k % 2:
+            vec = cross.extend(vec, "bar")
+            vec[cross.W2] = rng.uniform(1, 4)
+        margins = (float(rng.uniform(0, 4)), float(rng.uniform(-1, 4)))
+        np.testing.assert_array_equal(numba_backend.band_mask(vec, xx, yy, *margins),
+                                      numpy_backend.band_mask(vec, xx, yy, *margins))
+
+
+@needs_numba
 def test_numba_and_numpy_backends_give_the_same_fits(rng):
     numba_params, numpy_params = ModelParams(backend="numba"), ModelParams(backend="numpy")
     accepted, cases, profiles = 0, crops(rng), set()

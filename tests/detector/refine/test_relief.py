@@ -393,6 +393,43 @@ def test_relief_jacobian_is_the_derivative_of_the_residual(rng, geometry_from_vi
     np.testing.assert_array_less(np.abs(analytic - numeric).max(axis=0), 1e-6 * scale)
 
 
+def test_relief_fit_stops_once_its_centre_has_settled(rng):
+    """The stopping rule (``centre_tol``, :class:`detector.refine.relief._CentreSettled`):
+    on drawn relief crosses (not the model's own images: a linear convergence), with the
+    view and from the image alone, the fit ends with fewer evaluations than scipy's
+    tolerances alone take and its centre within ``CENTRE_TOL_SIGMA`` of its own standard
+    deviation of theirs (fits that end at the evaluation budget either way left out: not
+    converged)."""
+    from functools import partial
+    from unittest import mock
+
+    from detector.refine import model
+    from detector.refine.relief import CENTRE_TOL_SIGMA, fit_relief
+
+    scale, checked, saved = 3.29, 0, []
+    for k in range(10):
+        c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta, p = rng.uniform(0, 90), rng.uniform(-1.5, 1.5, 2)
+        image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
+                                  DIMS.draft_extension_mm * scale, p, 0.15, 1.0,
+                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
+        box = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36)
+        how = dict(view=LocalView(tuple(p), scale)) if k < 6 else dict(params=ModelParams(relief="image"))
+        fits = []
+        for tol in (None, CENTRE_TOL_SIGMA):
+            with mock.patch.object(model, "fit_relief", partial(fit_relief, centre_tol=tol)):
+                fits.append(refine_cross(image, box, **how))
+        full, settled = fits
+        assert full.accepted == settled.accepted
+        if not full.accepted or max(full.quality["relief_nfev"], settled.quality["relief_nfev"]) >= 60:
+            continue
+        checked += 1
+        sigma = math.sqrt(np.trace(full.cov))
+        assert math.hypot(settled.x - full.x, settled.y - full.y) <= CENTRE_TOL_SIGMA * sigma
+        saved.append(full.quality["relief_nfev"] - settled.quality["relief_nfev"])
+    assert checked >= 6 and min(saved) >= 0 and np.median(saved) >= 3
+
+
 def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_find(rng):
     """The same fit (centre, p, covariance) whichever Jacobian the optimiser is given: both
     converge to the one least-squares minimum, to within the optimiser's tolerance (ftol
@@ -409,7 +446,9 @@ def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_fin
     flat = (np.round(model.yy) * 81 + np.round(model.xx)).astype(int)
     image[flat], use[flat] = model.data, True
     start = ReliefStart(q[0], q[1], q[2], q[3], q[4], (q[5], q[5], q[6], q[6]))
-    fits = [fit_relief(image, use, xx.ravel(), yy.ravel(), start, DIMS, jacobian=j) for j in ("analytic", "2-point")]
+    # centre_tol None: the analytic fit runs to scipy's tolerances, as the 2-point one does
+    fits = [fit_relief(image, use, xx.ravel(), yy.ravel(), start, DIMS, jacobian=j, centre_tol=None)
+            for j in ("analytic", "2-point")]
     sigma = np.sqrt(np.diag(fits[1].cov))
     np.testing.assert_array_less(np.abs(np.r_[fits[0].centre - fits[1].centre, fits[0].p - fits[1].p]), 2e-3 * sigma)
     np.testing.assert_allclose(np.sqrt(np.diag(fits[0].cov)), np.sqrt(np.diag(fits[1].cov)), rtol=1e-3)
