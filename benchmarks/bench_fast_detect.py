@@ -2,7 +2,7 @@
 mosaic in memory -> refined centres of its 4 crosses. Prints figures; asserts nothing.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_fast_detect.py [--repeats 10] [--threads 2]
-        [--model assets/detector/fast_centrenet.pt] [--replica-repeats 3]
+        [--model assets/detector/fast_centrenet.pt] [--replica-repeats 3] [--refine-threads 2]
 
 The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
 ``moldsim generate scenes/detector/fast_bench.yaml --count 1 --out data/bench_fast``).
@@ -60,6 +60,9 @@ def main(argv=None) -> None:
     ap.add_argument("--replica-repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--model", default=None, help="fast detector weights (default: the shipped ones)")
+    ap.add_argument("--refine-threads", type=int, default=1,
+                    help="crosses refined at once (FastDetector.refine_threads); the 4 ground-truth boxes are "
+                         "timed both on one thread and on this many")
     a = ap.parse_args(argv)
 
     import cv2
@@ -89,7 +92,7 @@ def main(argv=None) -> None:
         read_cap.append(time.perf_counter() - t0)
 
     # --- fast
-    det = FastDetector(a.model)
+    det = FastDetector(a.model, refine_threads=a.refine_threads)
     args = (mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, cam.black_level_dn)
     det.detect_mosaic(*args)  # warm-up (numba kernels of the refiner, torch's first call)
     fast, stages = [], {"polarimetry": [], "network": [], "dots": [], "refine": []}
@@ -103,12 +106,17 @@ def main(argv=None) -> None:
 
     # the refine stage on exactly the 4 ground-truth boxes (the cost of 4 markers, whatever was detected)
     gt4 = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in (x["bbox"] for x in anns)]
-    refine4, fits4 = [], []
+    refine4, refine4_threads, fits4 = [], [], []
+    boxes4 = np.array(gt4, dtype=np.float64)
+    nan_centres = [(np.array([np.nan, np.nan]), False)] * len(gt4)
     for _ in range(a.repeats):
-        t0 = time.perf_counter()
-        fits4 = [det._refine(mosaic, cam.mosaic_layout, np.array(b), cam.black_level_dn, "dolp", "model", None,
-                             np.array([np.nan, np.nan])) for b in gt4]
-        refine4.append(time.perf_counter() - t0)
+        for threads, times in ((1, refine4), (a.refine_threads, refine4_threads)):
+            det.refine_threads = threads
+            t0 = time.perf_counter()
+            fits4 = det._refine_all(mosaic, cam.mosaic_layout, boxes4, range(len(gt4)), cam.black_level_dn, "dolp",
+                                    "model", None, nan_centres)
+            times.append(time.perf_counter() - t0)
+    det.refine_threads = a.refine_threads
 
     # --- the paper's replica
     from detector.model import build_model
@@ -153,8 +161,12 @@ def main(argv=None) -> None:
     for k, v in stages.items():
         print(f"  {k:12s} median {_stats(v)[0] * 1e3:6.1f} ms  min {_stats(v)[1] * 1e3:6.1f} ms")
     print(f"  refine of the {len(gt4)} ground-truth boxes (crop DoLP + model refiner): median "
-          f"{_stats(refine4)[0] * 1e3:.1f} ms; fast total with it in place of 'refine': "
-          f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(refine4)[0]) * 1e3:.1f} ms")
+          f"{_stats(refine4)[0] * 1e3:.1f} ms on one thread, {_stats(refine4_threads)[0] * 1e3:.1f} ms on "
+          f"{a.refine_threads}; fast total with it in place of 'refine': "
+          f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(refine4)[0]) * 1e3:.1f} ms "
+          f"(one thread), "
+          f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(refine4_threads)[0]) * 1e3:.1f}"
+          f" ms ({a.refine_threads})")
     kp4 = np.array([x["keypoints"][:2] for x in anns])
     errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits4, kp4) if ok]
     print(f"  those fits: {sum(ok for _, ok in fits4)}/{len(fits4)} accepted, distance to the top-face centre "

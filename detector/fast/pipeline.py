@@ -5,7 +5,7 @@ input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass 
 decoding), ``dots`` (where the per-angle image is at least ``MIN_GRID_FACTOR`` = 4 times
 finer than the network's grid, each dot's box moved onto its top face in the
 full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
-``refine`` (per cross: the full-resolution DoLP inside its box,
+``refine`` (per cross, ``refine_threads`` at once: the full-resolution DoLP inside its box,
 :func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
 ``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
 Dots keep their (re-centred) box centre.
@@ -60,19 +60,24 @@ class FastDetector:
     recentre_dots : move each dot's box onto its top face at full per-angle resolution
         where that is at least ``MIN_GRID_FACTOR`` times finer than the grid
         (:mod:`detector.fast.dots`); False: the network's boxes as they are.
+    refine_threads : crosses refined at once (threads; the refiner's compiled kernels
+        release the GIL): 1 = one after the other. The results do not depend on it.
 
     Attributes: ``thresholds`` ``{class name: threshold}`` in use; ``score_threshold`` the
     lowest of them (what the decoder keeps before the per-class cut).
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
-                 threads: int | None = None, recentre_dots: bool = True):
+                 threads: int | None = None, recentre_dots: bool = True, refine_threads: int = 1):
         import torch
 
         from detector.fast.net import load_fast
 
+        if int(refine_threads) < 1:
+            raise ValueError(f"refine_threads must be >= 1, got {refine_threads}")
         self.path = Path(path) if path is not None else SHIPPED_WEIGHTS
         self.recentre_dots = bool(recentre_dots)
+        self.refine_threads = int(refine_threads)
         self.net, self.meta = load_fast(self.path)
         if threads is not None:
             torch.set_num_threads(int(threads))
@@ -137,12 +142,14 @@ class FastDetector:
         t2b = time.perf_counter()
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
             view = self._panel_view(mosaic, layout, black_level, view, boxes, labels)
+        names = [self.class_names[int(lab) - 1] for lab in labels]
+        centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True) for b in boxes]
+        crosses = [k for k, name in enumerate(names) if refine and name == "cross"]
+        fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres)
+        for k, fit in zip(crosses, fits):
+            centres[k] = fit
         out = []
-        for b, s, lab in zip(boxes, scores, labels):
-            name = self.class_names[int(lab) - 1]
-            c, ok = np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True
-            if refine and name == "cross":
-                c, ok = self._refine(mosaic, layout, b, black_level, refine_image, method, view, c)
+        for b, s, lab, (c, ok) in zip(boxes, scores, labels, centres):
             out.append({"image_id": int(image_id), "category_id": self.category_ids[int(lab) - 1],
                         "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
                         "score": float(s), "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
@@ -151,6 +158,22 @@ class FastDetector:
             for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("dots", t2b - t2), ("refine", t3 - t2b)):
                 timings[k] = timings.get(k, 0.0) + v
         return out
+
+    def _refine_all(self, mosaic, layout, boxes, which, black_level, image, method, view, centres):
+        """:meth:`_refine` of ``boxes[k]`` for each k of ``which``, on ``refine_threads``
+        threads (BLAS on one thread for all of them: a limit set and reset by threads
+        that overlap would leave it wrong)."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        from detector.refine import one_blas_thread
+
+        def one(k):
+            return self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0])
+
+        if self.refine_threads == 1 or len(which) < 2:
+            return [one(k) for k in which]
+        with one_blas_thread(), ThreadPoolExecutor(min(self.refine_threads, len(which))) as pool:
+            return list(pool.map(one, which))
 
     def _recentre_dots(self, mosaic, layout, black_level, boxes, labels):
         """``boxes`` with each dot's moved (same size) onto :func:`detector.fast.dots.recentre_dot`'s point."""

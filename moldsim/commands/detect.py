@@ -40,11 +40,14 @@ def _split_model(model_path, captures):
               help="Fast detector: move each dot's box onto the dot's top face in the full-resolution S0 where "
                    "the per-angle image is at least 4x finer than the network's grid of 8 sensor pixels "
                    "(docs/fast_detector.md); the dot's keypoint is that point.")
+@click.option("--refine-threads", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Fast detector: crosses refined at once (threads; the same results whatever the number). "
+                   "2 on a dedicated 2-core machine roughly halves the refinement's time.")
 @options.view()
 @options.view_file()
 @options.tta()
 def command(captures, model_path, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
-            recentre_dots, use_view, view_file, tta):
+            recentre_dots, refine_threads, use_view, view_file, tta):
     """Detect markers in CAPTURE files/folders (raw mosaics, burst folders, sample folders).
 
     Without --model the shipped fast detector runs (docs/fast_detector.md). Coordinates
@@ -77,7 +80,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
         if refine and refine_image not in ("dolp", "s0", "mosaic"):
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
-        det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots)
+        det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots, refine_threads=refine_threads)
         meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
     else:
         from detector.infer import box_centre, detect_capture, refined_centre
@@ -108,6 +111,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     write_text_atomic(out, json.dumps(results, indent=1))
     args = {"model": str(model_file), "captures": [str(c) for c in captures], "camera": camera_path,
             "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
-            "refine_method": refine_method, "recentre_dots": recentre_dots, "view": use_view, "view_file": view_file, "tta": tta}
+            "refine_method": refine_method, "recentre_dots": recentre_dots, "refine_threads": refine_threads,
+            "view": use_view, "view_file": view_file, "tta": tta}
     record_run(out, "detect", args, folder=False, fast=fast,
                model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

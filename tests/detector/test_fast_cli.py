@@ -77,11 +77,12 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
     res = CliRunner().invoke(main, ["detect", str(sample), "--model", str(run / "model.pt"), "--out", str(out),
-                                    "--score-threshold", "0", "--no-view", "--no-recentre-dots"])
+                                    "--score-threshold", "0", "--no-view", "--no-recentre-dots", "--refine-threads", "2"])
     assert res.exit_code == 0, res.output
     dets = json.loads(out.read_text())
     run = json.loads(out.with_suffix(".run_args.json").read_text())[-1]
     assert run["fast"] is True and run["args"]["score_threshold"] == 0.0 and run["args"]["recentre_dots"] is False
+    assert run["args"]["refine_threads"] == 2
     assert dets and all(d["image_id"] == 4 and len(d["bbox"]) == 4 and d["keypoints"][2] in (0, 2) for d in dets)
 
 
