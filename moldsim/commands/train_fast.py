@@ -23,7 +23,7 @@ from moldsim.commands import options
               help="Channels of the network at output stride 4 (2x at 8, 3x at 16).")
 @click.option("--stride", type=click.Choice(["4", "2"]), default="4", show_default=True,
               help="Output stride of the heat maps, px of the input grid: 2 adds a finer FPN level "
-                   "(dots are 4-6 grid px wide; ~30 %% more FLOPs).")
+                   "(dots are 4-6 grid px wide; ~30 % more FLOPs).")
 @click.option("--val-fraction", type=click.FloatRange(0.0, 0.9), default=0.15, show_default=True,
               help="Fraction of the images held out for validation (model selection and the threshold).")
 @click.option("--val-every", type=click.IntRange(min=1), default=250, show_default=True,
