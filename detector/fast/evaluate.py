@@ -20,7 +20,8 @@ SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False) -> dict:
     """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, sweep: [...],
     detections}``: ``at_threshold`` the operating point at the detector's thresholds (one per
-    class where it has them), ``sweep`` the operating points (without the missed list) at
+    class where it has them, for each image's grid factor; its ``threshold`` ``{str(f):
+    {str(category_id): threshold}}``), ``sweep`` the operating points (without the missed list) at
     each of the single thresholds :data:`SWEEP`.
 
     Parameters
@@ -33,7 +34,8 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     from detector.capture import read_capture
     from detector.dataset import load_dataset_index
     from detector.evaluate import coco_map50
-    from detector.fast.metrics import operating_point, sweep_thresholds
+    from detector.fast.metrics import operating_point_per_grid, sweep_thresholds
+    from detector.fast.prep import grid_factor
     from moldsim import dataset_format
 
     root = Path(dataset)
@@ -45,13 +47,15 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
         from tqdm import tqdm
 
         images = tqdm(images, desc="evaluate", unit="img")
-    dets = []
+    dets, grid_of = [], {}
     for im in images:
         cap = read_capture((root / im["file_name"]).parent)
+        grid_of[int(im["id"])] = grid_factor(cap.camera.pixel_pitch_mm)
         dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine, score_threshold=0.01))
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
-    result["at_threshold"] = operating_point(coco, dets, ids, det.thresholds_by_category())
+    # each image at the thresholds of its grid factor (the same for every class without them)
+    result["at_threshold"] = operating_point_per_grid(coco, dets, ids, grid_of, det.thresholds_by_category)
     result["sweep"] = sweep_thresholds(coco, dets, ids, SWEEP)
     result["detections"] = dets
     return result

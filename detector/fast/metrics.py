@@ -89,6 +89,20 @@ def operating_point(coco: dict, detections: list[dict], image_ids, threshold) ->
             "false_positive_kinds": kinds, "false_positives_by_class": by_class, "missed_complete": missed}
 
 
+def operating_point_per_grid(coco: dict, detections: list[dict], image_ids, grid_of: dict, thresholds_of_grid) -> dict:
+    """:func:`operating_point` with each image cut at the per-class thresholds of its grid
+    factor: ``grid_of`` ``{image_id: f}``, ``thresholds_of_grid(f)`` -> ``{category_id:
+    threshold}``. Its ``threshold`` is ``{str(f): {str(category_id): threshold}}`` of the grid
+    factors of ``image_ids``."""
+    ids = [int(i) for i in image_ids]
+    cuts = {f: {int(c): float(t) for c, t in thresholds_of_grid(f).items()} for f in {grid_of[i] for i in ids}}
+    kept = [d for d in detections if int(d["image_id"]) in grid_of
+            and d["score"] >= cuts.get(grid_of[int(d["image_id"])], {}).get(int(d["category_id"]), np.inf)]
+    point = operating_point(coco, kept, ids, 0.0)
+    point["threshold"] = {str(f): {str(c): t for c, t in cut.items()} for f, cut in sorted(cuts.items())}
+    return point
+
+
 #: the kinds of false positive :func:`operating_point` tells apart (module docstring)
 FP_KINDS = ("duplicate", "localization", "class", "background")
 
@@ -121,7 +135,8 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
     Among thresholds on ``grid`` (default 0.05, 0.06, ..., 0.95) whose false positives per
     image are <= ``max_fp_per_image``, those with the highest ``recall_complete``; of these
     the middle one (the median of that interval: the margin on both sides is what keeps it
-    from being tuned to the last detection). Falls back to 0.5 without validation data.
+    from being tuned to the last detection); with no complete marker, the middle of those
+    within the budget. Falls back to 0.5 without validation data.
 
     Returns
     -------
@@ -133,8 +148,12 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
     grid = np.round(np.arange(0.05, 0.951, 0.01), 2) if grid is None else np.asarray(grid)
     sweep = sweep_thresholds(coco, detections, ids, grid)
     ok = [p for p in sweep if p["fp_per_image"] <= max_fp_per_image] or sweep
-    best = max(p["recall_complete"] for p in ok)
-    top = [p["threshold"] for p in ok if p["recall_complete"] >= best]
+
+    def recall(p):  # no complete marker (NaN): every threshold ties
+        return p["recall_complete"] if p["recall_complete"] == p["recall_complete"] else 0.0
+
+    best = max(recall(p) for p in ok)
+    top = [p["threshold"] for p in ok if recall(p) >= best]
     return float(top[len(top) // 2]), sweep
 
 

@@ -55,7 +55,9 @@ class FastDetector:
     path : weights file; None = :data:`SHIPPED_WEIGHTS`.
     score_threshold : one threshold for every class; None = the checkpoint's recommended
         ones (chosen on validation: one per class where the checkpoint has them,
-        ``meta["class_score_thresholds"]``, else its single ``score_threshold``).
+        ``meta["class_score_thresholds"]``, else its single ``score_threshold``; and, where
+        it has them, one per class for a frame's grid factor,
+        ``meta["class_score_thresholds_by_grid"]``, :meth:`thresholds_at`).
     threads : torch intra-op threads (None: leave torch's setting).
     recentre_dots : move each dot's box onto its top face at full per-angle resolution
         where that is at least ``MIN_GRID_FACTOR`` times finer than the grid
@@ -63,8 +65,10 @@ class FastDetector:
     refine_threads : crosses refined at once (threads; the refiner's compiled kernels
         release the GIL): 1 = one after the other. The results do not depend on it.
 
-    Attributes: ``thresholds`` ``{class name: threshold}`` in use; ``score_threshold`` the
-    lowest of them (what the decoder keeps before the per-class cut).
+    Attributes: ``thresholds`` ``{class name: threshold}`` in use (where no grid factor has
+    its own); ``thresholds_by_grid`` ``{grid factor: {class name: threshold}}`` (empty with
+    ``score_threshold`` given); ``score_threshold`` the lowest of them all (what the decoder
+    keeps before the per-class cut).
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
@@ -86,15 +90,27 @@ class FastDetector:
         per = self.meta.get("class_score_thresholds") if score_threshold is None else None
         single = float(self.meta["score_threshold"] if score_threshold is None else score_threshold)
         self.thresholds = {n: float(per[n]) if per else single for n in self.class_names}
-        self.score_threshold = min(self.thresholds.values())
+        by_grid = self.meta.get("class_score_thresholds_by_grid") if score_threshold is None else None
+        self.thresholds_by_grid = {int(f): {n: float(t[n]) for n in self.class_names} for f, t in (by_grid or {}).items()}
+        self.score_threshold = min([*self.thresholds.values(),
+                                    *(t for cut in self.thresholds_by_grid.values() for t in cut.values())])
 
-    def thresholds_by_category(self) -> dict:
-        """``{category_id: threshold}`` (for :func:`detector.fast.metrics.operating_point`)."""
-        return {c: self.thresholds[n] for n, c in zip(self.class_names, self.category_ids)}
+    def thresholds_at(self, grid_factor: int | None = None) -> dict:
+        """``{class name: threshold}`` for a frame of ``grid_factor``
+        (:func:`detector.fast.prep.grid_factor`): its own where the checkpoint has them,
+        else :attr:`thresholds`."""
+        return self.thresholds_by_grid.get(None if grid_factor is None else int(grid_factor), self.thresholds)
 
-    def boxes(self, x: np.ndarray, score_threshold: float | None = None):
+    def thresholds_by_category(self, grid_factor: int | None = None) -> dict:
+        """``{category_id: threshold}`` at ``grid_factor`` (:meth:`thresholds_at`; for
+        :func:`detector.fast.metrics.operating_point`)."""
+        cut = self.thresholds_at(grid_factor)
+        return {c: cut[n] for n, c in zip(self.class_names, self.category_ids)}
+
+    def boxes(self, x: np.ndarray, score_threshold: float | None = None, grid_factor: int | None = None):
         """Network + decoding on an input ``(2, h, w)`` -> boxes (N, 4) xyxy input px,
-        scores (N,), labels (N,) 1-based."""
+        scores (N,), labels (N,) 1-based; without ``score_threshold``, each class cut at
+        its threshold for ``grid_factor`` (:meth:`thresholds_at`)."""
         import torch
 
         from detector.fast.net import decode, pad_to
@@ -104,7 +120,8 @@ class FastDetector:
             heat, box = self.net(torch.from_numpy(pad_to(x))[None])
         boxes, scores, labels = decode(heat[0], box[0], thr, stride=self.net.stride)
         if score_threshold is None:  # each class at its own threshold
-            own = np.array([self.thresholds[n] for n in self.class_names])
+            cut = self.thresholds_at(grid_factor)
+            own = np.array([cut[n] for n in self.class_names])
             keep = scores >= own[labels - 1]
             boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
         return boxes, scores, labels
@@ -134,7 +151,7 @@ class FastDetector:
         f = grid_factor(pixel_pitch_mm)
         x = network_input(mosaic, layout, f, black_level)
         t1 = time.perf_counter()
-        boxes, scores, labels = self.boxes(x, score_threshold)
+        boxes, scores, labels = self.boxes(x, score_threshold, f)
         boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
         t2 = time.perf_counter()
         if self.recentre_dots and f >= MIN_GRID_FACTOR:

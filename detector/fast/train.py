@@ -296,7 +296,9 @@ def predict_items(net, items, category_ids, score_floor: float = 0.01) -> list[d
 
 def train_fast(cfg: FastTrainConfig) -> dict:
     """Train per ``cfg``; returns ``{"model", "best_val_map50", "score_threshold" (the single
-    one), "class_score_thresholds" (in use), "seconds", "val_at_threshold" (at those), ...}``."""
+    one), "class_score_thresholds" (in use), "class_score_thresholds_by_grid" (``{str(f):
+    {class: threshold}}``, :func:`choose_operating_point`), "seconds", "val_at_threshold" (at
+    those), ...}``."""
     import torch
 
     from detector.dataset import split_image_ids
@@ -369,7 +371,8 @@ def train_fast(cfg: FastTrainConfig) -> dict:
             (out / "history.json").write_text(json.dumps(history, indent=2))
     seconds = time.perf_counter() - t_start
     return {"model": str(out / "model.pt"), "best_val_map50": best, "score_threshold": point["single_score_threshold"],
-            "class_score_thresholds": point["class_score_thresholds"], "seconds": seconds,
+            "class_score_thresholds": point["class_score_thresholds"],
+            "class_score_thresholds_by_grid": point.get("class_score_thresholds_by_grid", {}), "seconds": seconds,
             "val_at_threshold": point, "history": history}
 
 
@@ -380,28 +383,54 @@ def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, 
     from detector.fast.net import save_fast
 
     meta, sweep, point = choose_operating_point(coco, dets, [it.image_id for it in val_items], class_names,
-                                                category_ids)
+                                                category_ids, {it.image_id: it.factor for it in val_items})
     meta.update({"width": cfg.width, "in_channels": 2, "val_map50": val_map50, "step": rec["step"],
                  "train_args": args})
     save_fast(out / "model.pt", net, meta)
     (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
     return {**point, "single_score_threshold": meta["score_threshold"],
-            "class_score_thresholds": meta["class_score_thresholds"]}
+            "class_score_thresholds": meta["class_score_thresholds"],
+            "class_score_thresholds_by_grid": meta.get("class_score_thresholds_by_grid", {})}
 
 
-def choose_operating_point(coco, dets, ids, class_names, category_ids):
+#: a grid factor gets thresholds of its own where the validation split holds this many of its images
+MIN_GRID_IMAGES = 10
+
+
+def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=None):
     """The recommended thresholds of a detector from its validation detections: one per class
     (:func:`detector.fast.metrics.choose_class_thresholds`), and the single one of
-    :func:`~detector.fast.metrics.choose_threshold` beside it. Returns ``(meta entries,
-    sweeps, validation operating point at the per-class thresholds)``."""
-    from detector.fast.metrics import choose_class_thresholds, choose_threshold, operating_point
+    :func:`~detector.fast.metrics.choose_threshold` beside it; with ``factors``
+    (``{image_id: grid factor}``), also one per class for each grid factor of at least
+    :data:`MIN_GRID_IMAGES` validation images, chosen on those alone (the network's scores
+    are not calibrated alike at every resolution: a full-resolution frame's markers score
+    lower), in ``meta["class_score_thresholds_by_grid"]`` ``{str(f): {class name: threshold}}``.
+    Returns ``(meta entries, sweeps, validation operating point at the thresholds in use)``."""
+    from detector.fast.metrics import (choose_class_thresholds, choose_threshold, operating_point,
+                                       operating_point_per_grid)
 
     thr, sweep = choose_threshold(coco, dets, ids)
     per, per_sweeps = choose_class_thresholds(coco, dets, ids, category_ids)
     named = {name: per[int(c)] for name, c in zip(class_names, category_ids)}
-    point = operating_point(coco, dets, ids, per) if ids else {"threshold": per}
+    by_grid, grid_sweeps = {}, {}
+    for f in sorted({int(factors[i]) for i in ids} if factors else ()):
+        ids_f = [i for i in ids if int(factors[i]) == f]
+        if len(ids_f) >= MIN_GRID_IMAGES:
+            per_f, sweeps_f = choose_class_thresholds(coco, dets, ids_f, category_ids)
+            by_grid[f] = per_f
+            grid_sweeps[str(f)] = {name: sweeps_f[int(c)] for name, c in zip(class_names, category_ids)}
+    if by_grid:
+        point = operating_point_per_grid(coco, dets, ids, {i: int(factors[i]) for i in ids},
+                                         lambda f: by_grid.get(f, per))
+    else:
+        point = operating_point(coco, dets, ids, per) if ids else {"threshold": per}
     point = {k: v for k, v in point.items() if k != "missed_complete"}
     meta = {"class_names": class_names, "category_ids": category_ids, "score_threshold": thr,
             "class_score_thresholds": named, "val_at_threshold": point}
+    if by_grid:
+        meta["class_score_thresholds_by_grid"] = {
+            str(f): {name: cut[int(c)] for name, c in zip(class_names, category_ids)} for f, cut in by_grid.items()}
     sweeps = {"single": sweep, **{name: per_sweeps[int(c)] for name, c in zip(class_names, category_ids)}}
+    if grid_sweeps:
+        sweeps["by_grid"] = grid_sweeps
     return meta, sweeps, point

@@ -82,6 +82,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots, refine_threads=refine_threads)
         meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
+        if score_threshold is None and det.thresholds_by_grid:
+            threshold = {"default": threshold, "by_grid_factor": {str(f): t for f, t in det.thresholds_by_grid.items()}}
     else:
         from detector.infer import box_centre, detect_capture, refined_centre
         from detector.model import load_checkpoint

@@ -102,7 +102,9 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     result = evaluate_fast(det, dataset, ids, progress=progress)
     result.pop("detections")
     op = result["at_threshold"]
-    used = ", ".join(f"{n} {t:.2f}" for n, t in det.thresholds.items())
+    name_of = {str(c): n for n, c in zip(det.class_names, det.category_ids)}
+    used = "; ".join((f"grid factor {f}: " if len(op["threshold"]) > 1 else "")
+                     + ", ".join(f"{name_of[c]} {t:.2f}" for c, t in cut.items()) for f, cut in op["threshold"].items())
     click.echo(f"mAP50 = {result['map50']:.4f} on {result['n_images']} {split} image(s), {result['n_gt']} ground-truth "
                f"box(es); at the thresholds {used}: recall of complete markers {op['recall_complete']:.4f} "
                f"({op['n_complete']}), recall {op['recall_all']:.4f}, "

@@ -79,9 +79,12 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_f
             "dataset": described[0] if len(described) == 1 else described,
             "commit": commit, "seconds": round(result["seconds"], 1), "best_val_map50": result["best_val_map50"],
             "score_threshold": result["score_threshold"], "class_score_thresholds": result["class_score_thresholds"],
+            "class_score_thresholds_by_grid": result["class_score_thresholds_by_grid"],
             "val_at_threshold": {k: v for k, v in result["val_at_threshold"].items() if k != "missed_complete"},
             "versions": package_versions()}
     (Path(out_dir) / "provenance.json").write_text(json.dumps(prov, indent=2, default=str))
     per = ", ".join(f"{n} {t:.2f}" for n, t in result["class_score_thresholds"].items())
+    per += "".join(f"; at grid factor {f}: " + ", ".join(f"{n} {t:.2f}" for n, t in cut.items())
+                   for f, cut in result["class_score_thresholds_by_grid"].items())
     click.echo(f"model: {result['model']} (best val mAP50 {result['best_val_map50']:.3f}, score thresholds "
                f"{per}, {result['seconds'] / 60:.1f} min)")

@@ -61,7 +61,8 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
         assert res.exit_code == 0, res.output
         result = json.loads(ev.read_text())
         point = result["at_threshold"]
-        assert sorted(point["threshold"]) == ["1", "2"] and set(point["threshold"].values()) == {float(threshold)}
+        (cut,) = point["threshold"].values()  # one grid factor in the dataset: its per-class thresholds
+        assert sorted(cut) == ["1", "2"] and set(cut.values()) == {float(threshold)}
         # the table: the SWEEP thresholds in order; a higher threshold keeps a subset of the
         # detections, so recall and false positives can only fall, and the given threshold's
         # point lies beyond the table's end (0.01 below 0.1, 1 above 0.9)

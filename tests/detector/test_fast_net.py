@@ -147,3 +147,56 @@ def test_the_detector_cuts_each_class_at_its_own_threshold(tmp_path):
         assert set(FastDetector(tmp_path / "w.pt", score_threshold=0.55).boxes(x)[2].tolist()) == {1, 2}
     save_fast(tmp_path / "old.pt", net, meta)  # weights without per-class thresholds: the single one
     assert FastDetector(tmp_path / "old.pt").thresholds == {"cross": 0.5, "dot": 0.5}
+
+
+def test_each_grid_factor_gets_thresholds_chosen_on_its_own_validation_images():
+    """``choose_operating_point`` with the images' grid factors: 12 quarter-resolution images
+    (f = 1) whose crosses score 0.9 beside background boxes at 0.7, 12 full-resolution ones
+    (f = 4) whose crosses score 0.6 beside boxes at 0.3, and 4 half-resolution ones (f = 2,
+    fewer than MIN_GRID_IMAGES). Pooled, no cross threshold keeps both resolutions' crosses
+    within the false-positive budget; per grid factor each gets its own (f = 4 between 0.3 and
+    0.6, f = 1 between 0.7 and 0.9), f = 2 none (the pooled one applies), and the validation
+    point at them finds every cross with no false positive."""
+    from detector.fast.metrics import operating_point_per_grid
+    from detector.fast.train import MIN_GRID_IMAGES, choose_operating_point
+
+    anns, dets, factors = [], [], {}
+    for i, (f, hit, miss) in enumerate([(1, 0.9, 0.7)] * 12 + [(4, 0.6, 0.3)] * 12 + [(2, 0.8, 0.1)] * 4, start=1):
+        factors[i] = f
+        anns.append({"image_id": i, "category_id": 1, "bbox": [0, 0, 20, 20]})
+        dets += [{"image_id": i, "category_id": 1, "bbox": [0, 0, 20, 20], "score": hit},
+                 {"image_id": i, "category_id": 1, "bbox": [60, 60, 20, 20], "score": miss}]
+    coco, ids = {"annotations": anns}, sorted(factors)
+    assert 4 < MIN_GRID_IMAGES <= 12
+    meta, sweeps, point = choose_operating_point(coco, dets, ids, ["cross", "dot"], [1, 2], factors)
+    by_grid = meta["class_score_thresholds_by_grid"]
+    assert sorted(by_grid) == ["1", "4"] and set(sweeps["by_grid"]) == {"1", "4"}
+    assert 0.3 < by_grid["4"]["cross"] <= 0.6 and 0.7 < by_grid["1"]["cross"] <= 0.9
+    pooled = meta["class_score_thresholds"]["cross"]
+    assert operating_point(coco, dets, ids, {1: pooled, 2: 1.0})["recall_complete"] < 1.0  # one cut loses some
+    assert point["recall_complete"] == 1.0 and point["false_positives"] == 0
+    assert point["threshold"]["2"]["1"] == pooled  # f = 2: too few images of its own
+    again = operating_point_per_grid(coco, dets, ids, factors, lambda f: {1: by_grid.get(str(f), {"cross": pooled})["cross"]})
+    assert again["recall_complete"] == 1.0
+    # without the factors: the per-class thresholds alone, as before
+    meta_plain, _, _ = choose_operating_point(coco, dets, ids, ["cross", "dot"], [1, 2])
+    assert "class_score_thresholds_by_grid" not in meta_plain
+
+
+def test_the_detector_cuts_a_frame_at_its_grid_factors_thresholds(tmp_path):
+    from detector.fast.pipeline import FastDetector
+
+    net = build_net(2, 2, 8).eval()
+    with torch.no_grad():  # constant outputs: cross score 0.7, dot 0.6 in every cell
+        net.head[-1].weight.zero_()
+        net.head[-1].bias.copy_(torch.tensor([np.log(0.7 / 0.3), np.log(0.6 / 0.4), 0, 0, 0, 0]))
+    meta = {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.5,
+            "class_score_thresholds": {"cross": 0.75, "dot": 0.75},
+            "class_score_thresholds_by_grid": {"4": {"cross": 0.65, "dot": 0.55}}}
+    save_fast(tmp_path / "w.pt", net, meta)
+    det = FastDetector(tmp_path / "w.pt")
+    x = np.zeros((2, 32, 32), np.float32)
+    assert set(det.boxes(x, grid_factor=4)[2].tolist()) == {1, 2}  # its own: both pass
+    assert det.boxes(x, grid_factor=2)[2].size == 0 and det.boxes(x)[2].size == 0  # the per-class ones
+    assert det.thresholds_by_category(4) == {1: 0.65, 2: 0.55} and det.score_threshold == 0.55
+    assert FastDetector(tmp_path / "w.pt", score_threshold=0.68).thresholds_by_grid == {}  # one for all
