@@ -232,14 +232,17 @@ def _trained_detector() -> Path:
 def test_the_shipped_fast_detector_reports_no_markers_on_the_real_captures():
     from detector.fast.pipeline import SHIPPED_WEIGHTS, FastDetector
 
-    # the shipped weights; every class at the lowest of their per-class recommended thresholds
-    # (det.score_threshold), stricter than each class's own
+    from detector.fast.prep import grid_factor
+
+    # the shipped weights; every class at the lowest of the per-class recommended thresholds
+    # for the captures' grid factor (3.45 um pixels: 4), stricter than each class's own
     det = FastDetector(SHIPPED_WEIGHTS, threads=1)
+    threshold = min(det.thresholds_at(grid_factor(_camera().pixel_pitch_mm)).values())
     scored = {name: det.detect_capture(read_capture(_path(name), _camera()), refine=False, score_threshold=0.01)
               for name in NAMES}  # every peak, to print how close the highest came
-    found = {n: [x for x in d if x["score"] >= det.score_threshold] for n, d in scored.items()}
+    found = {n: [x for x in d if x["score"] >= threshold] for n, d in scored.items()}
     print("\n" + ", ".join(f"{n}: {len(d)} (highest score {max((x['score'] for x in scored[n]), default=0):.2f})"
-                           for n, d in found.items()) + f" (threshold {det.score_threshold:.2f})")
+                           for n, d in found.items()) + f" (threshold {threshold:.2f})")
     assert all(len(d) == 0 for d in found.values()), {n: [round(x["score"], 3) for x in d] for n, d in found.items()}
 
 
