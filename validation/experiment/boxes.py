@@ -56,7 +56,17 @@ def detector_record(det) -> dict:
     return {"weights": det.path.name, "sha256": h, "score_threshold": GATED_SCORE_THRESHOLD,
             "weights_recommended_threshold": det.thresholds["cross"],  # the targets are crosses
             "weights_recommended_thresholds": dict(det.thresholds),
+            "weights_recommended_thresholds_by_grid": {str(f): dict(t) for f, t in det.thresholds_by_grid.items()},
             "classes": list(det.class_names)}
+
+
+def recommended_thresholds(det, pixel_pitch_mm: float) -> dict:
+    """The weights' recommended ``{class name: threshold}`` for a window of this pixel pitch:
+    its grid factor's own where the weights have them and the window is on the shipped path
+    (:meth:`FastDetector.thresholds_at`), else the per-class ones."""
+    from detector.fast.prep import grid_factor
+
+    return det.thresholds_at(grid_factor(pixel_pitch_mm)) if grid_ratio(pixel_pitch_mm) >= 1.0 else det.thresholds
 
 
 def grid_ratio(pixel_pitch_mm: float) -> float:
@@ -97,7 +107,7 @@ def detect(det, mosaic: np.ndarray, layout, pixel_pitch_mm: float, score_thresho
     # per-angle pixel centre x maps to grid (x + 0.5) / q - 0.5 under cv2.resize's
     # pixel-centre convention, the inverse of the mapping below
     x = input_from_intensities(*(cv2.resize(i[a], up, interpolation=cv2.INTER_LINEAR) for a in (0, 45, 90, 135)))
-    boxes, scores, labels = det.boxes(x, score_threshold)
+    boxes, scores, labels = det.boxes(x, score_threshold)  # a window finer than the grid: no factor of its own
     sx, sy = w / up[0], h / up[1]
     out = []
     for b, s, lab in zip(boxes, scores, labels):
@@ -135,7 +145,7 @@ def match(dets: list[dict], target_xy, margin_px: float) -> dict | None:
 def box_record(dets: list[dict], chosen: dict | None, meta: dict, recommended: dict) -> dict:
     """Per view: detections, the chosen box, its IoU with the target's true box, and the
     detections scoring at least the weights' ``recommended`` threshold of their class
-    (``{class name: threshold}``, :attr:`FastDetector.thresholds`) that match no
+    (``{class name: threshold}``, :func:`recommended_thresholds`) that match no
     marker of the view (IoU < 0.5 with every true box: false positives as the detector's
     own evaluation counts them; below it the decoder's weak peaks are not detections)."""
     truths = [t["bbox"] for t in meta["markers"] if t.get("bbox") is not None]
