@@ -54,6 +54,9 @@ class FastTrainConfig:
     relight: float = 0.5  # probability of relighting a training crop (dimmer + ambient, with its noise)
     init: str | None = None  # start from these fast-detector weights (continue a run)
     distractors: float = 0.5  # probability of pasting 1-3 polarized non-marker shapes into a crop
+    # also thresholds per grid factor (choose_operating_point); off: measured noisier than the
+    # pooled ones with ~25 validation images of a resolution (docs/fast_detector.md)
+    thresholds_per_grid: bool = False
     threads: int = 2
     progress: bool = True
 
@@ -382,8 +385,9 @@ def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, 
     with ``single_score_threshold`` and ``class_score_thresholds`` added."""
     from detector.fast.net import save_fast
 
+    factors = {it.image_id: it.factor for it in val_items} if cfg.thresholds_per_grid else None
     meta, sweep, point = choose_operating_point(coco, dets, [it.image_id for it in val_items], class_names,
-                                                category_ids, {it.image_id: it.factor for it in val_items})
+                                                category_ids, factors)
     meta.update({"width": cfg.width, "in_channels": 2, "val_map50": val_map50, "step": rec["step"],
                  "train_args": args})
     save_fast(out / "model.pt", net, meta)

@@ -35,10 +35,15 @@ from moldsim.commands import options
                    "crop, clear of the markers: hard negatives against false detections.")
 @click.option("--init", "init", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Start from these fast-detector weights (continue a run; the schedule starts afresh).")
+@click.option("--thresholds-per-resolution", is_flag=True,
+              help="Also choose each class's score threshold for each resolution (grid factor) with >= 10 "
+                   "validation images, on those alone (stored in the weights; detect cuts a frame at its own). "
+                   "Off by default: with ~25 validation images of a resolution they came out noisier than the "
+                   "pooled ones (docs/fast_detector.md).")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
 @options.no_progress()
 def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_fraction, val_every, seed, split_seed,
-            distractors, init, threads, no_progress):
+            distractors, init, thresholds_per_resolution, threads, no_progress):
     """Train the fast CenterNet-style detector on DATASETS (one or more dataset folders, e.g.
     renders at two resolution scales: their images are pooled, then split train/val).
 
@@ -62,7 +67,7 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_f
     cfg = FastTrainConfig(dataset=dataset_arg, out=str(out_dir), steps=steps, batch_size=batch_size, crop=crop, lr=lr,
                           width=width, stride=int(stride), seed=seed, split_seed=split_seed,
                           split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init,
-                          distractors=distractors,
+                          distractors=distractors, thresholds_per_grid=thresholds_per_resolution,
                           threads=threads, progress=not no_progress)
     result = train_fast(cfg)
     commit = git_commit()

@@ -76,3 +76,32 @@ def test_train_fast_on_two_datasets_records_both(make_tiny, tmp_path):
                                     str(tmp_path / "ev.json"), "--no-progress"])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "ev.json").read_text())["n_images"] == len(shares[1]["val"])
+
+
+@pytest.mark.parametrize("per_resolution", [False, True])
+def test_thresholds_per_resolution_only_when_asked(make_tiny, tmp_path, monkeypatch, per_resolution):
+    """``train-fast --thresholds-per-resolution`` stores per-grid-factor thresholds in the
+    weights (here with the minimum number of images per factor lowered to 1: the tiny
+    dataset's two validation images); without the flag the weights carry none."""
+    from click.testing import CliRunner
+
+    from detector.fast import train
+    from detector.fast.net import load_fast
+    from moldsim.cli import main
+
+    monkeypatch.setattr(train, "MIN_GRID_IMAGES", 1)
+    a = make_tiny("a", 6)
+    run = tmp_path / "run"
+    flags = ["--thresholds-per-resolution"] if per_resolution else []
+    res = CliRunner().invoke(main, ["train-fast", str(a), "--out", str(run), "--steps", "2", "--batch-size", "2",
+                                    "--crop", "32", "--val-fraction", "0.34", "--threads", "1", "--no-progress",
+                                    *flags])
+    assert res.exit_code == 0, res.output
+    meta = load_fast(run / "model.pt")[1]
+    prov = json.loads((run / "provenance.json").read_text())
+    if per_resolution:
+        (cut,) = meta["class_score_thresholds_by_grid"].values()  # the tiny renders' one grid factor
+        assert sorted(cut) == ["cross", "dot"] and prov["class_score_thresholds_by_grid"] == meta[
+            "class_score_thresholds_by_grid"]
+    else:
+        assert "class_score_thresholds_by_grid" not in meta and prov["class_score_thresholds_by_grid"] == {}
