@@ -219,8 +219,10 @@ def relief(args) -> None:
                                   dims.draft_extension_mm * scale, p, 0.15, 1.0, walls) + rng.normal(0, 0.03, (81, 81))
         cases.append((image, (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)))
     # "scipy tolerances": without the centre-settled stop (fit_relief's centre_tol None)
-    implementations = {"analytic+numba": dict(backend="auto"), "numba, scipy tol": dict(backend="auto", centre_tol=None),
-                       "analytic/numpy": dict(backend="numpy"), "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
+    implementations = {"analytic+numba": dict(backend="auto"),
+                       "numba, scipy tol": dict(backend="auto", centre_tol=None),
+                       "analytic/numpy": dict(backend="numpy"),
+                       "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
     if relief_kernel("auto") is None:
         del implementations["analytic+numba"], implementations["numba, scipy tol"]
     modes = {"view": lambda c: dict(view=c[2]), "image": lambda c: dict(params=ModelParams(relief="image"))}

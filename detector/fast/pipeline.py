@@ -91,7 +91,8 @@ class FastDetector:
         single = float(self.meta["score_threshold"] if score_threshold is None else score_threshold)
         self.thresholds = {n: float(per[n]) if per else single for n in self.class_names}
         by_grid = self.meta.get("class_score_thresholds_by_grid") if score_threshold is None else None
-        self.thresholds_by_grid = {int(f): {n: float(t[n]) for n in self.class_names} for f, t in (by_grid or {}).items()}
+        self.thresholds_by_grid = {int(f): {n: float(t[n]) for n in self.class_names}
+                                   for f, t in (by_grid or {}).items()}
         self.score_threshold = min([*self.thresholds.values(),
                                     *(t for cut in self.thresholds_by_grid.values() for t in cut.values())])
 

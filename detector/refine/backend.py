@@ -4,8 +4,9 @@
 :mod:`detector.refine.start` and :mod:`detector.refine.solve`); :class:`NumbaBackend`
 runs the same steps as compiled loops (:mod:`detector.refine._numba`: the whole
 Levenberg-Marquardt loop in one call, the coarse start after the image gradients, the
-band selection, the arm figures, the texture-tolerant fit's Radon sums), ~4x faster per marker. The two give the same fits to
-rounding (1e-9 is tested). ``ModelParams.backend`` picks one: :func:`get_backend`.
+band selection, the arm figures, the texture-tolerant fit's Radon sums), ~4x faster per
+marker. The two give the same fits to rounding (1e-9 is tested). ``ModelParams.backend``
+picks one: :func:`get_backend`.
 
 Convention: pixels
     As :mod:`detector.refine.cross`: crop-local pixel-centre coordinates ``(X, Y)``.

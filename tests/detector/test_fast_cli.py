@@ -78,7 +78,8 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     out = tmp_path / "dets.json"
     sample = tiny_dataset / "samples" / "000003"
     res = CliRunner().invoke(main, ["detect", str(sample), "--model", str(run / "model.pt"), "--out", str(out),
-                                    "--score-threshold", "0", "--no-view", "--no-recentre-dots", "--refine-threads", "2"])
+                                    "--score-threshold", "0", "--no-view", "--no-recentre-dots",
+                                    "--refine-threads", "2"])
     assert res.exit_code == 0, res.output
     dets = json.loads(out.read_text())
     run = json.loads(out.with_suffix(".run_args.json").read_text())[-1]

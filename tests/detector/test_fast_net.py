@@ -176,7 +176,8 @@ def test_each_grid_factor_gets_thresholds_chosen_on_its_own_validation_images():
     assert operating_point(coco, dets, ids, {1: pooled, 2: 1.0})["recall_complete"] < 1.0  # one cut loses some
     assert point["recall_complete"] == 1.0 and point["false_positives"] == 0
     assert point["threshold"]["2"]["1"] == pooled  # f = 2: too few images of its own
-    again = operating_point_per_grid(coco, dets, ids, factors, lambda f: {1: by_grid.get(str(f), {"cross": pooled})["cross"]})
+    again = operating_point_per_grid(coco, dets, ids, factors,
+                                     lambda f: {1: by_grid.get(str(f), {"cross": pooled})["cross"]})
     assert again["recall_complete"] == 1.0
     # without the factors: the per-class thresholds alone, as before
     meta_plain, _, _ = choose_operating_point(coco, dets, ids, ["cross", "dot"], [1, 2])

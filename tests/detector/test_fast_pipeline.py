@@ -40,7 +40,8 @@ def test_crosses_refined_on_two_threads_are_those_of_one(monkeypatch):
     results = []
     for threads in (1, 2):
         det = pipeline.FastDetector(threads=1, refine_threads=threads)
-        monkeypatch.setattr(det, "boxes", lambda x, thr=None, grid_factor=None: (boxes, np.full(3, 0.9), np.ones(3, dtype=np.int64)))
+        monkeypatch.setattr(det, "boxes",
+                            lambda x, thr=None, grid_factor=None: (boxes, np.full(3, 0.9), np.ones(3, dtype=np.int64)))
         results.append(det.detect_mosaic(mosaic, LAYOUT, 0.00345))
     assert results[0] == results[1]
     found = np.array([d["keypoints"] for d in results[0]])

@@ -368,7 +368,8 @@ def measure_view(meta: dict, mean_e: np.ndarray, measurement, rng: np.random.Gen
 
         dets = boxes.detect(detector, cap.mosaic, cap.layout, cap.camera.pixel_pitch_mm, boxes.GATED_SCORE_THRESHOLD)
         chosen = boxes.match(dets, t["top"], m)
-        out.update(boxes.box_record(dets, chosen, meta, boxes.recommended_thresholds(detector, cap.camera.pixel_pitch_mm)))
+        recommended = boxes.recommended_thresholds(detector, cap.camera.pixel_pitch_mm)
+        out.update(boxes.box_record(dets, chosen, meta, recommended))
         if chosen is None:
             out["reason"] = f"detector found no box at the marker ({len(dets)} detection(s) in the view)"
             return out

@@ -343,4 +343,3 @@ def radon_sums(v, bx, by, sines, cosines, reach):
         for i in range(n):
             out[k, int(np.rint(minus_sin * bx[i] + cos * by[i])) + reach] += v[i]
     return out
-
