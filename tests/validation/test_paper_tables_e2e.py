@@ -136,7 +136,11 @@ def test_refining_the_mosaic_runs_the_model_on_the_samples_raw_pixels(tiny_datas
 @pytest.mark.render
 def test_temporal_noise_leaves_out_saturated_pixels(tiny_dataset, tmp_path):
     """A box whose every pixel is saturated in every frame has no temporal noise to measure
-    (NaN, not 0); with its left half saturated, the noise is the right half's alone."""
+    (NaN, not 0); with its left half saturated, the noise is exactly that of its pixels
+    neither saturated nor next to a saturated one (the demosaic mixes those in): the box's
+    columns from the second one right of the saturated ones. (Compared before with a box
+    2 px right of the middle, within 10 %: that box left out a column the first keeps, and on
+    another machine's render of the same sample the column sat on the marker's bar, 17 %.)"""
     import shutil
 
     import cv2
@@ -164,10 +168,13 @@ def test_temporal_noise_leaves_out_saturated_pixels(tiny_dataset, tmp_path):
             raw[y0:y1, x0:right] = top
             cv2.imwrite(str(path), raw)
     assert np.isnan(temporal_noise(sample, ["s0"], [box])["s0"][0])
-    right_only = temporal_noise(half, ["s0"], [(x + w / 2 + 2, y, x + w, y + h)])["s0"][0]
+    # sensor columns x0 .. xm - 1 saturated: per-angle columns up to xm / 2 - 1, their
+    # neighbours up to xm / 2; kept from xm / 2 + 1 (a pixel is in a box when its centre is)
+    kept = temporal_noise(half, ["s0"], [(xm / 2 + 0.5, y, x + w, y + h)])["s0"][0]
+    with_neighbours = temporal_noise(half, ["s0"], [(xm / 2 - 0.5, y, x + w, y + h)])["s0"][0]
     both = temporal_noise(half, ["s0"], [box])["s0"][0]
-    print(f"left half saturated: {both:.3f}, right part alone: {right_only:.3f}, before: {before:.3f}")
-    assert both == pytest.approx(right_only, rel=0.1)
+    print(f"left half saturated: {both:.3f}, unsaturated part alone: {kept:.3f}, before: {before:.3f}")
+    assert np.isfinite(both) and both == kept == with_neighbours
 
 
 @pytest.fixture(scope="module")
