@@ -155,12 +155,12 @@ class FastDetector:
         boxes, scores, labels = self.boxes(x, score_threshold, f)
         boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
         t2 = time.perf_counter()
+        names = [self.class_names[int(lab) - 1] for lab in labels]
         if self.recentre_dots and f >= MIN_GRID_FACTOR:
-            boxes = self._recentre_dots(mosaic, layout, black_level, boxes, labels)
+            boxes = self._recentre_dots(mosaic, layout, black_level, boxes, names)
         t2b = time.perf_counter()
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
-            view = self._panel_view(mosaic, layout, black_level, view, boxes, labels)
-        names = [self.class_names[int(lab) - 1] for lab in labels]
+            view = self._panel_view(mosaic, layout, black_level, view, boxes, names)
         centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True) for b in boxes]
         crosses = [k for k, name in enumerate(names) if refine and name == "cross"]
         fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres)
@@ -193,13 +193,14 @@ class FastDetector:
         with one_blas_thread(), ThreadPoolExecutor(min(self.refine_threads, len(which))) as pool:
             return list(pool.map(one, which))
 
-    def _recentre_dots(self, mosaic, layout, black_level, boxes, labels):
-        """``boxes`` with each dot's moved (same size) onto :func:`detector.fast.dots.recentre_dot`'s point."""
+    def _recentre_dots(self, mosaic, layout, black_level, boxes, names):
+        """``boxes`` with each dot's (``names``: each box's class) moved (same size) onto
+        :func:`detector.fast.dots.recentre_dot`'s point."""
         from detector.fast.dots import recentre_dot
 
         out = boxes.copy()
-        for k, (b, lab) in enumerate(zip(boxes, labels)):
-            if self.class_names[int(lab) - 1] != "dot":
+        for k, (b, name) in enumerate(zip(boxes, names)):
+            if name != "dot":
                 continue
             margin = max(b[2] - b[0], b[3] - b[1])  # the search radius and the blurs' context
             s0, (ox, oy) = crop_image(mosaic, layout, b, "s0", black_level, margin)
@@ -208,14 +209,15 @@ class FastDetector:
             out[k] = b + np.array([dx, dy, dx, dy])
         return out
 
-    def _panel_view(self, mosaic, layout, black_level, intrinsics, boxes, labels):
+    @staticmethod
+    def _panel_view(mosaic, layout, black_level, intrinsics, boxes, names):
         """A :class:`detector.refine.view.CameraIntrinsics` (no pose) made a view: the
-        panel's pose fitted to the detected crosses on the frame's S0
-        (:func:`detector.refine.height_field.resolve_view`), or None."""
+        panel's pose fitted to the detected crosses (``names``: each box's class) on the
+        frame's S0 (:func:`detector.refine.height_field.resolve_view`), or None."""
         from detector.demosaic import REFINE_DEMOSAIC
         from detector.refine.height_field import resolve_view
 
-        crosses = boxes[np.array([self.class_names[int(lab) - 1] == "cross" for lab in labels], dtype=bool)]
+        crosses = boxes[np.array([name == "cross" for name in names], dtype=bool)]
         h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
         s0, _ = crop_image(mosaic, layout, (0, 0, w - 1, h - 1), "s0", black_level, 0.0, REFINE_DEMOSAIC)
         return resolve_view(intrinsics, np.asarray(s0, dtype=np.float64), crosses)

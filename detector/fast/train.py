@@ -165,10 +165,11 @@ def pooled_split(train_args: dict, dataset) -> dict[str, list[int]] | None:
 
     roots = train_args.get("dataset")
     roots = [roots] if isinstance(roots, str) else list(roots or [])
+    resolved = [Path(r).resolve() for r in roots]
     want = Path(dataset).resolve()
-    if want not in [Path(r).resolve() for r in roots]:
+    if want not in resolved:
         return None
-    k_want = [Path(r).resolve() for r in roots].index(want)
+    k_want = resolved.index(want)
     ids = []
     for k, root in enumerate(roots):
         manifest, coco = load_dataset_index(Path(root))
@@ -407,22 +408,25 @@ def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=N
     :func:`~detector.fast.metrics.choose_threshold` beside it; with ``factors``
     (``{image_id: grid factor}``), also one per class for each grid factor of at least
     :data:`MIN_GRID_IMAGES` validation images, chosen on those alone (the network's scores
-    are not calibrated alike at every resolution: a full-resolution frame's markers score
-    lower), in ``meta["class_score_thresholds_by_grid"]`` ``{str(f): {class name: threshold}}``.
+    need not be calibrated alike at every resolution), in
+    ``meta["class_score_thresholds_by_grid"]`` ``{str(f): {class name: threshold}}``.
     Returns ``(meta entries, sweeps, validation operating point at the thresholds in use)``."""
     from detector.fast.metrics import (choose_class_thresholds, choose_threshold, operating_point,
                                        operating_point_per_grid)
 
+    def by_name(per_category: dict) -> dict:
+        return {name: per_category[int(c)] for name, c in zip(class_names, category_ids)}
+
     thr, sweep = choose_threshold(coco, dets, ids)
     per, per_sweeps = choose_class_thresholds(coco, dets, ids, category_ids)
-    named = {name: per[int(c)] for name, c in zip(class_names, category_ids)}
+    named = by_name(per)
     by_grid, grid_sweeps = {}, {}
     for f in sorted({int(factors[i]) for i in ids} if factors else ()):
         ids_f = [i for i in ids if int(factors[i]) == f]
         if len(ids_f) >= MIN_GRID_IMAGES:
             per_f, sweeps_f = choose_class_thresholds(coco, dets, ids_f, category_ids)
             by_grid[f] = per_f
-            grid_sweeps[str(f)] = {name: sweeps_f[int(c)] for name, c in zip(class_names, category_ids)}
+            grid_sweeps[str(f)] = by_name(sweeps_f)
     if by_grid:
         point = operating_point_per_grid(coco, dets, ids, {i: int(factors[i]) for i in ids},
                                          lambda f: by_grid.get(f, per))
@@ -432,9 +436,8 @@ def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=N
     meta = {"class_names": class_names, "category_ids": category_ids, "score_threshold": thr,
             "class_score_thresholds": named, "val_at_threshold": point}
     if by_grid:
-        meta["class_score_thresholds_by_grid"] = {
-            str(f): {name: cut[int(c)] for name, c in zip(class_names, category_ids)} for f, cut in by_grid.items()}
-    sweeps = {"single": sweep, **{name: per_sweeps[int(c)] for name, c in zip(class_names, category_ids)}}
+        meta["class_score_thresholds_by_grid"] = {str(f): by_name(cut) for f, cut in by_grid.items()}
+    sweeps = {"single": sweep, **by_name(per_sweeps)}
     if grid_sweeps:
         sweeps["by_grid"] = grid_sweeps
     return meta, sweeps, point

@@ -143,11 +143,12 @@ class NumbaBackend(NumpyBackend):
             return start.COARSE_REASONS[status]
         return vec, "double_edge" if double_edge else "bar"
 
+    _RADON_SIN, _RADON_COS = np.sin(start.RADON_ANGLES), np.cos(start.RADON_ANGLES)
+
     def radon_directions(self, values, bx, by, min_separation_deg: float):
-        angles = np.radians((np.arange(start.RADON_COUNT) + 0.5) * start.RADON_STEP_DEG)
-        sines, cosines, reach = np.sin(angles), np.cos(angles), start.radon_reach(bx, by)
-        return start.radon_directions(values, bx, by, min_separation_deg,
-                                      lambda v, x, y: self.kern.radon_sums(v, x, y, sines, cosines, reach))
+        reach = start.radon_reach(bx, by)
+        return start.radon_directions(values, bx, by, min_separation_deg, lambda v, x, y: self.kern.radon_sums(
+            v, x, y, self._RADON_SIN, self._RADON_COS, reach))
 
     def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
         weighted = problem.sqrt_weights is not None

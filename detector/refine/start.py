@@ -251,16 +251,17 @@ def start_geometry(signal, xx, yy, phis, offsets, bars, centre) -> np.ndarray:
 
 #: the Radon search's directions: this many, degrees apart (a 60 px bar's peak is ~2 degrees wide)
 RADON_COUNT, RADON_STEP_DEG = 180, 1.0
+#: those directions, radians (image frame), ``(k + 0.5) RADON_STEP_DEG``
+RADON_ANGLES = np.radians((np.arange(RADON_COUNT) + 0.5) * RADON_STEP_DEG)
 
 
 def radon_sums(v: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-    """Per direction ``(k + 0.5) RADON_STEP_DEG`` (k < :data:`RADON_COUNT`) the sums of ``v``
-    (N,) over the unit bins of the across-coordinate ``-sin(phi) x + cos(phi) y`` (rounded
-    to the nearest integer), bin ``j`` at ``j - reach``: (RADON_COUNT, 2 reach + 1), ``reach``
-    the crop's half-diagonal plus one. The reference of the compiled
+    """Per direction of :data:`RADON_ANGLES` the sums of ``v`` (N,) over the unit bins of
+    the across-coordinate ``-sin(phi) x + cos(phi) y`` (rounded to the nearest integer), bin
+    ``j`` at ``j - reach``: (RADON_COUNT, 2 reach + 1), ``reach`` the crop's half-diagonal
+    plus one. The reference of the compiled
     :func:`detector.refine._numba.start.radon_sums` (the same sums, bit for bit)."""
-    angles = np.radians((np.arange(RADON_COUNT) + 0.5) * RADON_STEP_DEG)
-    across = np.outer(-np.sin(angles), bx) + np.outer(np.cos(angles), by)  # (count, N)
+    across = np.outer(-np.sin(RADON_ANGLES), bx) + np.outer(np.cos(RADON_ANGLES), by)  # (count, N)
     reach = radon_reach(bx, by)
     index = np.rint(across).astype(np.intp) + reach
     nbins = 2 * reach + 1

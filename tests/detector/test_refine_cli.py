@@ -274,8 +274,6 @@ def test_the_fast_detector_makes_intrinsics_a_view_from_its_crosses(tmp_path, rn
     boxes on the frame's S0 (dots left out): the view it makes predicts each marker's p as
     the true view does, to 0.1 px (a third of issue 10's 0.3 px goal for p), and with no
     cross there is no view."""
-    from types import SimpleNamespace
-
     from detector.capture import read_capture
     from detector.fast.pipeline import FastDetector
     from detector.refine import view_for_capture
@@ -284,9 +282,8 @@ def test_the_fast_detector_makes_intrinsics_a_view_from_its_crosses(tmp_path, rn
     raw = read_capture(d)
     intrinsics = view_for_capture(d, cam)
     xyxy = np.array([[x, y, x + w, y + h] for x, y, w, h in boxes] + [[300.0, 300.0, 310.0, 310.0]])
-    labels = np.array([1] * len(boxes) + [2])
-    det = SimpleNamespace(class_names=("cross", "dot"))
-    made = FastDetector._panel_view(det, raw.mosaic, raw.layout, 0.0, intrinsics, xyxy, labels)
+    names = ["cross"] * len(boxes) + ["dot"]
+    made = FastDetector._panel_view(raw.mosaic, raw.layout, 0.0, intrinsics, xyxy, names)
     for c in truth:
         assert np.hypot(*(made.height_vector(*c) - view.height_vector(*c))) <= 0.1
-    assert FastDetector._panel_view(det, raw.mosaic, raw.layout, 0.0, intrinsics, xyxy[-1:], labels[-1:]) is None
+    assert FastDetector._panel_view(raw.mosaic, raw.layout, 0.0, intrinsics, xyxy[-1:], names[-1:]) is None

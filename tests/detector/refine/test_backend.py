@@ -143,7 +143,7 @@ def test_compiled_radon_search_is_the_numpy_reference_bit_for_bit(rng):
     from detector.refine import start
 
     numpy_backend, numba_backend = backend.get_backend("numpy"), backend.get_backend("numba")
-    angles = np.radians((np.arange(start.RADON_COUNT) + 0.5) * start.RADON_STEP_DEG)
+    angles = start.RADON_ANGLES
     for (image, box), side in zip(crops(rng, 8), (64, 63, 80, 41, 64, 57, 72, 64)):
         pixels = np.asarray(image, dtype=np.float64)[:side, :side].copy()
         pixels[rng.random(pixels.shape) < 0.02] = np.nan
