@@ -38,7 +38,7 @@ Two ways to know the geometry:
   one length (the cross is symmetric), so the arm ends place the centre along each bar.
 
 As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
-Gaussian. Least squares by ``scipy.optimize.least_squares`` on the band of pixels around
+Gaussian. Least squares (Levenberg-Marquardt, :mod:`detector.refine.relief_solver`) on the band of pixels around
 the bars, given the exact Jacobian ``J`` of the variable-projection residual
 (:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
 :mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._numba.relief`);
@@ -62,6 +62,7 @@ from scipy.optimize import least_squares
 from detector.refine import _dual as dual
 from detector.refine.relief_model import (LINEAR_NAMES, _bar_coordinates, _features, _Relief,
                                           _wall_and_halo_strips, _wall_reaches, relief_kernel)
+from detector.refine.relief_solver import STOPPED, levenberg_marquardt
 from detector.refine.texture import CAUCHY
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
@@ -75,7 +76,7 @@ _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
 CENTRE_TOL_SIGMA = 0.01
 #: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
 SETTLE_RATE = 0.85
-_SETTLED = -2  # least_squares' status when the callback stopped it
+_SETTLED = STOPPED  # least_squares' status (and levenberg_marquardt's) when the callback stopped it
 
 
 class _CentreSettled:
@@ -318,7 +319,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
                max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
                stokes_factors=None, cells=None, fixed_columns=None, hops: int = 0,
-               robust_rounds: int = 0, centre_tol: float | None = CENTRE_TOL_SIGMA) -> ReliefFit | str:
+               robust_rounds: int = 0, centre_tol: float | None = CENTRE_TOL_SIGMA,
+               solver: str = "auto") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -364,6 +366,12 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         remaining error (extrapolated from its steps) is below this fraction of its standard
         deviation (:class:`_CentreSettled`: about half the iterations); None: scipy's
         tolerances alone (``xtol`` 1e-8, ``ftol`` 1e-10) [:data:`CENTRE_TOL_SIGMA`].
+    solver : with the analytic Jacobian, ``"lm"`` (:func:`detector.refine.relief_solver.levenberg_marquardt`:
+        with a view the same minimum as scipy's, to 1e-4 px, in less time), ``"trf"``
+        (``scipy.optimize.least_squares``) or ``"auto"``: lm with a view, trf without (from
+        the image alone the cost has several minima, and the two optimisers' paths end in
+        different ones on 6 of 24 drawn crosses, neither closer to the truth: median 0.41 vs
+        0.36 px; the figures measured with trf stand); the 2-point Jacobian always runs scipy's.
     robust_rounds : refits with Cauchy weights (scale :data:`~detector.refine.texture.CAUCHY`
         robust sigmas of the residuals at the previous fit), each from the previous fit;
         the covariance is then that of the last weighted problem.
@@ -372,6 +380,10 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     -------
     :class:`ReliefFit`, or a reason string when the crop cannot be fitted.
     """
+    if solver not in ("auto", "lm", "trf"):
+        raise ValueError(f"solver must be 'auto', 'lm' or 'trf', not {solver!r}")
+    if solver == "auto":
+        solver = "lm" if geometry is not None else "trf"
     mask = use.ravel()
     if mask.sum() < 40:
         return "too few pixels in the bars' band"
@@ -432,6 +444,9 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
             return least_squares(model.residual, q, jac=jacobian, bounds=(lower, upper), method="trf",
                                  x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
         settled = _CentreSettled(model.jacobian, q, centre_tol)
+        if solver == "lm":
+            return levenberg_marquardt(model.residual, settled.jacobian, q, lower, upper, max_nfev=max_nfev,
+                                       callback=settled)
         return least_squares(model.residual, q, jac=settled.jacobian, bounds=(lower, upper), method="trf",
                              x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10, callback=settled)
 

@@ -1,0 +1,115 @@
+"""The relief fit's Levenberg-Marquardt (``detector.refine.relief_solver``).
+
+Known answers: a linear least-squares problem (one Gauss-Newton step is exact), a bounded
+one whose unconstrained minimum lies outside the box (the answer: the bound for that
+parameter and the constrained least squares for the other), Rosenbrock's function as a
+residual (minimum (1, 1)); and, on drawn relief crosses with a view, the same centre as
+scipy's ``least_squares`` ("trf") to well within the tolerance both run to.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from unittest import mock
+
+import numpy as np
+import pytest
+
+from detector.refine import refine_cross
+from detector.refine.relief_solver import STOPPED, levenberg_marquardt
+from detector.refine.view import LocalView, MarkerDims
+from detector.testing.synthetic import draw_relief_cross
+
+
+def _linear(a, b):
+    return (lambda x: a @ x - b), (lambda x: a)
+
+
+def test_a_linear_problem_ends_at_its_least_squares_solution(rng):
+    a, b = rng.normal(size=(50, 4)), rng.normal(size=50)
+    residual, jacobian = _linear(a, b)
+    res = levenberg_marquardt(residual, jacobian, np.zeros(4), np.full(4, -np.inf), np.full(4, np.inf),
+                              xtol=1e-15, ftol=1e-15, gtol=0.0)
+    expected = np.linalg.lstsq(a, b, rcond=None)[0]
+    np.testing.assert_allclose(res.x, expected, rtol=1e-9, atol=1e-12)
+    assert res.success and res.cost == pytest.approx(0.5 * np.sum((a @ expected - b) ** 2), rel=1e-12)
+
+
+def test_a_bound_that_cuts_the_minimum_holds_the_parameter_there(rng):
+    """Unconstrained minimum x0 < 0 with the bound x0 >= 0.5: the answer is x0 = 0.5 and
+    x1 the least squares with x0 held there (the KKT point of a convex problem)."""
+    a = rng.normal(size=(40, 2))
+    b = a @ np.array([-1.0, 2.0]) + 0.01 * rng.normal(size=40)
+    residual, jacobian = _linear(a, b)
+    res = levenberg_marquardt(residual, jacobian, np.array([2.0, 0.0]), np.array([0.5, -np.inf]),
+                              np.array([np.inf, np.inf]))
+    x1 = float(a[:, 1] @ (b - 0.5 * a[:, 0]) / (a[:, 1] @ a[:, 1]))
+    assert res.x[0] == 0.5
+    assert res.x[1] == pytest.approx(x1, rel=1e-8)
+    assert (res.jac.T @ res.fun)[0] > 0  # the gradient pushes out of the box: a true bound
+
+
+def test_rosenbrock_as_residuals_reaches_its_minimum():
+    def residual(x):
+        return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+    def jacobian(x):
+        return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
+
+    res = levenberg_marquardt(residual, jacobian, np.array([-1.2, 1.0]), np.full(2, -np.inf), np.full(2, np.inf),
+                              max_nfev=200, xtol=1e-12, ftol=1e-15)
+    np.testing.assert_allclose(res.x, [1.0, 1.0], atol=1e-6)
+    assert res.nfev < 200
+
+
+def test_a_callback_that_stops_ends_the_fit_there(rng):
+    a, b = rng.normal(size=(30, 3)), rng.normal(size=30)
+    residual, jacobian = _linear(a, b)
+    seen = []
+
+    def stop(point):
+        seen.append(point.x.copy())
+        raise StopIteration
+
+    res = levenberg_marquardt(residual, jacobian, np.zeros(3), np.full(3, -np.inf), np.full(3, np.inf),
+                              callback=stop)
+    assert res.status == STOPPED and not res.success and len(seen) == 1
+    np.testing.assert_array_equal(res.x, seen[0])
+    np.testing.assert_allclose(res.fun, residual(res.x))
+
+
+def test_the_relief_fit_with_a_view_finds_the_centre_scipy_finds(rng):
+    """Six drawn relief crosses, the view's p, both optimisers run to their tolerances
+    (``centre_tol=None``): ftol 1e-10 of a cost of ~dof/2 noise variances leaves the
+    centre ~sqrt(2e-10 dof) ~ 1e-3 of its standard deviation from the minimum, so the two
+    agree to 2e-3 sigma where they end in the same minimum (measured over 48 crosses:
+    within 8e-5 px, sigma ~0.01 px)."""
+    from detector.refine import model
+    from detector.refine.relief import fit_relief
+
+    scale, dims = 3.29, MarkerDims()
+    for _ in range(6):
+        c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta, p = rng.uniform(0, 90), rng.uniform(-1.5, 1.5, 2)
+        image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
+                                  dims.draft_extension_mm * scale, p, 0.15, 1.0,
+                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
+        box, view = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)
+        fits = []
+        for solver in ("lm", "trf"):
+            with mock.patch.object(model, "fit_relief", partial(fit_relief, centre_tol=None, solver=solver)):
+                fits.append(refine_cross(image, box, view=view))
+        lm, trf = fits
+        assert lm.accepted and trf.accepted
+        sigma = math.sqrt(np.trace(trf.cov))
+        assert math.hypot(lm.x - trf.x, lm.y - trf.y) <= 2e-3 * sigma
+
+
+def test_fit_relief_names_an_unknown_solver():
+    from detector.refine.relief import ReliefStart, fit_relief
+
+    start = ReliefStart(0.0, 0.0, 0.0, math.pi / 2, 1.0, (10.0, 10.0, 10.0, 10.0))
+    with pytest.raises(ValueError, match="solver must be"):
+        fit_relief(np.zeros(4), np.ones(4, bool), np.zeros(4), np.zeros(4), start, MarkerDims(), solver="dogleg")
+
