@@ -254,12 +254,15 @@ class _Relief:
             mirrors[j] = dual.value(b) > dual.value(draft), -dual.value(b) > dual.value(draft)
         return offsets, d_offsets, heights, d_heights, mirrors
 
-    def _kernel_columns(self, q, derivatives, coef=None, residual=None):
+    def _kernel_columns(self, q, derivatives, coef=None, residual=None, diag_column=None):
         """The compiled kernel's design matrix (n, 20), and with ``derivatives`` the fitted
         problem's ``(dM_k c (n, P), dM_k^T r (P, 20 B), d diag(M^T M) (P, 20 B))`` at its
-        amplitudes ``coef`` (20 B,) and residual ``residual`` (n,)."""
+        amplitudes ``coef`` (20 B,) and residual ``residual`` (n,), the last at the fitted
+        column ``diag_column`` only (zeros elsewhere, and everywhere when None)."""
         q = np.asarray(q, dtype=np.float64)
         n, n_par = self.xx.size, len(q)
+        if n_par != self.kernel.N_PAR:
+            raise ValueError(f"the relief kernel takes {self.kernel.N_PAR} parameters, not {n_par}")
         m = np.empty((n, 20))
         if derivatives:
             f = self.row_factors()
@@ -274,7 +277,8 @@ class _Relief:
         if self._edges is None or not np.array_equal(self._edges[0], q):
             self._edges = (q.copy(), self._edge_offsets(q))
         self.kernel.relief_columns(self.xx, self.yy, q[0], q[1], q[2:4].copy(), q[4], *self._edges[1],
-                                   derivatives, coef, residual, weights, m, *sums)
+                                   derivatives, coef, residual, weights, -1 if diag_column is None else diag_column,
+                                   m, *sums)
         if derivatives:  # the blocks side by side, as the fitted design matrix's columns
             sums = sums[0], *(np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(n_par, -1) for a in sums[1:])
             if self.fixed is not None:  # the fixed columns do not move with q
@@ -395,7 +399,7 @@ class _Relief:
             self.residual(q)
         _, m, lhs, largest, coef, residual = self._last
         back = residual if self.pixel_map is None else self.pixel_map.apply_transposed(residual)  # T^T r
-        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, back)
+        _, (dm_coef, dm_r, d_diag) = self._kernel_columns(q, True, coef, back, largest)
         if self.pixel_map is not None:  # the mapped problem's dM is T dM
             dm_coef = self.pixel_map.apply(dm_coef)
         if not self.free_top:

@@ -35,6 +35,10 @@ from detector.refine._numba.fit import _gauss_cdf
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: the relief model's nonlinear parameters, with a view (cx, cy, phi1, phi2, s, four arms) or
+#: without (cx, cy, phi1, phi2, s, two arms, px, py): a compile-time constant, so that the
+#: loops over them are unrolled (the derivative call 0.72 -> 0.59 ms on 2018 pixels)
+N_PAR = 9
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 #: per bar, the edges ``(on t (1) or d (0), sign)`` in the order of the offsets the caller
@@ -57,7 +61,7 @@ HALO_EDGES = (4, 6)  # the halos' arguments x: beyond the + wall's outer edge, b
 
 @numba.njit(**_JIT)
 def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heights, mirrors, derivatives,
-                   coef, residual, weights, m_out, dm_coef, dm_r, d_diag):
+                   coef, residual, weights, diag_column, m_out, dm_coef, dm_r, d_diag):
     """The design matrix (and, with ``derivatives``, the Jacobian's sums) at one parameter point.
 
     Parameters
@@ -75,13 +79,16 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
         B) ``F_ib r_i``; weights (n, B) ``F_ib^2``.
     m_out : (n, 20) out: the design matrix. With ``derivatives``, also (all out):
         dm_coef (n, P) ``dM_k c``; dm_r (B, P, 20) ``dM_k^T r`` per block; d_diag (B, P,
-        20) the derivatives of the gram matrix's diagonal ``sum_i F_ib^2 M_ic^2``.
+        20) the derivatives of the gram matrix's diagonal ``sum_i F_ib^2 M_ic^2`` at
+        ``diag_column``, zeros elsewhere (the caller needs one: accumulating all 20 B was a
+        third of the kernel's time).
     """
     n = xx.size
-    n_par = d_offsets.shape[2]
+    n_par = N_PAR  # d_offsets.shape[2], checked by the caller
     n_blocks = residual.shape[1]
     acc_r = np.zeros((n_blocks, 20, n_par))  # dM_k^T r and d diag, accumulated here (in cache), stored at the end
-    acc_diag = np.zeros((n_blocks, 20, n_par))
+    acc_diag = np.zeros(n_par)
+    diag_b, diag_c = (diag_column // 20, diag_column % 20) if 0 <= diag_column < 20 * n_blocks else (-1, -1)
     ux = np.array([math.cos(phis[0]), math.cos(phis[1])])
     uy = np.array([math.sin(phis[0]), math.sin(phis[1])])
     ev = np.empty((2, N_EDGES))  # Phi(z / s)
@@ -224,17 +231,18 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
                     dm_coef[i, k] += a * cg[c, k]
                 for b in range(n_blocks):
                     r = residual[i, b]
-                    two_m = 2.0 * cv[c] * weights[i, b]
                     for k in range(n_par):
-                        gck = cg[c, k]
-                        acc_r[b, c, k] += gck * r
-                        acc_diag[b, c, k] += two_m * gck
+                        acc_r[b, c, k] += cg[c, k] * r
+                if c == diag_c:
+                    two_m = 2.0 * cv[c] * weights[i, diag_b]
+                    for k in range(n_par):
+                        acc_diag[k] += two_m * cg[c, k]
     if derivatives:
         for b in range(n_blocks):
             for c in range(20):
                 for k in range(n_par):
                     dm_r[b, k, c] = acc_r[b, c, k]
-                    d_diag[b, k, c] = acc_diag[b, c, k]
+                    d_diag[b, k, c] = acc_diag[k] if (b == diag_b and c == diag_c) else 0.0
 
 
 @numba.njit(**_JIT)
