@@ -245,6 +245,9 @@ def _centre_unconstrained(jac: np.ndarray, rcond: float = 1e-12) -> bool:
     return bool(np.any(np.abs(vectors[:2, null]) > 1e-6))
 
 
+_GRID_MAX_COND = 1e10  # the grid's costs by the normal equations up to this condition number, else lstsq
+
+
 def _least_squares_costs(columns, values):
     """Per stacked design matrix ``columns[i]`` (k, n, m), the least-squares cost
     ``min_c |values - columns[i] c|^2``: by the normal equations, all at once, with the
@@ -254,7 +257,7 @@ def _least_squares_costs(columns, values):
     gram = np.matmul(columns.transpose(0, 2, 1), columns)
     rhs = np.matmul(values, columns)  # (k, m)
     costs = np.empty(len(columns))
-    good = np.linalg.cond(gram) <= 1e10
+    good = np.linalg.cond(gram) <= _GRID_MAX_COND
     if good.any():
         coef = np.linalg.solve(gram[good], rhs[good][..., None])
         residual = values - np.matmul(columns[good], coef)[..., 0]
@@ -265,12 +268,27 @@ def _least_squares_costs(columns, values):
     return costs.tolist()
 
 
-def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1):
+def _grid_costs_compiled(kernel, dd, tt, vals, deltas, half, height, s, draft, b_grid) -> np.ndarray:
+    """(B, K) the grid's costs by the compiled ``bar_grid_costs``: its edges' shifts (each
+    CDF computed once per distinct shift) and which walls each base offset shows."""
+    reaches = np.array([_wall_reaches(draft, b) for b in b_grid], dtype=np.float64).reshape(-1, 2)
+    plus = deltas[None, :] + reaches[:, :1]  # the + wall's outer edge: u = delta + e+
+    minus = deltas[None, :] - reaches[:, 1:]  # the - wall's: v = delta - e-
+    lo, lo_index = np.unique(np.r_[deltas, plus.ravel()], return_inverse=True)
+    hi, hi_index = np.unique(np.r_[deltas, minus.ravel()], return_inverse=True)
+    k = deltas.size
+    return kernel.bar_grid_costs(dd, tt, vals, half, height, s, lo, hi, lo_index[k:].reshape(plus.shape),
+                                 hi_index[k:].reshape(minus.shape), lo_index[:k], hi_index[:k], reaches > 0,
+                                 _GRID_MAX_COND)
+
+
+def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry, candidates: int = 1, kernel=None):
     """Per bar, the top axis's offset from the start's axis (and, without a view, the
     base offset ``b_j``) that best explain the bar's arms, by a grid search of 1-D models
     across the bar (blur ``s``; the top face reads as the background, see
     :func:`fit_relief`): a robust start for the 2-D fit, whose cost has a local minimum
-    for each wall the top face could be put beside."""
+    for each wall the top face could be put beside. ``kernel``: the compiled relief kernel
+    (:func:`relief_kernel`; its ``bar_grid_costs``), or None: numpy."""
     offsets, base_offsets = [], []
     lengths = (start.arms[0] + start.arms[1], start.arms[2] + start.arms[3])
     dx, dy = xx - start.cx, yy - start.cy
@@ -294,8 +312,13 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
         height = dims.height_mm * w / dims.bar_width_mm
         found = []
         deltas = np.arange(-4.0, 4.01, 0.25)
+        if kernel is not None:  # the compiled grid (this code below is its reference)
+            costs = _grid_costs_compiled(kernel, dd, tt, vals, deltas, half, height, s, draft, b_grid)
+            found = [(float(cost), float(delta), float(b)) for b, row in zip(b_grid, costs)
+                     for cost, delta in zip(row, deltas)]
+            b_grid = []
         z = dd[None, :] - deltas[:, None]  # every offset at once (elementwise: one offset's values)
-        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s))  # the same for every b
+        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s)) if len(b_grid) else None  # as for every b
         for b in b_grid:
             reaches = _wall_reaches(draft, b)
             walls, halos = _wall_and_halo_strips(z, half, reaches, height, s, inner)
@@ -395,7 +418,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         offsets, base_offsets = [[0.0], [0.0]], [[0.0], [0.0]]
     else:
         offsets, base_offsets = _bar_offsets_grid(bx, by, data, start, s0, dims, geometry,
-                                                  candidates=START_CANDIDATES if geometry is not None else 1)
+                                                  candidates=START_CANDIDATES if geometry is not None else 1,
+                                                  kernel=relief_kernel(backend))
     normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in (start.phi1, start.phi2)])
     try:
         inverse = np.linalg.inv(normals)

@@ -73,4 +73,5 @@ def _compile_relief() -> None:
 def dispatchers():
     """The compiled functions (numba dispatchers), for compile statistics."""
     return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures,
-            centre_covariance_block, binned_mean, axis_directions, coarse_start, radon_sums, relief.relief_columns)
+            centre_covariance_block, binned_mean, axis_directions, coarse_start, radon_sums, relief.relief_columns,
+            relief.bar_grid_costs)

@@ -279,3 +279,75 @@ def expand_and_project(m, factors, index, weights, root_w, w_sum, grouped, out):
                 if grouped:
                     v -= sums[g, b * k + c]
                 out[i, b * k + c] = rw * v
+
+
+@numba.njit(**_JIT)
+def bar_grid_costs(dd, tt, values, half, height, s, lo_shifts, hi_shifts, plus_index, minus_index, delta_lo,
+                   delta_hi, shown, max_cond):
+    """The start's grid search across one bar (:func:`detector.refine.relief._bar_offsets_grid`,
+    whose numpy code is the reference): per candidate ``(b, k)`` (a base offset, a top-axis
+    offset ``delta_k``) the least-squares cost of the bar's 1-D model on the pixels ``(dd,
+    tt, values)`` (n,): a plane ``1, z, t`` (``z = d - delta_k``), the walls shown, the
+    two halos. As :func:`detector.refine.relief._least_squares_costs`: the normal equations
+    where the gram matrix's condition number is at most ``max_cond``, else ``lstsq`` (rcond
+    1e-10); the residual formed explicitly. Returns (B, K) costs.
+
+    Every edge is ``Phi((d - u - half) / s)`` or ``Phi((d - v + half) / s)`` for a shift ``u``
+    of ``lo_shifts`` (U,) or ``v`` of ``hi_shifts`` (V,): the top face's edges at ``u = v =
+    delta_k`` (``delta_lo``, ``delta_hi`` (K,) the indices there), the + wall's outer edge at ``u = delta_k +
+    e+`` (``plus_index`` (B, K) into ``lo_shifts``), the - wall's at ``v = delta_k - e-``
+    (``minus_index`` into ``hi_shifts``); ``shown`` (B, 2) whether each wall is (its reach
+    > 0). The candidates share few shifts (from the image alone 25 base offsets x 33 offsets
+    on one 0.25-px grid: ~90 of them), so each edge's normal CDF is computed once per shift
+    and pixel, not once per candidate: the numpy code took ~50 ms per marker there.
+    """
+    n = dd.size
+    n_b, n_k = plus_index.shape
+    inv_s = 1.0 / s
+    lo = np.empty((lo_shifts.size, n))
+    for u in range(lo_shifts.size):
+        for i in range(n):
+            lo[u, i] = _gauss_cdf((dd[i] - lo_shifts[u] - half) * inv_s)[1]
+    hi = np.empty((hi_shifts.size, n))
+    for v in range(hi_shifts.size):
+        for i in range(n):
+            hi[v, i] = _gauss_cdf((dd[i] - hi_shifts[v] + half) * inv_s)[1]
+    costs = np.empty((n_b, n_k))
+    rows = np.empty((7, n))  # the candidate's columns, as rows (contiguous for the products)
+    for k in range(n_k):
+        top_lo, top_hi = delta_lo[k], delta_hi[k]
+        for b in range(n_b):
+            up, vm = plus_index[b, k], minus_index[b, k]
+            width = 5 + (1 if shown[b, 0] else 0) + (1 if shown[b, 1] else 0)
+            for i in range(n):
+                out_plus = dd[i] - lo_shifts[up] - half  # beyond the + wall's outer edge: > 0
+                out_minus = -(dd[i] - hi_shifts[vm] + half)  # beyond the - wall's: > 0
+                c_plus, c_minus = lo[up, i], hi[vm, i]
+                rows[0, i] = 1.0
+                rows[1, i] = dd[i] - lo_shifts[top_lo]
+                rows[2, i] = tt[i]
+                c = 3
+                if shown[b, 0]:
+                    rows[c, i] = lo[top_lo, i] - c_plus
+                    c += 1
+                if shown[b, 1]:
+                    rows[c, i] = c_minus - hi[top_hi, i]
+                    c += 1
+                xp = max(out_plus, 0.0)
+                rows[c, i] = c_plus * (1.0 - xp / math.sqrt(xp * xp + height * height))
+                xm = max(out_minus, 0.0)
+                rows[c + 1, i] = (1.0 - c_minus) * (1.0 - xm / math.sqrt(xm * xm + height * height))
+            a = rows[:width]
+            gram = a @ a.T
+            eig = np.linalg.eigvalsh(gram)
+            if eig[0] > 0 and eig[-1] <= max_cond * eig[0]:
+                coef = np.linalg.solve(gram, a @ values)
+            else:
+                coef = np.linalg.lstsq(a.T.copy(), values, 1e-10)[0]
+            fitted = coef @ a
+            cost = 0.0
+            for i in range(n):
+                r = values[i] - fitted[i]
+                cost += r * r
+            costs[b, k] = cost
+    return costs

@@ -109,3 +109,50 @@ def test_a_centre_the_data_do_not_constrain_is_reported_unconstrained(rng):
     off_cross = jac.copy()
     off_cross[:, :2] = 0.0
     assert _centre_unconstrained(off_cross)
+
+
+@pytest.mark.parametrize("with_view", [True, False])
+def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
+    """``_bar_offsets_grid`` by the compiled ``bar_grid_costs`` and by its numpy reference:
+    the same candidates (offsets and base offsets) on a drawn relief cross, and the same
+    costs to 1e-9 relative on random bar pixels, including candidates whose gram matrix
+    is singular (a wall's column all zeros: the lstsq branch)."""
+    import math
+
+    from detector.refine.relief import (ReliefStart, _bar_offsets_grid, _grid_costs_compiled, _least_squares_costs,
+                                        relief_kernel)
+    from detector.refine.view import BarGeometry, MarkerDims
+    from detector.testing.synthetic import draw_relief_cross
+
+    kernel = relief_kernel("numba")
+    dims, scale = MarkerDims(), 3.29
+    c, theta, p = np.array([40.3, 39.8]), float(rng.uniform(0, 90)), rng.uniform(-1.5, 1.5, 2)
+    image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
+                              dims.draft_extension_mm * scale, p, 0.15, 1.0, rng.uniform(0.3, 1.0, 4),
+                              rng=rng, noise_sigma=0.03)
+    yy, xx = (a.ravel().astype(np.float64) for a in np.mgrid[:81, :81])
+    phi = math.radians(theta)
+    start = ReliefStart(c[0] + 0.8, c[1] - 0.6, phi, phi + math.pi / 2, 0.7, (31.0, 33.0, 32.0, 34.0))
+    geometry = ([BarGeometry(1.6, 0.5, float(-p @ [-math.sin(f), math.cos(f)])) for f in (phi, phi + math.pi / 2)]
+                if with_view else None)
+    found = [_bar_offsets_grid(xx, yy, image.ravel(), start, 0.7, dims, geometry, 2 if with_view else 1, kern)
+             for kern in (None, kernel)]
+    assert found[0] == found[1]
+    # costs on random pixels, and where every pixel has one t (the t column a multiple of the
+    # constant's: a singular gram matrix, the lstsq branch)
+    from scipy.special import ndtr
+
+    dd, values = rng.uniform(-7, 7, 300), rng.normal(size=300)
+    deltas, draft, b_grid, height = np.arange(-4.0, 4.01, 0.25), 0.45, np.array([-0.6, 0.0, 0.3, 0.7]), 3.3
+    reaches = np.maximum(np.stack([draft + b_grid, draft - b_grid], axis=1), 0.0)  # hidden walls at -0.6 and 0.7
+    for tt in (rng.uniform(-30, 30, 300), np.full(300, 5.0)):
+        compiled = _grid_costs_compiled(kernel, dd, tt, values, deltas, 0.8, height, 0.6, draft, b_grid)
+        for b, (e_plus, e_minus) in enumerate(reaches):
+            z = dd[None, :] - deltas[:, None]
+            lo, hi = ndtr((z - 0.8) / 0.6), ndtr((z + 0.8) / 0.6)
+            cp, cm = ndtr((z - 0.8 - e_plus) / 0.6), ndtr((z + 0.8 + e_minus) / 0.6)
+            xp, xm = np.maximum(z - 0.8 - e_plus, 0), np.maximum(-(z + 0.8 + e_minus), 0)
+            walls = [w for w, e in ((lo - cp, e_plus), (cm - hi, e_minus)) if e > 0]
+            columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *walls,
+                                cp * (1 - xp / np.hypot(xp, height)), (1 - cm) * (1 - xm / np.hypot(xm, height))], axis=2)
+            np.testing.assert_allclose(compiled[b], _least_squares_costs(columns, values), rtol=1e-9)
