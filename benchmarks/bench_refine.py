@@ -16,9 +16,10 @@ waits for a core on a loaded machine). The one-off cost of the numba kernels (im
 numba, compiling them or loading them from numba's cache) is measured before and
 reported apart; it is not in the per-marker times.
 ``--relief``: the relief fit (with a view, and from the image alone) on drawn relief
-crosses, by the analytic Jacobian with the numba kernel (the default), the same without the
-centre-settled stop (scipy's tolerances alone), the numpy path, and 2-point finite
-differences (the first implementation).
+crosses, by the analytic Jacobian with the numba kernel (the default), the same with the
+relief fit's own Levenberg-Marquardt instead of scipy's least_squares "trf" (``solver="lm"``),
+the same without the centre-settled stop (scipy's tolerances alone),
+the numpy path, and 2-point finite differences (the first implementation).
 Goal: model <= 2 ms per marker (the paper's implementation took ~40 ms per marker).
 
 ``--rendered`` times the same methods instead on the rendered crosses of
@@ -220,11 +221,12 @@ def relief(args) -> None:
         cases.append((image, (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)))
     # "scipy tolerances": without the centre-settled stop (fit_relief's centre_tol None)
     implementations = {"analytic+numba": dict(backend="auto"),
+                       "numba, own LM": dict(backend="auto", solver="lm"),
                        "numba, scipy tol": dict(backend="auto", centre_tol=None),
                        "analytic/numpy": dict(backend="numpy"),
                        "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
     if relief_kernel("auto") is None:
-        del implementations["analytic+numba"], implementations["numba, scipy tol"]
+        del implementations["analytic+numba"], implementations["numba, own LM"], implementations["numba, scipy tol"]
     modes = {"view": lambda c: dict(view=c[2]), "image": lambda c: dict(params=ModelParams(relief="image"))}
     for how in modes.values():  # warm-up: the relief kernel compiled or loaded from numba's cache
         for kwargs in implementations.values():

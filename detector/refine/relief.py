@@ -38,7 +38,7 @@ Two ways to know the geometry:
   one length (the cross is symmetric), so the arm ends place the centre along each bar.
 
 As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
-Gaussian. Least squares (Levenberg-Marquardt, :mod:`detector.refine.relief_solver`) on the band of pixels around
+Gaussian. Least squares by ``scipy.optimize.least_squares`` (or :mod:`detector.refine.relief_solver`) on the band of pixels around
 the bars, given the exact Jacobian ``J`` of the variable-projection residual
 (:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
 :mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._numba.relief`);
@@ -89,7 +89,11 @@ class _CentreSettled:
     remaining error is bounded by its last two steps, ``max(step_k, step_k-1) * RATE / (1 -
     RATE)`` (:data:`SETTLE_RATE`), and the fit stops (StopIteration) when that is below
     ``tol`` times the centre's standard deviation at the new point (from the Jacobian just
-    evaluated there and the residuals' variance). ``tol`` None: never (scipy's tolerances)."""
+    evaluated there and the residuals' variance). ``tol`` None: never (scipy's tolerances).
+    A step the optimiser marks ``damped`` (:func:`~detector.refine.relief_solver.levenberg_marquardt`:
+    shortened by the damping after rejected steps) bounds nothing: the last two steps must
+    both be undamped (without it, two 1e-8 px damped steps stopped a textured fit 8 % above
+    the cost scipy's reached, make demo's sample 2)."""
 
     def __init__(self, jac, x0, tol: float | None):
         self.jac, self.tol = jac, tol
@@ -103,6 +107,9 @@ class _CentreSettled:
         centre = np.asarray(intermediate_result.x[:2], dtype=np.float64)
         step = float(np.hypot(*(centre - self.last)))
         if self.tol is None or step == 0.0 or self.J is None:  # a rejected step: x did not move
+            return
+        if getattr(intermediate_result, "damped", False):  # shortened by the damping: counts as no bound
+            self.last, self.steps = centre.copy(), [math.inf]
             return
         self.last, self.steps = centre.copy(), [self.steps[-1], step]
         residual = np.asarray(intermediate_result.fun)
@@ -343,7 +350,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
                stokes_factors=None, cells=None, fixed_columns=None, hops: int = 0,
                robust_rounds: int = 0, centre_tol: float | None = CENTRE_TOL_SIGMA,
-               solver: str = "auto") -> ReliefFit | str:
+               solver: str = "trf") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
     Parameters
@@ -389,12 +396,12 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         remaining error (extrapolated from its steps) is below this fraction of its standard
         deviation (:class:`_CentreSettled`: about half the iterations); None: scipy's
         tolerances alone (``xtol`` 1e-8, ``ftol`` 1e-10) [:data:`CENTRE_TOL_SIGMA`].
-    solver : with the analytic Jacobian, ``"lm"`` (:func:`detector.refine.relief_solver.levenberg_marquardt`:
-        with a view the same minimum as scipy's, to 1e-4 px, in less time), ``"trf"``
-        (``scipy.optimize.least_squares``) or ``"auto"``: lm with a view, trf without (from
-        the image alone the cost has several minima, and the two optimisers' paths end in
-        different ones on 6 of 24 drawn crosses, neither closer to the truth: median 0.41 vs
-        0.36 px; the figures measured with trf stand); the 2-point Jacobian always runs scipy's.
+    solver : with the analytic Jacobian, ``"trf"`` (``scipy.optimize.least_squares``, the
+        default) or ``"lm"`` (:func:`detector.refine.relief_solver.levenberg_marquardt`:
+        less overhead per iteration; on drawn crosses with a view the same centres to 1e-5 px,
+        1.1x faster; on make demo's textured crops, whose cost has several minima, other
+        minima than trf's in 85 of 130 fits, 50 lower and 35 higher, with more evaluations:
+        not the default, see docs/refiner.md); the 2-point Jacobian always runs scipy's.
     robust_rounds : refits with Cauchy weights (scale :data:`~detector.refine.texture.CAUCHY`
         robust sigmas of the residuals at the previous fit), each from the previous fit;
         the covariance is then that of the last weighted problem.
@@ -403,10 +410,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     -------
     :class:`ReliefFit`, or a reason string when the crop cannot be fitted.
     """
-    if solver not in ("auto", "lm", "trf"):
-        raise ValueError(f"solver must be 'auto', 'lm' or 'trf', not {solver!r}")
-    if solver == "auto":
-        solver = "lm" if geometry is not None else "trf"
+    if solver not in ("lm", "trf"):
+        raise ValueError(f"solver must be 'trf' or 'lm', not {solver!r}")
     mask = use.ravel()
     if mask.sum() < 40:
         return "too few pixels in the bars' band"

@@ -1,15 +1,17 @@
-"""Levenberg-Marquardt with simple bounds, for the relief fit (:func:`detector.refine.relief.fit_relief`).
+"""Levenberg-Marquardt with simple bounds, for the relief fit (``fit_relief(..., solver="lm")``).
 
 Written here rather than calling ``scipy.optimize.least_squares`` for speed: on the relief
-fit's problems (n ~ 2000 band pixels, 9 parameters, ~14 iterations) scipy's "trf" spent
+fit's problems (n ~ 2000 band pixels, 9 parameters, ~14 iterations) scipy's "trf" spends
 ~0.3 ms per iteration on its own bookkeeping (an SVD of the Jacobian, the Coleman-Li
-scaling of the bounded variables, its trust-region solve), against ~1.2 ms for the model's
-residual and exact Jacobian: a fifth of the fit (measured 2026-12-24 with
-``benchmarks/bench_refine.py --relief``). The relief fit's bounds (the blur and the arm
-lengths from below) are rarely active, so an active-set projected step is enough: a
-parameter on its bound whose gradient points out of the box is held there for the step,
-the others take the damped Gauss-Newton step, clipped to the box. ``fit_relief(...,
-solver="trf")`` still runs scipy's, and the tests check that the two agree.
+scaling of the bounded variables, its trust-region solve), against ~1 ms for the model's
+residual and exact Jacobian (measured 2026-12-24 with ``benchmarks/bench_refine.py
+--relief``). The relief fit's bounds (the blur and the arm lengths from below) are rarely
+active, so an active-set projected step is enough: a parameter on its bound whose gradient
+points out of the box is held there for the step, the others take the damped Gauss-Newton
+step, clipped to the box. It is not the default: on the textured demo's crops, whose cost
+has several minima, it ends in other minima than scipy's (lower about as often as higher),
+so the figures measured with scipy's stand (docs/refiner.md); the tests check that the two
+find the same minimum where there is one.
 
 The step solves ``(J^T J + lam D) dx = -J^T r`` with Marquardt's scaling ``D =
 diag(J^T J)`` (a column of zeros scaled by 1: a parameter the pixels do not see takes no
@@ -31,6 +33,9 @@ import numpy as np
 BUDGET, GTOL, FTOL, XTOL, STOPPED = 0, 1, 2, 3, -2
 _LAMBDA0 = 1e-3  # the first step is Gauss-Newton's, barely damped (the start is the 2-D fit's, close)
 _LAMBDA_MAX = 1e16  # damping beyond this: no step lowers the cost any more
+#: an accepted step shorter than this fraction of the Gauss-Newton step was set by the
+#: damping (after rejected steps), not by the distance left: the callback is told so
+DAMPED = 0.9
 
 
 @dataclass
@@ -61,8 +66,10 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
         accepted points (after ``residual`` at the same point).
     x0 : (P,) start, clipped into the box; lower, upper : (P,) bounds (+-inf: none).
     max_nfev : budget of residual evaluations; xtol, ftol, gtol : scipy's tolerances.
-    callback : None, or called after every accepted step with an object with ``x`` and
-        ``fun`` (the residual there); raising StopIteration ends the fit (status -2).
+    callback : None, or called after every accepted step with an object with ``x``,
+        ``fun`` (the residual there) and ``damped`` (whether the step was shorter than
+        :data:`DAMPED` of the Gauss-Newton step: a step the damping shortened says nothing of
+        how far the minimum is); raising StopIteration ends the fit (status -2).
 
     Returns
     -------
@@ -89,6 +96,8 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
         step = np.zeros_like(x)
         try:
             step[free] = -np.linalg.solve(gram[np.ix_(free, free)] + lam * np.diag(scale[free]), grad[free])
+            # the undamped (Gauss-Newton) step's length: a step much shorter was set by the damping
+            full = float(np.linalg.norm(np.linalg.lstsq(gram[np.ix_(free, free)], grad[free], rcond=1e-12)[0]))
         except np.linalg.LinAlgError:
             lam *= nu
             nu *= 2.0
@@ -116,7 +125,7 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
         nu = 2.0
         if callback is not None:
             try:
-                callback(SimpleNamespace(x=x, fun=r))
+                callback(SimpleNamespace(x=x, fun=r, damped=bool(np.linalg.norm(step) < DAMPED * full)))
             except StopIteration:
                 status = STOPPED
                 break

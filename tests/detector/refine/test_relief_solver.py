@@ -113,3 +113,42 @@ def test_fit_relief_names_an_unknown_solver():
     with pytest.raises(ValueError, match="solver must be"):
         fit_relief(np.zeros(4), np.ones(4, bool), np.zeros(4), np.zeros(4), start, MarkerDims(), solver="dogleg")
 
+
+
+def test_steps_shortened_by_the_damping_are_reported_as_such():
+    """Rosenbrock from (-1.2, 1): the Gauss-Newton step overshoots the valley, is rejected,
+    and the damped step that is then accepted is reported ``damped``; the undamped steps
+    near the minimum are not."""
+    def residual(x):
+        return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+    def jacobian(x):
+        return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
+
+    flags = []
+    levenberg_marquardt(residual, jacobian, np.array([-1.2, 1.0]), np.full(2, -np.inf), np.full(2, np.inf),
+                        max_nfev=200, callback=lambda point: flags.append(point.damped))
+    assert any(flags) and not all(flags) and not flags[-1]
+
+
+def test_the_centre_settled_rule_ignores_damped_steps():
+    """``_CentreSettled``: two tiny steps stop the fit, unless the optimiser marks them
+    damped (a damped step says nothing of the distance left: without this, two 1e-8 px
+    damped steps stopped a textured fit of make demo 8 % above scipy's cost)."""
+    from types import SimpleNamespace
+
+    from detector.refine.relief import _CentreSettled
+
+    jac = np.vstack([np.eye(3), np.eye(3)])
+    fun = np.full(6, 0.1)
+    for damped, stops in ((True, False), (False, True)):
+        rule = _CentreSettled(lambda q: jac, np.zeros(3), tol=0.01)
+        rule.jacobian(np.zeros(3))
+        rule(SimpleNamespace(x=np.array([1.0, 0.0, 0.0]), fun=fun))  # a large first step
+        stopped = False
+        try:
+            for k in range(2):
+                rule(SimpleNamespace(x=np.array([1.0 + 1e-9 * (k + 1), 0.0, 0.0]), fun=fun, damped=damped))
+        except StopIteration:
+            stopped = True
+        assert stopped == stops
