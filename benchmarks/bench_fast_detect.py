@@ -2,7 +2,7 @@
 mosaic in memory -> refined centres of its 4 crosses. Prints figures; asserts nothing.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_fast_detect.py [--repeats 10] [--threads 2]
-        [--model assets/detector/fast_centrenet.pt] [--replica-repeats 3] [--refine-threads 2]
+        [--model assets/detector/fast_centrenet.pt] [--replica-repeats 3] [--refine-threads 2] [--view]
 
 The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
 ``moldsim generate scenes/detector/fast_bench.yaml --count 1 --out data/bench_fast``).
@@ -15,6 +15,10 @@ The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
   ResNet-50-FPN at 1024 px (untrained weights: the timing is the architecture's), then the
   Hough refiner on each of the 4 ground-truth boxes (its detections are meaningless).
 * separately: reading the PNG file (``cv2.imread``, and the whole ``read_capture``).
+* ``--view``: the refine stage on the 4 ground-truth boxes again with the frame's view (its
+  ``meta.json``: camera and panel pose), which makes the model refiner fit the relief for
+  the top-face centre (the 2-D fit's centre without a view is 4-5 px off it at full
+  resolution); timed and scored as the plain one.
 
 Times are medians of ``--repeats`` after one warm-up (min beside). The ratio is
 replica / fast, both measured here, in this process, on the same cores.
@@ -63,6 +67,8 @@ def main(argv=None) -> None:
     ap.add_argument("--refine-threads", type=int, default=1,
                     help="crosses refined at once (FastDetector.refine_threads); the 4 ground-truth boxes are "
                          "timed both on one thread and on this many")
+    ap.add_argument("--view", action="store_true",
+                    help="also refine the 4 ground-truth boxes with the frame's view (the relief fit)")
     a = ap.parse_args(argv)
 
     import cv2
@@ -117,6 +123,7 @@ def main(argv=None) -> None:
                                     "model", None, nan_centres)
             times.append(time.perf_counter() - t0)
     det.refine_threads = a.refine_threads
+    with_view = _refine_with_view(det, mosaic, cam, boxes4, nan_centres, a) if a.view else None
 
     # --- the paper's replica
     from detector.model import build_model
@@ -171,6 +178,14 @@ def main(argv=None) -> None:
     errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits4, kp4) if ok]
     print(f"  those fits: {sum(ok for _, ok in fits4)}/{len(fits4)} accepted, distance to the top-face centre "
           f"{np.round(errs, 2).tolist()} px (no view given)")
+    if with_view is not None:
+        times1, times_n, fits_v = with_view
+        errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits_v, kp4) if ok]
+        print(f"  with the frame's view (relief fit): median {_stats(times1)[0] * 1e3:.1f} ms on one thread, "
+              f"{_stats(times_n)[0] * 1e3:.1f} ms on {a.refine_threads}; fast total with it: "
+              f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(times_n)[0]) * 1e3:.1f}"
+              f" ms ({a.refine_threads}); {sum(ok for _, ok in fits_v)}/{len(fits_v)} accepted, distance to the "
+              f"top-face centre {np.round(errs, 2).tolist()} px")
     rmed, rmn = _stats(rep)
     print(f"paper's replica: median {rmed * 1e3:.0f} ms (min {rmn * 1e3:.0f}) over {a.replica_repeats} runs")
     for k, v in rep_stages.items():
@@ -186,6 +201,26 @@ def main(argv=None) -> None:
         print(f"  score {d['score']:.2f} centre ({c[0]:.2f}, {c[1]:.2f}) v={d['keypoints'][2]}  "
               f"nearest ground-truth top-face centre {err:.2f} px")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
+
+
+def _refine_with_view(det, mosaic, cam, boxes, nan_centres, a):
+    """(times on one thread, times on ``a.refine_threads``, fits) of the refine stage on
+    ``boxes`` with the frame's view (the sample's ``meta.json``)."""
+    from detector.refine import view_from_sample_meta
+
+    view = view_from_sample_meta(json.loads((SAMPLE / "meta.json").read_text()), str(SAMPLE / "meta.json"))
+    which = range(len(boxes))
+    det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model", view, nan_centres)
+    times1, times_n, fits = [], [], []
+    for _ in range(a.repeats):
+        for threads, times in ((1, times1), (a.refine_threads, times_n)):
+            det.refine_threads = threads
+            t0 = time.perf_counter()
+            fits = det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model",
+                                   view, nan_centres)
+            times.append(time.perf_counter() - t0)
+    det.refine_threads = a.refine_threads
+    return times1, times_n, fits
 
 
 if __name__ == "__main__":
