@@ -276,6 +276,16 @@ def judge_texture(vec, profile, fitted, signals, local, clutter, noise, cov, res
     return Outcome(vec, profile, verdict(tests), cov, residual_variance, chi2, quality)
 
 
+def max_relief_shift(fit, dims, params) -> float:
+    """The largest accepted move of a relief fit's centre (px): ``params.max_relief_shift_px``
+    or ``params.max_relief_shift_mm`` at the fit's scale (its two top faces' mean width in
+    px over the CAD's ``dims.bar_width_mm``), whichever is larger."""
+    widths = [g.width for g in fit.geometry]
+    px_per_mm = float(np.mean(widths)) / dims.bar_width_mm if widths and dims.bar_width_mm > 0 else 0.0
+    scaled = params.max_relief_shift_mm * px_per_mm
+    return max(params.max_relief_shift_px, scaled if math.isfinite(scaled) else 0.0)
+
+
 def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bool) -> str:
     """The relief fit (:class:`~detector.refine.relief.ReliefFit`, crop-local) started
     from the 2-D fit ``vec``: the first failed test, or ''. Its own tests: near the 2-D
@@ -283,8 +293,9 @@ def judge_relief(fit, vec, view, origin, params, noise, half_extent, rescued: bo
     four arms of one strength above the noise, each as long as the view (or the longest
     arm) says, or cut by the crop."""
     shift = math.hypot(fit.centre[0] - vec[CX], fit.centre[1] - vec[CY])
-    if not shift <= params.max_relief_shift_px:
-        return f"centre moved {shift:.1f} px from the 2-D fit's (> {params.max_relief_shift_px:g})"
+    limit = max_relief_shift(fit, view.dims if view is not None else params.marker, params)
+    if not shift <= limit:
+        return f"centre moved {shift:.1f} px from the 2-D fit's (> {limit:.3g})"
     if view is not None and not rescued:
         # an accepted 2-D cross's bar lies on its top face, a wall or the wall's mirror image:
         # across bar j within 2 |b_j| + draft + half the top face of the top-face axis (a

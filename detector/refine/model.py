@@ -142,7 +142,12 @@ class ModelParams:
         to the background (False: measured better on the clean renders, where a free top
         face next to a bright wall can stand in for part of it) [False].
     max_relief_shift_px : largest accepted distance between the relief fit's centre and
-        the 2-D fit's [4].
+        the 2-D fit's, px [4]; or ``max_relief_shift_mm`` on the panel at the marker's
+        scale, whichever is larger (:func:`detector.refine.accept.max_relief_shift`).
+    max_relief_shift_mm : the same on the panel, mm [1.2: the 4 px at the default scene's
+        half resolution, 3.29 px/mm]: the relief's displacement is a length on the panel,
+        so in pixels it grows with the magnification (full resolution, 6.6 px/mm: 2-D fits
+        4.2-4.6 px from the relief fit's centre, which the 4 px rejected).
     relief_rescue : when the 2-D fit is rejected but finite, its centre in the box and its
         axes apart, still fit the relief from it and judge that fit on its own (the 2-D
         cross fails the chi^2 and arm tests on a relief seen obliquely) [True].
@@ -187,6 +192,7 @@ class ModelParams:
     marker: MarkerDims = MarkerDims()
     relief_free_top: bool = False
     max_relief_shift_px: float = 4.0
+    max_relief_shift_mm: float = 1.2
     relief_rescue: bool = True
     mismatch_rel_relief: float = 0.15
     relief_pool: bool = True

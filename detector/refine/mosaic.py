@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.refine.accept import relief_shared_reason
+from detector.refine.accept import max_relief_shift, relief_shared_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected, robust_noise_sigma
 from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import ModelParams, refine_model
@@ -131,7 +131,7 @@ def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, param
     view : the camera and panel pose (:class:`~detector.refine.view.MarkerView`): p and the
         bars' geometry come from it (None: rejected, saying so).
     params : :class:`ModelParams` of the start fits and of the acceptance tests (its
-        ``max_relief_centre_sigma_px``, ``max_relief_shift_px``, ``min_arm_amplitude``,
+        ``max_relief_centre_sigma_px``, ``max_relief_shift_px`` and ``_mm``, ``min_arm_amplitude``,
         ``min_arm_snr``, ``min_arm_ratio``, ``min_arm_px``; the residuals' test is
         :data:`MOSAIC_MAX_RESIDUAL_SCALE`).
     saturated : (2H, 2W) bool, pixels left out (any frame at the maximum DN), or None.
@@ -448,8 +448,9 @@ def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: floa
     if not skew <= MAX_SKEW_DEG:
         return f"bars {skew:.1f} deg from perpendicular on the panel (> {MAX_SKEW_DEG:g})"
     shift = math.hypot(fit.centre[0] - start_centre[0], fit.centre[1] - start_centre[1])
-    if not shift <= params.max_relief_shift_px:
-        return f"centre moved {shift:.1f} px from the start's (> {params.max_relief_shift_px:g})"
+    limit = max_relief_shift(fit, view.dims, params)
+    if not shift <= limit:
+        return f"centre moved {shift:.1f} px from the start's (> {limit:.3g})"
     # explained to near the raw pixels' noise: a weave's texture is in every raw pixel and
     # not in the model, and there the fit's small sigma would hide a biased centre; the
     # residuals' robust (MAD) sigma, so that a render's sparse fireflies do not count

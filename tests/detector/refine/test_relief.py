@@ -543,3 +543,42 @@ def test_a_flat_marker_in_a_view_keeps_the_2d_fit(rng):
         relief = refine_cross(image, box, view=tall)  # a flat cross is no relief: accepted or not, it was tried
         assert "relief_negligible" not in relief.quality
         assert "relief_shift_px" in relief.quality or "relief fit" in relief.reason
+
+
+def test_the_shift_limit_is_a_length_on_the_panel(rng):
+    """At full resolution (6.58 px/mm) a relief seen obliquely (|p| = 4.6 px) puts the 2-D
+    fit ~5 px from the top-face centre: beyond the 4 px set at half resolution (3.29 px/mm),
+    within ``max_relief_shift_mm`` = 1.2 mm at the marker's scale. The relief fit is kept and
+    lands on the top face; with the limit in pixels alone it is rejected for the move."""
+    scale = 2 * K_SCALE
+    kept = []
+    for _ in range(3):
+        c = np.array([80.0, 80.0]) + rng.uniform(-0.5, 0.5, 2)
+        theta, angle = rng.uniform(0, 90), rng.uniform(0, 2 * math.pi)
+        p = 4.6 * np.array([math.cos(angle), math.sin(angle)])
+        image = draw_relief_cross((161, 161), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
+                                  DIMS.draft_extension_mm * scale, p, 0.3, 1.0,
+                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
+        box, view = (c[0] - 72, c[1] - 72, c[0] + 72, c[1] + 72), LocalView(tuple(p), scale)
+        fit = refine_cross(image, box, view=view)
+        pixels_only = refine_cross(image, box, view=view, params=ModelParams(max_relief_shift_mm=0.0))
+        assert fit.accepted and fit.quality["relief_shift_px"] > 4.0
+        assert not pixels_only.accepted and "centre moved" in pixels_only.reason
+        kept.append(math.hypot(fit.x - c[0], fit.y - c[1]))
+    assert max(kept) < 0.3
+
+
+def test_the_shift_limit_at_half_resolution_stays_four_pixels():
+    from types import SimpleNamespace
+
+    from detector.refine.accept import max_relief_shift
+    from detector.refine.view import BarGeometry
+
+    def fit_at(px_per_mm):
+        width = DIMS.bar_width_mm * px_per_mm
+        return SimpleNamespace(geometry=[BarGeometry(width, 0.3, 0.0), BarGeometry(width, 0.3, 0.0)])
+
+    params = ModelParams()
+    assert max_relief_shift(fit_at(K_SCALE), DIMS, params) == 4.0  # 1.2 mm x 3.29 = 3.95 px < 4
+    assert max_relief_shift(fit_at(2 * K_SCALE), DIMS, params) == pytest.approx(1.2 * 2 * K_SCALE)
+    assert max_relief_shift(fit_at(1.0), DIMS, params) == 4.0
