@@ -13,7 +13,9 @@ and prints per way: markers kept, those within 0.5 px (the accurate-centre tau),
 and the largest distance to the true top-face centre (``meta.json``'s ``top``), and the
 mean time per marker (one thread; this machine, as loaded as it is). With ``-v`` every marker's line.
 ``--without tolerant|cells|texture|robust|hops`` (repeatable) turns the texture-tolerant mosaic
-fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only`` skips the per-angle rows.
+fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only`` skips the per-angle rows,
+``--no-mosaic`` the mosaic's; ``--param NAME=VALUE`` (repeatable) sets a :class:`~detector.refine.ModelParams`
+field for every fit (e.g. ``--param max_relief_shift_mm=0``).
 ``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
 moved onto the true top-face centre (their axes as they are) and prints each one's distance
 and weighted residual variance beside the kept fit's: a kept fit off the truth whose
@@ -55,6 +57,8 @@ def main() -> None:
     ap.add_argument("-v", "--verbose", action="store_true")
     ap.add_argument("--without", action="append", default=[], choices=sorted(_WITHOUT))
     ap.add_argument("--mosaic-only", action="store_true")
+    ap.add_argument("--no-mosaic", action="store_true")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--from-truth", action="store_true")
     args = ap.parse_args()
     from detector.refine import mosaic
@@ -62,7 +66,8 @@ def main() -> None:
     for name in args.without:
         setattr(mosaic, _WITHOUT[name], type(getattr(mosaic, _WITHOUT[name]))(0))
         print(f"without {name}: mosaic.{_WITHOUT[name]} = {getattr(mosaic, _WITHOUT[name])}")
-    ways = ("mosaic",) if args.mosaic_only else ("dolp", "s0", "mosaic")
+    ways = ("mosaic",) if args.mosaic_only else ("dolp", "s0") if args.no_mosaic else ("dolp", "s0", "mosaic")
+    params = _model_params(args.param)
     errors = {k: [] for k in ways}
     times = {k: [] for k in ways}
     frames = set()
@@ -82,10 +87,10 @@ def main() -> None:
             for way in ways:
                 t0 = time.perf_counter()
                 if way == "mosaic":
-                    fit = refine_cross_mosaic(capture.mosaic, capture.layout, box, view, saturated=capture.saturated,
+                    fit = refine_cross_mosaic(capture.mosaic, capture.layout, box, view, params, saturated=capture.saturated,
                                               per_angle=per_angle)
                 else:
-                    fit = refine_cross(images[way], box, view=view)
+                    fit = refine_cross(images[way], box, view=view, params=params)
                 times[way].append(time.perf_counter() - t0)
                 error = math.hypot(fit.x - m["top"][0], fit.y - m["top"][1]) if fit.accepted else math.nan
                 errors[way].append(error)
@@ -105,6 +110,27 @@ def main() -> None:
         name = {"dolp": "relief, DoLP (bilinear)", "s0": "relief, S0 (bilinear)", "mosaic": "relief, mosaic"}[way]
         print(f"| {name} | {ok.sum()}/{e.size} | {(e[ok] < 0.5).sum()} | {med} | {top} | "
               f"{1e3 * np.mean(times[way]):.0f} |")
+
+
+def _model_params(settings):
+    """:class:`~detector.refine.ModelParams` with ``NAME=VALUE`` settings (floats, ints, or
+    true/false); an unknown name or a bad value ends the run with one line."""
+    import dataclasses
+
+    from detector.refine import ModelParams
+
+    fields = {f.name: f for f in dataclasses.fields(ModelParams)}
+    values = {}
+    for item in settings:
+        name, _, text = item.partition("=")
+        if name not in fields or not text:
+            raise SystemExit(f"--param {item}: expected NAME=VALUE with NAME a ModelParams field")
+        default = getattr(ModelParams(), name)
+        try:
+            values[name] = (text.lower() == "true") if isinstance(default, bool) else type(default)(text)
+        except (TypeError, ValueError):
+            raise SystemExit(f"--param {item}: not a {type(default).__name__}") from None
+    return ModelParams(**values)
 
 
 def _from_truth(capture, per_angle, box, view, top) -> str:
