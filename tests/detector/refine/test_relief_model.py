@@ -156,3 +156,30 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
             columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *walls,
                                 cp * (1 - xp / np.hypot(xp, height)), (1 - cm) * (1 - xm / np.hypot(xm, height))], axis=2)
             np.testing.assert_allclose(compiled[b], _least_squares_costs(columns, values), rtol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_the_plain_2d_cross_is_the_flat_relief_with_a_free_top_face(rng, backend):
+    """Issue 10's special case p = 0: with no draft and no base offset (a flat marker) the
+    relief model's columns hold the plain 2-D cross ("bar" profile, :mod:`detector.refine.cross`)
+    exactly: the plane plus C times its top-face union column is ``cross.evaluate``'s image
+    to 1e-11 (cross.py skips edges beyond 7 sigma); its walls, caps and mirror strips are
+    all zeros (the halos are free columns the 2-D cross has at amplitude 0)."""
+    import math
+
+    from detector.refine import cross
+    from detector.refine.relief_model import _Relief, relief_kernel
+    from detector.refine.view import BarGeometry, MarkerDims
+
+    yy, xx = (a.ravel().astype(np.float64) - 30.0 for a in np.mgrid[:61, :61])
+    cx, cy, phi = *rng.uniform(-1, 1, 2), rng.uniform(0, math.pi / 2)
+    w, s, contrast, a, bx, by = 2.3, 0.8, -0.7, 1.2, 0.01, -0.02
+    arms = rng.uniform(18, 24, 4)
+    vec = np.array([cx, cy, phi, phi + math.pi / 2 + 0.05, w, s, contrast, a, bx, by, *arms])
+    model = _Relief(xx, yy, np.zeros(xx.size), MarkerDims(), [BarGeometry(w, 0.0, 0.0)] * 2, np.zeros(2), True,
+                    kernel=relief_kernel(backend))
+    m, _ = model.design(np.array([cx, cy, vec[2], vec[3], s, *arms]))
+    plane = m[:, 0] * (a + bx * cx + by * cy) + m[:, 1] * bx + m[:, 2] * by  # the relief's plane is about the centre
+    np.testing.assert_allclose(plane + contrast * m[:, 3], cross.evaluate(vec, xx, yy, "bar")[0], rtol=0, atol=1e-11)
+    assert np.all(m[:, 4:12] == 0.0) and np.all(m[:, 16:20] == 0.0)
+    assert np.abs(m[:, 12:16]).max() > 0.1
