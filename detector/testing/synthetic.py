@@ -520,3 +520,27 @@ def draw_relief_cross(shape, centre, angles_deg, bar_width, arm_length, draft, h
     signal = gaussian_filter(signal.reshape(px.shape), max(float(blur_sigma), 0.0) * n, mode="nearest")
     image = background + _area_mean(signal, n)
     return add_noise(image, rng, noise_sigma)
+
+
+def random_relief_case(rng: np.random.Generator, px_per_mm: float, draft_mm: float, *, p_size: float | None = None,
+                       blur_sigma: float = 0.15, noise_sigma: float = 0.03):
+    """A random relief cross (:func:`draw_relief_cross`) of a 20 mm marker with 0.5 mm bars
+    at ``px_per_mm``, as the relief tests draw them: ``(image, centre, p, box)``. The square
+    crop is ~24.6 mm wide (81 px at 3.29 px/mm), the top-face centre within 0.5 px of its
+    middle, the axes at a random angle, ``p`` uniform in [-1.5, 1.5]^2 px (or ``p_size``
+    long at a random angle), the four walls' levels 0.3-1.0 of one random sign, Gaussian
+    noise ``noise_sigma``; the box 0.9 of the half-width round the centre."""
+    half = int(round(12.3 * px_per_mm))
+    centre = np.array([half, half], dtype=np.float64) + rng.uniform(-0.5, 0.5, 2)
+    theta = rng.uniform(0, 90)
+    if p_size is None:
+        p = rng.uniform(-1.5, 1.5, 2)
+    else:
+        angle = rng.uniform(0, 2 * np.pi)
+        p = p_size * np.array([np.cos(angle), np.sin(angle)])
+    walls = rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1])
+    image = draw_relief_cross((2 * half + 1, 2 * half + 1), centre, (theta, theta + 90), 0.5 * px_per_mm,
+                              10 * px_per_mm, draft_mm * px_per_mm, p, blur_sigma, 1.0, walls, rng=rng,
+                              noise_sigma=noise_sigma)
+    r = 0.9 * half
+    return image, centre, p, (centre[0] - r, centre[1] - r, centre[0] + r, centre[1] + r)

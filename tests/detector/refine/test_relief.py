@@ -20,7 +20,7 @@ import pytest
 
 from detector.refine import ModelParams, refine_cross, refine_crosses
 from detector.refine.view import LocalView, MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
-from detector.testing.synthetic import draw_relief_cross
+from detector.testing.synthetic import draw_relief_cross, random_relief_case
 from moldsim.errors import ConfigError
 
 F_PX, DISTANCE, CX, CY = 1811.6, 550.0, 511.5, 374.5
@@ -414,12 +414,7 @@ def test_relief_fit_stops_once_its_centre_has_settled(rng):
 
     scale, checked, saved = 3.29, 0, []
     for k in range(10):
-        c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
-        theta, p = rng.uniform(0, 90), rng.uniform(-1.5, 1.5, 2)
-        image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
-                                  DIMS.draft_extension_mm * scale, p, 0.15, 1.0,
-                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
-        box = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36)
+        image, _, p, box = random_relief_case(rng, scale, DIMS.draft_extension_mm)
         how = dict(view=LocalView(tuple(p), scale)) if k < 6 else dict(params=ModelParams(relief="image"))
         fits = []
         for tol in (None, CENTRE_TOL_SIGMA):
@@ -553,13 +548,8 @@ def test_the_shift_limit_is_a_length_on_the_panel(rng):
     scale = 2 * K_SCALE
     kept = []
     for _ in range(3):
-        c = np.array([80.0, 80.0]) + rng.uniform(-0.5, 0.5, 2)
-        theta, angle = rng.uniform(0, 90), rng.uniform(0, 2 * math.pi)
-        p = 4.6 * np.array([math.cos(angle), math.sin(angle)])
-        image = draw_relief_cross((161, 161), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
-                                  DIMS.draft_extension_mm * scale, p, 0.3, 1.0,
-                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
-        box, view = (c[0] - 72, c[1] - 72, c[0] + 72, c[1] + 72), LocalView(tuple(p), scale)
+        image, c, p, box = random_relief_case(rng, scale, DIMS.draft_extension_mm, p_size=4.6, blur_sigma=0.3)
+        view = LocalView(tuple(p), scale)
         fit = refine_cross(image, box, view=view)
         pixels_only = refine_cross(image, box, view=view, params=ModelParams(max_relief_shift_mm=0.0))
         assert fit.accepted and fit.quality["relief_shift_px"] > 4.0

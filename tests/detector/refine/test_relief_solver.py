@@ -19,7 +19,7 @@ import pytest
 from detector.refine import refine_cross
 from detector.refine.relief_solver import STOPPED, levenberg_marquardt
 from detector.refine.view import LocalView, MarkerDims
-from detector.testing.synthetic import draw_relief_cross
+from detector.testing.synthetic import random_relief_case
 
 
 def _linear(a, b):
@@ -88,14 +88,10 @@ def test_the_relief_fit_with_a_view_finds_the_centre_scipy_finds(rng):
     from detector.refine import model
     from detector.refine.relief import fit_relief
 
-    scale, dims = 3.29, MarkerDims()
+    scale = 3.29
     for _ in range(6):
-        c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)
-        theta, p = rng.uniform(0, 90), rng.uniform(-1.5, 1.5, 2)
-        image = draw_relief_cross((81, 81), c, (theta, theta + 90), 0.5 * scale, 10 * scale,
-                                  dims.draft_extension_mm * scale, p, 0.15, 1.0,
-                                  rng.uniform(0.3, 1.0, 4) * rng.choice([-1, 1]), rng=rng, noise_sigma=0.03)
-        box, view = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36), LocalView(tuple(p), scale)
+        image, _, p, box = random_relief_case(rng, scale, MarkerDims().draft_extension_mm)
+        view = LocalView(tuple(p), scale)
         fits = []
         for solver in ("lm", "trf"):
             with mock.patch.object(model, "fit_relief", partial(fit_relief, centre_tol=None, solver=solver)):
