@@ -148,6 +148,10 @@ class ModelParams:
         half resolution, 3.29 px/mm]: the relief's displacement is a length on the panel,
         so in pixels it grows with the magnification (full resolution, 6.6 px/mm: 2-D fits
         4.2-4.6 px from the relief fit's centre, which the 4 px rejected).
+    relief_solver : the relief fit's least squares: ``"trf"`` (scipy's) or ``"lm"`` (its own
+        Levenberg-Marquardt, :mod:`detector.refine.relief_solver`: 1.1-1.2x faster with a view,
+        the same centres where the cost has one minimum, other minima on textured crops;
+        docs/refiner.md) ["trf"].
     relief_rescue : when the 2-D fit is rejected but finite, its centre in the box and its
         axes apart, still fit the relief from it and judge that fit on its own (the 2-D
         cross fails the chi^2 and arm tests on a relief seen obliquely) [True].
@@ -193,6 +197,7 @@ class ModelParams:
     relief_free_top: bool = False
     max_relief_shift_px: float = 4.0
     max_relief_shift_mm: float = 1.2
+    relief_solver: str = "trf"
     relief_rescue: bool = True
     mismatch_rel_relief: float = 0.15
     relief_pool: bool = True
@@ -202,6 +207,8 @@ class ModelParams:
             raise ValueError(f"profile must be 'bar', 'double_edge' or 'auto', got {self.profile!r}")
         if self.solver not in ("lm", "scipy"):
             raise ValueError(f"solver must be 'lm' or 'scipy', got {self.solver!r}")
+        if self.relief_solver not in ("trf", "lm"):
+            raise ValueError(f"relief_solver must be 'trf' or 'lm', got {self.relief_solver!r}")
         if self.relief not in RELIEF_MODES:
             raise ValueError(f"relief must be one of {RELIEF_MODES}, got {self.relief!r}")
         if self.backend not in BACKENDS:
@@ -394,7 +401,8 @@ def _relief(pixels, finite, xx, yy, vec, origin, params: ModelParams, view: Mark
         if geometry is None:
             return "the view's ray misses the panel"
     use = band_mask(vec, xx, yy, margin_sigmas=2.5, margin_px=6.0) & finite.ravel()
-    fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top, backend=params.backend)
+    fit = fit_relief(pixels, use, xx, yy, start, dims, geometry, params.relief_free_top, backend=params.backend,
+                     solver=params.relief_solver)
     if isinstance(fit, str):
         return fit
     if sink is not None:

@@ -404,7 +404,8 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
                      prepared.geometry, params.relief_free_top, max_nfev=1 if probe else 60, backend=params.backend,
                      hops=MOSAIC_HOPS if prepared.tolerant and not probe else 0,
                      robust_rounds=MOSAIC_ROBUST_ROUNDS if prepared.tolerant and not probe else 0,
-                     stokes_factors=prepared.factors, cells=prepared.cells, fixed_columns=prepared.fixed)
+                     stokes_factors=prepared.factors, cells=prepared.cells, fixed_columns=prepared.fixed,
+                     solver=params.relief_solver)
     if isinstance(fit, str) or probe:
         return fit
     noise = mosaic_noise_sigma(prepared.values)

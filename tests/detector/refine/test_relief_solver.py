@@ -148,3 +148,19 @@ def test_the_centre_settled_rule_ignores_damped_steps():
         except StopIteration:
             stopped = True
         assert stopped == stops
+
+
+def test_model_params_choose_the_relief_solver(rng):
+    """``ModelParams(relief_solver=...)`` reaches the relief fit: "lm" and "trf" both stop
+    within ``CENTRE_TOL_SIGMA`` of the one minimum (so within twice that of each other); a
+    third name is refused."""
+    from detector.refine import ModelParams
+    from detector.refine.relief import CENTRE_TOL_SIGMA
+
+    image, _, p, box = random_relief_case(rng, 3.29, MarkerDims().draft_extension_mm)
+    view = LocalView(tuple(p), 3.29)
+    lm, trf = (refine_cross(image, box, view=view, params=ModelParams(relief_solver=s)) for s in ("lm", "trf"))
+    assert lm.accepted and trf.accepted and (lm.x, lm.y) != (trf.x, trf.y)
+    assert math.hypot(lm.x - trf.x, lm.y - trf.y) <= 2 * CENTRE_TOL_SIGMA * math.sqrt(np.trace(trf.cov))
+    with pytest.raises(ValueError, match="relief_solver"):
+        ModelParams(relief_solver="dogleg")
