@@ -13,9 +13,9 @@ and prints per way: markers kept, those within 0.5 px (the accurate-centre tau),
 and the largest distance to the true top-face centre (``meta.json``'s ``top``), and the
 mean time per marker (one thread; this machine, as loaded as it is). With ``-v`` every marker's line.
 ``--without tolerant|cells|texture|robust|hops`` (repeatable) turns the texture-tolerant mosaic
-fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only`` skips the per-angle rows,
-``--no-mosaic`` the mosaic's; ``--param NAME=VALUE`` (repeatable) sets a :class:`~detector.refine.ModelParams`
-field for every fit (e.g. ``--param max_relief_shift_mm=0``).
+fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only``
+skips the per-angle rows, ``--no-mosaic`` the mosaic's; ``--param NAME=VALUE`` (repeatable) sets a
+:class:`~detector.refine.ModelParams` field for every fit (e.g. ``--param max_relief_shift_mm=0``).
 ``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
 moved onto the true top-face centre (their axes as they are) and prints each one's distance
 and weighted residual variance beside the kept fit's: a kept fit off the truth whose
@@ -87,8 +87,8 @@ def main() -> None:
             for way in ways:
                 t0 = time.perf_counter()
                 if way == "mosaic":
-                    fit = refine_cross_mosaic(capture.mosaic, capture.layout, box, view, params, saturated=capture.saturated,
-                                              per_angle=per_angle)
+                    fit = refine_cross_mosaic(capture.mosaic, capture.layout, box, view, params,
+                                              saturated=capture.saturated, per_angle=per_angle)
                 else:
                     fit = refine_cross(images[way], box, view=view, params=params)
                 times[way].append(time.perf_counter() - t0)

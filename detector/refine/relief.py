@@ -38,10 +38,11 @@ Two ways to know the geometry:
   one length (the cross is symmetric), so the arm ends place the centre along each bar.
 
 As in :mod:`detector.refine.model`, ``s^2 = blur^2 + 1/12`` folds the pixel's area into one
-Gaussian. Least squares by ``scipy.optimize.least_squares`` (or :mod:`detector.refine.relief_solver`) on the band of pixels around
-the bars, given the exact Jacobian ``J`` of the variable-projection residual
-(:meth:`_Relief.jacobian`: forward-mode derivatives of the design matrix,
-:mod:`detector.refine._dual`, or the compiled kernel :mod:`detector.refine._numba.relief`);
+Gaussian. Least squares by ``scipy.optimize.least_squares`` (or, opt-in,
+:mod:`detector.refine.relief_solver`) on the band of pixels around the bars, given the
+exact Jacobian ``J`` of the variable-projection residual (:meth:`_Relief.jacobian`:
+forward-mode derivatives of the design matrix, :mod:`detector.refine._dual`, or the compiled
+kernel :mod:`detector.refine._numba.relief`);
 the covariance of the nonlinear parameters is ``sigma^2 (J^T J)^-1`` (the linear ones
 profiled out). The model itself (design matrix, residual, Jacobian) is
 :mod:`detector.refine.relief_model`; this module starts, runs and reports the fit.
@@ -325,7 +326,8 @@ def _bar_offsets_grid(xx, yy, data, start: ReliefStart, s: float, dims, geometry
                      for cost, delta in zip(row, deltas)]
             b_grid = []
         z = dd[None, :] - deltas[:, None]  # every offset at once (elementwise: one offset's values)
-        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s)) if len(b_grid) else None  # as for every b
+        # the numpy path: the top face's edges, the same for every b
+        inner = (dual.ndtr((z - half) / s), dual.ndtr((z + half) / s)) if len(b_grid) else None
         for b in b_grid:
             reaches = _wall_reaches(draft, b)
             walls, halos = _wall_and_halo_strips(z, half, reaches, height, s, inner)
@@ -398,8 +400,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         tolerances alone (``xtol`` 1e-8, ``ftol`` 1e-10) [:data:`CENTRE_TOL_SIGMA`].
     solver : with the analytic Jacobian, ``"trf"`` (``scipy.optimize.least_squares``, the
         default) or ``"lm"`` (:func:`detector.refine.relief_solver.levenberg_marquardt`:
-        less overhead per iteration; on drawn crosses with a view the same centres to 1e-5 px,
-        1.1x faster; on make demo's textured crops, whose cost has several minima, other
+        less overhead per iteration; on drawn crosses with a view the same centres to 8e-5 px,
+        1.1-1.2x faster; on make demo's textured crops, whose cost has several minima, other
         minima than trf's in 85 of 130 fits, 50 lower and 35 higher, with more evaluations:
         not the default, see docs/refiner.md); the 2-point Jacobian always runs scipy's.
     robust_rounds : refits with Cauchy weights (scale :data:`~detector.refine.texture.CAUCHY`

@@ -1,4 +1,4 @@
-"""Levenberg-Marquardt with simple bounds, for the relief fit (``fit_relief(..., solver="lm")``).
+"""Levenberg-Marquardt with simple bounds, for the relief fit (opt-in: ``ModelParams(relief_solver="lm")``).
 
 Written here rather than calling ``scipy.optimize.least_squares`` for speed: on the relief
 fit's problems (n ~ 2000 band pixels, 9 parameters, ~14 iterations) scipy's "trf" spends

@@ -153,8 +153,8 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
             cp, cm = ndtr((z - 0.8 - e_plus) / 0.6), ndtr((z + 0.8 + e_minus) / 0.6)
             xp, xm = np.maximum(z - 0.8 - e_plus, 0), np.maximum(-(z + 0.8 + e_minus), 0)
             walls = [w for w, e in ((lo - cp, e_plus), (cm - hi, e_minus)) if e > 0]
-            columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *walls,
-                                cp * (1 - xp / np.hypot(xp, height)), (1 - cm) * (1 - xm / np.hypot(xm, height))], axis=2)
+            halos = cp * (1 - xp / np.hypot(xp, height)), (1 - cm) * (1 - xm / np.hypot(xm, height))
+            columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *walls, *halos], axis=2)
             np.testing.assert_allclose(compiled[b], _least_squares_costs(columns, values), rtol=1e-9)
 
 
