@@ -284,11 +284,11 @@ def expand_and_project(m, factors, index, weights, root_w, w_sum, grouped, out):
 @numba.njit(**_JIT)
 def bar_grid_costs(dd, tt, values, half, height, s, lo_shifts, hi_shifts, plus_index, minus_index, delta_lo,
                    delta_hi, shown, max_cond):
-    """The start's grid search across one bar (:func:`detector.refine.relief._bar_offsets_grid`,
+    """The start's grid search across one bar (:func:`detector.refine.relief_start.bar_offsets_grid`,
     whose numpy code is the reference): per candidate ``(b, k)`` (a base offset, a top-axis
     offset ``delta_k``) the least-squares cost of the bar's 1-D model on the pixels ``(dd,
     tt, values)`` (n,): a plane ``1, z, t`` (``z = d - delta_k``), the walls shown, the
-    two halos. As :func:`detector.refine.relief._least_squares_costs`: the normal equations
+    two halos. As :func:`detector.refine.relief_start.least_squares_costs`: the normal equations
     where the gram matrix's condition number is at most ``max_cond``, else ``lstsq`` (rcond
     1e-10); the residual formed explicitly. Returns (B, K) costs.
 

@@ -113,14 +113,14 @@ def test_a_centre_the_data_do_not_constrain_is_reported_unconstrained(rng):
 
 @pytest.mark.parametrize("with_view", [True, False])
 def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
-    """``_bar_offsets_grid`` by the compiled ``bar_grid_costs`` and by its numpy reference:
+    """``bar_offsets_grid`` by the compiled ``bar_grid_costs`` and by its numpy reference:
     the same candidates (offsets and base offsets) on a drawn relief cross, and the same
     costs to 1e-9 relative on random bar pixels, including candidates whose gram matrix
     is singular (a wall's column all zeros: the lstsq branch)."""
     import math
 
-    from detector.refine.relief import (ReliefStart, _bar_offsets_grid, _grid_costs_compiled, _least_squares_costs,
-                                        relief_kernel)
+    from detector.refine.relief import ReliefStart, relief_kernel
+    from detector.refine.relief_start import bar_offsets_grid, grid_costs_compiled, least_squares_costs
     from detector.refine.view import BarGeometry, MarkerDims
     from detector.testing.synthetic import draw_relief_cross
 
@@ -135,7 +135,7 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
     start = ReliefStart(c[0] + 0.8, c[1] - 0.6, phi, phi + math.pi / 2, 0.7, (31.0, 33.0, 32.0, 34.0))
     geometry = ([BarGeometry(1.6, 0.5, float(-p @ [-math.sin(f), math.cos(f)])) for f in (phi, phi + math.pi / 2)]
                 if with_view else None)
-    found = [_bar_offsets_grid(xx, yy, image.ravel(), start, 0.7, dims, geometry, 2 if with_view else 1, kern)
+    found = [bar_offsets_grid(xx, yy, image.ravel(), start, 0.7, dims, geometry, 2 if with_view else 1, kern)
              for kern in (None, kernel)]
     assert found[0] == found[1]
     # costs on random pixels, and where every pixel has one t (the t column a multiple of the
@@ -146,7 +146,7 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
     deltas, draft, b_grid, height = np.arange(-4.0, 4.01, 0.25), 0.45, np.array([-0.6, 0.0, 0.3, 0.7]), 3.3
     reaches = np.maximum(np.stack([draft + b_grid, draft - b_grid], axis=1), 0.0)  # hidden walls at -0.6 and 0.7
     for tt in (rng.uniform(-30, 30, 300), np.full(300, 5.0)):
-        compiled = _grid_costs_compiled(kernel, dd, tt, values, deltas, 0.8, height, 0.6, draft, b_grid)
+        compiled = grid_costs_compiled(kernel, dd, tt, values, deltas, 0.8, height, 0.6, draft, b_grid)
         for b, (e_plus, e_minus) in enumerate(reaches):
             z = dd[None, :] - deltas[:, None]
             lo, hi = ndtr((z - 0.8) / 0.6), ndtr((z + 0.8) / 0.6)
@@ -155,7 +155,7 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
             walls = [w for w, e in ((lo - cp, e_plus), (cm - hi, e_minus)) if e > 0]
             halos = cp * (1 - xp / np.hypot(xp, height)), (1 - cm) * (1 - xm / np.hypot(xm, height))
             columns = np.stack([np.ones_like(z), z, np.broadcast_to(tt, z.shape), *walls, *halos], axis=2)
-            np.testing.assert_allclose(compiled[b], _least_squares_costs(columns, values), rtol=1e-9)
+            np.testing.assert_allclose(compiled[b], least_squares_costs(columns, values), rtol=1e-9)
 
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
