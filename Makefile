@@ -26,8 +26,8 @@ $(STAMP): pyproject.toml
 demo: setup
 	$(BIN)/moldsim generate scenes/default.yaml --count 6 --seed 0 --workers 1 --out $(DEMO) --resume
 	$(BIN)/moldsim preview scenes/default.yaml --index 0 --seed 0 --spp 16 --scale 0.5 --out $(DEMO)/preview.png
-	$(BIN)/moldsim score $(DEMO) --image dolp --image s0 --method model --method hough --out $(DEMO)-score --no-progress
-	$(BIN)/moldsim score $(DEMO) --image mosaic --method model --out $(DEMO)-score-mosaic --no-progress
+	$(BIN)/moldsim score $(DEMO) --image dolp --image s0 --method model --method hough --out $(DEMO)-score --no-progress --workers 2
+	$(BIN)/moldsim score $(DEMO) --image mosaic --method model --out $(DEMO)-score-mosaic --no-progress --workers 2
 	$(BIN)/moldsim detect $(DEMO)/samples/* --out $(DEMO)/detections.json
 	$(BIN)/moldsim score $(DEMO) $(DEMO)/detections.json --out $(DEMO)-detect-score --no-progress
 	@echo

@@ -68,7 +68,7 @@ def average_frames(coco: dict, wanted: int = 10) -> int | None:
 
 def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float = 0.5, box_margin_px: float = 0.0,
            with_crlb: bool = True, progress: bool = True, average: int = 10, use_view: bool = True,
-           mosaic: bool = True):
+           mosaic: bool = True, workers: int = 1):
     """Run Table 3 on a dataset; returns ``(table, result, detections)``.
 
     ``table`` is a dict with ``rows`` (one per image and method: our detection rate and
@@ -80,6 +80,7 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     refiner's relief fit on the raw mosaic's own pixels (:mod:`detector.refine.mosaic`;
     not in the paper, which refined demosaiced images only; it needs the view, so only
     with ``use_view``, and "model" in ``methods``; 10-60 s per marker and frame setting).
+    ``workers``: samples refined at once (:func:`~validation.refine_dataset.refine_dataset`).
     """
     from validation.groundtruth import load_annotations
     from validation.refine_dataset import refine_dataset
@@ -92,7 +93,7 @@ def table3(dataset: str | Path, methods=("hough", "model"), tolerance_px: float 
     settings = (1,) if single_frame_only else (n_avg, 1)  # a 1-frame burst has no average column
     images = TABLE3_IMAGES + ((MOSAIC,) if mosaic and use_view and "model" in methods else ())
     dets = refine_dataset(dataset, images, methods, settings, box_margin_px=box_margin_px,
-                          with_crlb=with_crlb, progress=progress, use_view=use_view)
+                          with_crlb=with_crlb, progress=progress, use_view=use_view, workers=workers)
     seconds = time.perf_counter() - t0
     result = score(coco, dets, ScoreConfig(tolerance_px=tolerance_px, score_rejected=True))
     by_run = {r["bin"]: r for r in result.breakdowns["run"]}

@@ -66,7 +66,7 @@ def _boxes_of_image(coco: dict, image_id: int, detections: list[dict] | None):
 
 def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",), frames=(None,),
                    detections: list[dict] | None = None, box_margin_px: float = 0.0, with_crlb: bool = True,
-                   progress: bool = True, use_view: bool = True) -> list[dict]:
+                   progress: bool = True, use_view: bool = True, workers: int = 1) -> list[dict]:
     """Refine every box of a dataset for each (frames, image type, method).
 
     Parameters
@@ -87,6 +87,9 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
         ``meta.json``, :func:`detector.refine.view_from_sample_meta`), so that its relief fit
         takes the markers' projected height vectors from it; False: the refiner sees the
         image alone, as on a capture with no known pose.
+    workers : samples refined at once, each in its own process (:func:`moldsim.executor.run_tasks`,
+        local pool); 1: one after the other in this process. The results are the same, in
+        the same order, whatever the number (each sample's fits depend on it alone).
 
     Returns
     -------
@@ -94,60 +97,90 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
     """
     from tqdm import tqdm
 
-    from detector.refine import refine_cross, view_from_sample_meta
-    from validation.crlb import crlb_for_marker
+    from moldsim.executor import ExecutorConfig, Resources, TaskFailed, run_tasks
 
     root = Path(dataset)
     coco = load_annotations(root)
-    out: list[dict] = []
     images = sorted(coco["images"], key=lambda im: int(im["id"]))
-    for im in tqdm(images, desc="refine", unit="sample", disable=not progress, file=sys.stderr, dynamic_ncols=True):
-        image_id = int(im["id"])
-        sample_dir = root / Path(im["file_name"]).parent
-        boxes = _boxes_of_image(coco, image_id, detections)
-        if not boxes:
-            continue
-        masks = {}
-        xyxys = [(x - box_margin_px, y - box_margin_px, x + w + box_margin_px, y + h + box_margin_px)
-                 for _, (x, y, w, h), _, _ in boxes]
-        single = [t for t in image_types if t != MOSAIC]
-        sigma_one = temporal_noise(sample_dir, single, xyxys) if with_crlb and single else {}
-        for n_frames in frames:
-            sample = load_sample(sample_dir, n_frames)
-            view = view_from_sample_meta(sample.meta, str(sample_dir / dataset_format.META)) if use_view else None
-            for image_type in image_types:
-                if image_type == MOSAIC:
-                    pixels, refine_one = None, _mosaic_refiner(sample, view)
-                else:
-                    pixels = sample.image(image_type)
-                    refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing
+    options = (tuple(image_types), tuple(methods), tuple(frames), float(box_margin_px), bool(with_crlb), bool(use_view))
+    jobs = []
+    for k, im in enumerate(images):
+        boxes = _boxes_of_image(coco, int(im["id"]), detections)
+        if boxes:
+            jobs.append((k, (str(root), int(im["id"]), str(Path(im["file_name"]).parent), boxes, options)))
+    per_image = {}
+    bar = tqdm(total=len(jobs), desc="refine", unit="sample", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    try:
+        for k, result in run_tasks(_refine_image, jobs, ExecutorConfig(workers=int(workers)), Resources(cpus=1)):
+            if isinstance(result, TaskFailed):
+                raise RuntimeError(f"refining {images[k]['file_name']}: {result.message}")
+            if isinstance(result, BaseException):  # the job's own error, raised here as in one process
+                raise result
+            per_image[k] = result
+            bar.update()
+    finally:
+        bar.close()
+    return [det for k in sorted(per_image) for det in per_image[k]]
 
-                    def refine_one(box, method, refine_pixels=refine_pixels):
-                        return refine_cross(refine_pixels, box, method=method, view=view)
-                for b, (category_id, (x, y, w, h), score, ann) in enumerate(boxes):
-                    xyxy = xyxys[b]
-                    fits = {method: refine_one(xyxy, method) for method in methods
-                            if image_type != MOSAIC or method == "model"}
-                    crlb_cov, crlb_inputs = None, None
-                    if with_crlb and ann is not None and pixels is not None:
-                        # One bound per marker and image: it describes the data, not the method; the
-                        # model fit's measured conditions are used where that fit was accepted.
-                        mid = ann.get("marker_id")
-                        if mid not in masks:
-                            masks[mid] = instance_mask(sample_dir, mid) if mid is not None else None
-                        sigma = sigma_one.get(image_type, [math.nan] * len(boxes))[b] / math.sqrt(sample.n_frames)
-                        crlb_cov, crlb_inputs = crlb_for_marker(pixels, xyxy, fits.get("model"), masks[mid],
-                                                                sample.meta, ann, noise_sigma=sigma)
-                    for method, fit in fits.items():
-                        det = {"image_id": image_id, "category_id": category_id, "bbox": [x, y, w, h],
-                               "score": score, "keypoints": [fit.x, fit.y, 2] if fit.accepted else
-                               [x + 0.5 * w, y + 0.5 * h, 0],
-                               "image_type": image_type, "method": method, "n_frames": sample.n_frames,
-                               "accepted": bool(fit.accepted), "reason": fit.reason, "cov": fit.cov,
-                               "crlb_cov": crlb_cov, "crlb_inputs": crlb_inputs}
-                        if not fit.accepted and "candidate_x" in fit.quality:
-                            det["candidate"] = [fit.quality["candidate_x"], fit.quality["candidate_y"]]
-                        out.append(_clean(det))
+
+def _refine_image(root: str, image_id: int, folder: str, boxes, options):
+    """Every fit of one sample (:func:`refine_dataset`'s loop body; a job of
+    :func:`moldsim.executor.run_tasks`): its detection dicts, or the exception it met
+    (returned, not raised, as the executor's jobs do)."""
+    try:
+        return _fits_of_image(image_id, Path(root) / folder, boxes, *options)
+    except Exception as error:  # noqa: BLE001  (handed to the driver, which raises it)
+        return error
+
+
+def _fits_of_image(image_id: int, sample_dir: Path, boxes, image_types, methods, frames,
+                   box_margin_px: float, with_crlb: bool, use_view: bool) -> list[dict]:
+    from detector.refine import refine_cross, view_from_sample_meta
+    from validation.crlb import crlb_for_marker
+
+    out: list[dict] = []
+    masks = {}
+    xyxys = [(x - box_margin_px, y - box_margin_px, x + w + box_margin_px, y + h + box_margin_px)
+             for _, (x, y, w, h), _, _ in boxes]
+    single = [t for t in image_types if t != MOSAIC]
+    sigma_one = temporal_noise(sample_dir, single, xyxys) if with_crlb and single else {}
+    for n_frames in frames:
+        sample = load_sample(sample_dir, n_frames)
+        view = view_from_sample_meta(sample.meta, str(sample_dir / dataset_format.META)) if use_view else None
+        for image_type in image_types:
+            if image_type == MOSAIC:
+                pixels, refine_one = None, _mosaic_refiner(sample, view)
+            else:
+                pixels = sample.image(image_type)
+                refine_pixels = sample.image(image_type, saturated_as_nan=True)  # saturation = missing
+
+                def refine_one(box, method, refine_pixels=refine_pixels):
+                    return refine_cross(refine_pixels, box, method=method, view=view)
+            for b, (category_id, (x, y, w, h), score, ann) in enumerate(boxes):
+                xyxy = xyxys[b]
+                fits = {method: refine_one(xyxy, method) for method in methods
+                        if image_type != MOSAIC or method == "model"}
+                crlb_cov, crlb_inputs = None, None
+                if with_crlb and ann is not None and pixels is not None:
+                    # One bound per marker and image: it describes the data, not the method; the
+                    # model fit's measured conditions are used where that fit was accepted.
+                    mid = ann.get("marker_id")
+                    if mid not in masks:
+                        masks[mid] = instance_mask(sample_dir, mid) if mid is not None else None
+                    sigma = sigma_one.get(image_type, [math.nan] * len(boxes))[b] / math.sqrt(sample.n_frames)
+                    crlb_cov, crlb_inputs = crlb_for_marker(pixels, xyxy, fits.get("model"), masks[mid],
+                                                            sample.meta, ann, noise_sigma=sigma)
+                for method, fit in fits.items():
+                    det = {"image_id": image_id, "category_id": category_id, "bbox": [x, y, w, h],
+                           "score": score, "keypoints": [fit.x, fit.y, 2] if fit.accepted else
+                           [x + 0.5 * w, y + 0.5 * h, 0],
+                           "image_type": image_type, "method": method, "n_frames": sample.n_frames,
+                           "accepted": bool(fit.accepted), "reason": fit.reason, "cov": fit.cov,
+                           "crlb_cov": crlb_cov, "crlb_inputs": crlb_inputs}
+                    if not fit.accepted and "candidate_x" in fit.quality:
+                        det["candidate"] = [fit.quality["candidate_x"], fit.quality["candidate_y"]]
+                    out.append(_clean(det))
     return out
 
 

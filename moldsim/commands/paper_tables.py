@@ -42,7 +42,9 @@ def _ensure_dataset(out: Path, count: int, overrides: tuple[str, ...], workers: 
               help="Samples to generate when no --dataset is given.")
 @options.overrides(note="Here a field of scenes/paper.yaml for the generated dataset (on top of "
                          "render.resolution_scale=0.5).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Render workers.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Render workers for the generated dataset, and Table 3's samples refined at once (each in its "
+                   "own process; the same results whatever the number).")
 @options.method(multiple=True, param="methods", note="For Table 3; repeatable; default: both.")
 @options.tolerance()
 @options.box_margin()
@@ -85,7 +87,8 @@ def command(out, which, dataset, count, overrides, workers, methods, tolerance, 
         dataset = _ensure_dataset(out, count, overrides, workers, progress)
     if which in ("3", "both"):
         table, result, dets = pt.table3(dataset, methods or ("hough", "model"), tolerance, box_margin,
-                                        with_crlb=not no_crlb, progress=progress, mosaic=not no_mosaic)
+                                        with_crlb=not no_crlb, progress=progress, mosaic=not no_mosaic,
+                                        workers=workers)
         table["dataset"] = str(dataset)
         (out / "table3_detections.json").write_text(json.dumps(dets))
         write_json_atomic(out / "table3.json", jsonable(table))

@@ -70,9 +70,12 @@ def headline(summary: dict) -> str:
               help="Diagnostic: also score rejected fits' candidate centres as if accepted.")
 @options.no_crlb()
 @options.view(note="With --image.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --image: samples refined at once, each in its own process (the results are the same "
+                   "whatever the number; 1: in this process).")
 @options.no_progress()
 def command(dataset, detections, out, images, methods, frames, box_margin, tolerance, reference, min_iou,
-            score_threshold, min_visible, image_type, score_rejected, no_crlb, use_view, no_progress):
+            score_threshold, min_visible, image_type, score_rejected, no_crlb, use_view, workers, no_progress):
     """Score the centres in DETECTIONS (COCO results JSON) against DATASET's ground truth.
 
     Keypoints are the refined centres in per-angle px (x right, y down, integer = pixel
@@ -103,7 +106,7 @@ def command(dataset, detections, out, images, methods, frames, box_margin, toler
 
             dets = refine_dataset(dataset, images, methods or ("model",), parse_frames(frames or ("all",)),
                                   detections=dets, box_margin_px=box_margin, with_crlb=not no_crlb,
-                                  progress=not no_progress, use_view=use_view)
+                                  progress=not no_progress, use_view=use_view, workers=workers)
             (stage / "detections.json").write_text(json.dumps(dets))
         try:
             config = ScoreConfig(tolerance_px=tolerance, reference=reference, min_iou=min_iou,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -131,6 +132,28 @@ def test_refining_the_mosaic_runs_the_model_on_the_samples_raw_pixels(tiny_datas
     assert all(layout == capture.layout and view is not None for _, layout, view in seen)
     blind = module.refine_dataset(tiny_dataset, ("mosaic",), ("model",), (None,), progress=False, use_view=False)
     assert blind and all(not d["accepted"] and "needs the view" in d["reason"] for d in blind)
+
+
+@pytest.mark.render
+def test_refining_on_two_workers_gives_the_same_results_in_the_same_order(tiny_dataset):
+    """``refine_dataset(..., workers=2)`` (each sample in its own process) returns what one
+    process returns, detection for detection; a sample that fails makes it raise, as one
+    process would. The boxes: the first sample's markers, on both samples (so that there
+    are two samples to share out)."""
+    from validation.refine_dataset import refine_dataset
+
+    coco = json.loads((tiny_dataset / "annotations.json").read_text())
+    boxes = [{"image_id": int(im["id"]), "category_id": a["category_id"], "bbox": a["bbox"], "score": 1.0}
+             for im in coco["images"] for a in coco["annotations"] if a["image_id"] == coco["images"][0]["id"]]
+    assert len({b["image_id"] for b in boxes}) == 2
+    args = (tiny_dataset, ("s0", "dolp", "mosaic"), ("model", "hough"), (None, 1), boxes)
+    one, two = (refine_dataset(*args, progress=False, workers=w) for w in (1, 2))
+    assert len(one) > 0 and json.dumps(one) == json.dumps(two)
+    broken = tiny_dataset.parent / "broken"
+    shutil.copytree(tiny_dataset, broken)
+    (broken / "samples" / "000001" / "meta.json").write_text("{")
+    with pytest.raises(Exception, match="meta.json"):
+        refine_dataset(broken, ("s0",), ("hough",), (None,), boxes, progress=False, workers=2)
 
 
 @pytest.mark.render
