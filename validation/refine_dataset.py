@@ -136,6 +136,8 @@ def _refine_image(root: str, image_id: int, folder: str, boxes, options):
 
 def _fits_of_image(image_id: int, sample_dir: Path, boxes, image_types, methods, frames,
                    box_margin_px: float, with_crlb: bool, use_view: bool) -> list[dict]:
+    """One sample's detection dicts (module docstring): each box refined for every frame
+    count, image and method, in that order."""
     from detector.refine import refine_cross, view_from_sample_meta
     from validation.crlb import crlb_for_marker
 
