@@ -306,6 +306,18 @@ def normal_equations(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, p
     Jacobian ``jt`` (p, >= N, the widths and the blur in log units), ``hessian`` (p, p)
     = J^T J and ``gradient`` (p,) = J^T r, the arm-length prior's terms included (one
     weight per arm); returns the cost (squared residuals plus the prior's)."""
+    cost = _residual_and_jacobian(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, prior_weights, want_jac,
+                                  residual, jt)
+    if want_jac:
+        _normal_from_jacobian(q, xx.shape[0], prior_centre, prior_weights, residual, jt, hessian, gradient)
+    return cost
+
+
+@numba.njit(**_JIT)
+def _residual_and_jacobian(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, prior_weights, want_jac,
+                           residual, jt):
+    """:func:`normal_equations`' first half: the residual, the cost and (``want_jac``) the
+    scaled, weighted transposed Jacobian ``jt``; not its O(p^2 N) products."""
     vec = to_full(q)
     n, p = xx.shape[0], q.shape[0]
     _fill(vec, xx, yy, profile, want_jac, residual, jt)
@@ -325,18 +337,27 @@ def normal_equations(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre, p
             if weighted:
                 for k in range(p):
                     jt[k, i] *= sqrt_w[i]
-        _gram(jt, residual, n, hessian, gradient)
     for j in range(4):
         prior = prior_weights[j] * (vec[L1P + j] - prior_centre[j])
         cost += prior * prior
-        if want_jac:
-            hessian[L1P + j, L1P + j] += prior_weights[j] * prior_weights[j]
-            gradient[L1P + j] += prior_weights[j] * prior
-    if want_jac:
-        for a in range(p):
-            for b in range(a):
-                hessian[a, b] = hessian[b, a]
     return cost
+
+
+@numba.njit(**_JIT)
+def _normal_from_jacobian(q, n, prior_centre, prior_weights, residual, jt, hessian, gradient):
+    """:func:`normal_equations`' second half: ``hessian`` = J^T J and ``gradient`` = J^T r
+    from :func:`_residual_and_jacobian`'s ``jt`` and ``residual`` at ``q``, the prior's
+    terms added."""
+    vec = to_full(q)
+    p = q.shape[0]
+    _gram(jt, residual, n, hessian, gradient)
+    for j in range(4):
+        prior = prior_weights[j] * (vec[L1P + j] - prior_centre[j])
+        hessian[L1P + j, L1P + j] += prior_weights[j] * prior_weights[j]
+        gradient[L1P + j] += prior_weights[j] * prior
+    for a in range(p):
+        for b in range(a):
+            hessian[a, b] = hessian[b, a]
 
 
 @numba.njit(**_JIT)
@@ -408,9 +429,13 @@ def levenberg_marquardt(q, xx, yy, data, sqrt_w, weighted, profile, prior_centre
                         and predicted <= cost_tolerance * cost)
                 trial = q + step
                 if plausible(to_full(trial), half_size):
-                    cost_new = normal_equations(trial, xx, yy, data, sqrt_w, weighted, profile, prior_centre,
-                                                prior_weights, not last, residual_new, hessian_new, gradient_new, jt)
+                    # the gram (O(p^2 N)) only once the step is taken: a rejected step needs its cost alone
+                    cost_new = _residual_and_jacobian(trial, xx, yy, data, sqrt_w, weighted, profile, prior_centre,
+                                                      prior_weights, not last, residual_new, jt)
             if np.isfinite(cost_new) and cost_new <= cost:
+                if not last:
+                    _normal_from_jacobian(trial, n, prior_centre, prior_weights, residual_new, jt, hessian_new,
+                                          gradient_new)
                 break
             damping *= 10.0
             if damping > 1e6:
