@@ -1,7 +1,8 @@
 """The numba kernels of the "model" refiner (:class:`detector.refine.backend.NumbaBackend`
-calls them): :mod:`.fit` (the cross model, its normal equations, the Levenberg-Marquardt
-loop, the band and the arm figures), :mod:`.start` (the coarse start) and :mod:`.relief`
-(the relief model's design matrix and Jacobian sums).
+calls them): :mod:`.fit` (the cross model, the band and the arm figures), :mod:`.solve`
+(its normal equations and the Levenberg-Marquardt loop), :mod:`.start` (the coarse start)
+and :mod:`.relief` (the relief model's design matrix and Jacobian sums, the relief start's
+grid).
 
 Importing this package imports numba; :mod:`detector.refine.backend` imports it lazily and
 falls back to numpy when that fails.
@@ -14,8 +15,8 @@ import math
 import numpy as np
 
 from detector.refine._numba.fit import (W, S, C, L1P, BAR, DOUBLE_EDGE, arm_figures, band_mask,
-                                        centre_covariance_block, evaluate, levenberg_marquardt, normal_equations,
-                                        select_band)
+                                        centre_covariance_block, evaluate, select_band)
+from detector.refine._numba.solve import levenberg_marquardt, normal_equations
 from detector.refine._numba import relief
 from detector.refine._numba.start import axis_directions, binned_mean, coarse_start, radon_sums
 
