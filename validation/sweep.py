@@ -204,7 +204,7 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
     frames = None if analysis["frames"] == "all" else int(analysis["frames"])
     dets = refine_dataset(dataset, (analysis["image"],), (analysis["method"],), (frames,), detections=boxes,
                           box_margin_px=float(analysis["box_margin_px"]), progress=False,
-                          use_view=bool(analysis["view"]))
+                          use_view=bool(analysis["view"]), workers=workers)
     coco = json.loads((dataset / dataset_format.ANNOTATIONS).read_text())
     result = score(coco, dets, ScoreConfig(tolerance_px=float(analysis["tolerance_px"]),
                                            score_threshold=float(analysis["score_threshold"]),

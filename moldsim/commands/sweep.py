@@ -14,7 +14,8 @@ from moldsim.commands import options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Sweep folder: datasets/, points/NNN/, sweep.json, sweep.csv, plots/, index.html.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Render worker processes per point.")
+              help="Render worker processes per point, and its samples refined at once (local processes; the "
+                   "same results whatever the number).")
 @options.executor()
 @options.address()
 @options.no_progress()
