@@ -112,18 +112,14 @@ def main(argv=None) -> None:
 
     # the refine stage on exactly the 4 ground-truth boxes (the cost of 4 markers, whatever was detected)
     gt4 = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in (x["bbox"] for x in anns)]
-    refine4, refine4_threads, fits4 = [], [], []
     boxes4 = np.array(gt4, dtype=np.float64)
-    nan_centres = [(np.array([np.nan, np.nan]), False)] * len(gt4)
-    for _ in range(a.repeats):
-        for threads, times in ((1, refine4), (a.refine_threads, refine4_threads)):
-            det.refine_threads = threads
-            t0 = time.perf_counter()
-            fits4 = det._refine_all(mosaic, cam.mosaic_layout, boxes4, range(len(gt4)), cam.black_level_dn, "dolp",
-                                    "model", None, nan_centres)
-            times.append(time.perf_counter() - t0)
-    det.refine_threads = a.refine_threads
-    with_view = _refine_with_view(det, mosaic, cam, boxes4, nan_centres, a) if a.view else None
+    refine4, refine4_threads, fits4 = _time_refine(det, mosaic, cam, boxes4, None, a)
+    with_view = None
+    if a.view:
+        from detector.refine import view_from_sample_meta
+
+        view = view_from_sample_meta(json.loads((SAMPLE / "meta.json").read_text()), str(SAMPLE / "meta.json"))
+        with_view = _time_refine(det, mosaic, cam, boxes4, view, a)
 
     # --- the paper's replica
     from detector.model import build_model
@@ -203,21 +199,23 @@ def main(argv=None) -> None:
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
-def _refine_with_view(det, mosaic, cam, boxes, nan_centres, a):
+def _time_refine(det, mosaic, cam, boxes, view, a):
     """(times on one thread, times on ``a.refine_threads``, fits) of the refine stage on
-    ``boxes`` with the frame's view (the sample's ``meta.json``)."""
-    from detector.refine import view_from_sample_meta
+    ``boxes`` (the model refiner on DoLP, with ``view`` or None), ``a.repeats`` runs of each
+    after one untimed run (the view's relief kernels loaded)."""
+    which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False)] * len(boxes)
 
-    view = view_from_sample_meta(json.loads((SAMPLE / "meta.json").read_text()), str(SAMPLE / "meta.json"))
-    which = range(len(boxes))
-    det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model", view, nan_centres)
+    def run():
+        return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model", view,
+                               no_centres)
+
+    run()
     times1, times_n, fits = [], [], []
     for _ in range(a.repeats):
         for threads, times in ((1, times1), (a.refine_threads, times_n)):
             det.refine_threads = threads
             t0 = time.perf_counter()
-            fits = det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model",
-                                   view, nan_centres)
+            fits = run()
             times.append(time.perf_counter() - t0)
     det.refine_threads = a.refine_threads
     return times1, times_n, fits

@@ -115,15 +115,21 @@ class NumbaBackend(NumpyBackend):
     def band_mask(self, vec, xx, yy, margin_sigmas: float, margin_px: float) -> np.ndarray:
         return self.kern.band_mask(vec, xx, yy, margin_sigmas * vec[S] + margin_px)
 
+    @staticmethod
+    def _problem_args(problem) -> tuple:
+        """A :class:`detector.refine.solve.Problem` as the kernels take it: ``(xx, yy, data,
+        sqrt weights (ones when unweighted), weighted, profile code, prior centre, prior
+        weights (4,))``."""
+        weighted = problem.sqrt_weights is not None
+        return (problem.xx, problem.yy, problem.data, problem.sqrt_weights if weighted else np.ones(problem.data.size),
+                weighted, PROFILES.index(problem.profile), problem.prior_centre,
+                np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy())
+
     def normal_equations(self, problem, q):
         n, p = problem.data.size, q.shape[0]
-        weighted = problem.sqrt_weights is not None
         residual, hessian, gradient, jt = np.empty(n), np.empty((p, p)), np.empty(p), np.empty((p, n))
-        prior_weights = np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy()
-        cost = self.kern.normal_equations(
-            np.asarray(q, dtype=np.float64), problem.xx, problem.yy, problem.data,
-            problem.sqrt_weights if weighted else np.ones(n), weighted, PROFILES.index(problem.profile),
-            problem.prior_centre, prior_weights, True, residual, hessian, gradient, jt)
+        cost = self.kern.normal_equations(np.asarray(q, dtype=np.float64), *self._problem_args(problem), True,
+                                          residual, hessian, gradient, jt)
         return float(cost), hessian, gradient, residual
 
     def coarse_start(self, pixels, xx, yy, finite, binned, min_separation_deg: float, phis=None):
@@ -151,12 +157,8 @@ class NumbaBackend(NumpyBackend):
             v, x, y, self._RADON_SIN, self._RADON_COS, reach))
 
     def levenberg_marquardt(self, problem, q, max_iterations: int, tolerance: tuple[float, float]):
-        weighted = problem.sqrt_weights is not None
-        weights = problem.sqrt_weights if weighted else np.ones(problem.data.size)
-        prior_weights = np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy()
         q, residual, hessian, iterations = self.kern.levenberg_marquardt(
-            q, problem.xx, problem.yy, problem.data, weights, weighted, PROFILES.index(problem.profile),
-            problem.prior_centre, prior_weights, float(problem.half_size), int(max_iterations), float(tolerance[0]),
+            q, *self._problem_args(problem), float(problem.half_size), int(max_iterations), float(tolerance[0]),
             float(tolerance[1]))
         return q, residual, hessian, int(iterations)
 

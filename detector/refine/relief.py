@@ -76,7 +76,6 @@ _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
 CENTRE_TOL_SIGMA = 0.01
 #: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
 SETTLE_RATE = 0.85
-_SETTLED = STOPPED  # least_squares' status (and levenberg_marquardt's) when the callback stopped it
 
 
 class _CentreSettled:
@@ -437,7 +436,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
     return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
                      s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
                      residual_variance=residual_variance, n_pixels=int(residual.size),
-                     success=bool(best.success or best.status == _SETTLED),
+                     success=bool(best.success or best.status == STOPPED),  # stopped by _CentreSettled
                      view=geometry is not None,
                      quality={"relief_nfev": float(best.nfev),
                               "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},

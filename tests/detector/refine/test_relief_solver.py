@@ -50,13 +50,19 @@ def test_a_bound_that_cuts_the_minimum_holds_the_parameter_there(rng):
     assert (res.jac.T @ res.fun)[0] > 0  # the gradient pushes out of the box: a true bound
 
 
-def test_rosenbrock_as_residuals_reaches_its_minimum():
+def _rosenbrock():
+    """Rosenbrock's function as residuals ``(10 (y - x^2), 1 - x)`` and their Jacobian."""
     def residual(x):
         return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
 
     def jacobian(x):
         return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
 
+    return residual, jacobian
+
+
+def test_rosenbrock_as_residuals_reaches_its_minimum():
+    residual, jacobian = _rosenbrock()
     res = levenberg_marquardt(residual, jacobian, np.array([-1.2, 1.0]), np.full(2, -np.inf), np.full(2, np.inf),
                               max_nfev=200, xtol=1e-12, ftol=1e-15)
     np.testing.assert_allclose(res.x, [1.0, 1.0], atol=1e-6)
@@ -115,12 +121,7 @@ def test_steps_shortened_by_the_damping_are_reported_as_such():
     """Rosenbrock from (-1.2, 1): the Gauss-Newton step overshoots the valley, is rejected,
     and the damped step that is then accepted is reported ``damped``; the undamped steps
     near the minimum are not."""
-    def residual(x):
-        return np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
-
-    def jacobian(x):
-        return np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]])
-
+    residual, jacobian = _rosenbrock()
     flags = []
     levenberg_marquardt(residual, jacobian, np.array([-1.2, 1.0]), np.full(2, -np.inf), np.full(2, np.inf),
                         max_nfev=200, callback=lambda point: flags.append(point.damped))
