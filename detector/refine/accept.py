@@ -234,7 +234,7 @@ def texture_early_reason(vec, profile, reference, params, box_local) -> str:
 
 
 def judge_texture(vec, profile, fitted, signals, local, clutter, noise, cov, residual_variance, params, box_local,
-                  half_extent) -> Outcome:
+                  half_extent, backend) -> Outcome:
     """The texture-tolerant fit, against the local residual scale: ``fitted`` the
     ``(xx, yy, data, model, sqrt_weights)`` of its band, ``signals`` each bar's own model
     signal there, ``local`` the band's residual MAD sigma, ``clutter`` the top-hat's MAD
@@ -247,7 +247,7 @@ def judge_texture(vec, profile, fitted, signals, local, clutter, noise, cov, res
     chi2 = local * local / allowance if allowance > 0 else np.inf
     cnrs = [abs(c) * bar_peak(vec, k, profile) / reference if reference > 0 else np.inf
             for k, c in enumerate(contrasts(vec))]
-    arms = arm_figures(vec, profile, sx, sy, sd, sqrt_w * sqrt_w, max(reference, 1e-300), half_extent)
+    arms = backend.arm_figures(vec, profile, sx, sy, sd, max(reference, 1e-300), half_extent, sqrt_w * sqrt_w)
     # each bar explained: on the pixels where its signal is over half its peak, the
     # median of |residual| / |signal|
     mismatches = []

@@ -23,6 +23,7 @@ from detector.refine.cross import PROFILES, S
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 BACKENDS = ("auto", "numba", "numpy")
+_EMPTY = np.zeros(0)  # the kernels' "no weights"
 _NUMBA = []  # [module or None, the import error] once tried
 
 
@@ -85,10 +86,14 @@ class NumpyBackend:
         from detector.refine.solve import levenberg_marquardt
         return levenberg_marquardt(problem, q, max_iterations, tolerance)
 
-    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent):
-        """:func:`detector.refine.accept.arm_figures` of a plain (14-) vector, unweighted."""
+    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent, weights=None):
+        """:func:`detector.refine.accept.arm_figures` (``weights`` None: unweighted)."""
         from detector.refine.accept import arm_figures
-        return arm_figures(vec, profile, xx, yy, data, None, noise, half_extent)
+        return arm_figures(vec, profile, xx, yy, data, weights, noise, half_extent)
+
+    def bar_values(self, vec, xx, yy, profile: str):
+        """Each bar's value ``B_k`` (two (N,) arrays, :func:`detector.refine.cross.bar_values`)."""
+        return cross.bar_values(vec, xx, yy, profile)
 
     def centre_covariance(self, hessian: np.ndarray) -> np.ndarray:
         """The (x, y) block of ``inv(hessian)``; NaN where it is singular."""
@@ -118,12 +123,18 @@ class NumbaBackend(NumpyBackend):
     @staticmethod
     def _problem_args(problem) -> tuple:
         """A :class:`detector.refine.solve.Problem` as the kernels take it: ``(xx, yy, data,
-        sqrt weights (ones when unweighted), weighted, profile code, prior centre, prior
+        sqrt weights (empty when unweighted: the kernels then read none), weighted, profile code, prior centre, prior
         weights (4,))``."""
         weighted = problem.sqrt_weights is not None
-        return (problem.xx, problem.yy, problem.data, problem.sqrt_weights if weighted else np.ones(problem.data.size),
-                weighted, PROFILES.index(problem.profile), problem.prior_centre,
-                np.broadcast_to(np.asarray(problem.prior_weight, dtype=np.float64), (4,)).copy())
+        prior = problem.prior_weight
+        # speed (~1.5 % of a rendered crop's fit went to building these two small arrays):
+        # a scalar weight filled in, a (4,) float64 array passed as it is
+        if np.ndim(prior) == 0:
+            prior = np.full(4, float(prior))
+        elif not (isinstance(prior, np.ndarray) and prior.dtype == np.float64 and prior.flags.c_contiguous):
+            prior = np.broadcast_to(np.asarray(prior, dtype=np.float64), (4,)).copy()
+        return (problem.xx, problem.yy, problem.data, problem.sqrt_weights if weighted else _EMPTY, weighted,
+                PROFILES.index(problem.profile), problem.prior_centre, prior)
 
     def normal_equations(self, problem, q):
         n, p = problem.data.size, q.shape[0]
@@ -162,11 +173,16 @@ class NumbaBackend(NumpyBackend):
             float(tolerance[1]))
         return q, residual, hessian, int(iterations)
 
-    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent):
-        extent = cross.overlap_extent(vec[cross.PHI1], vec[cross.PHI2], vec[cross.W])
-        rows = self.kern.arm_figures(vec, xx, yy, data, PROFILES.index(profile), extent, float(half_extent[0]),
-                                     float(half_extent[1]), float(noise))
+    def arm_figures(self, vec, profile: str, xx, yy, data, noise: float, half_extent, weights=None):
+        extent = cross.overlap_extent(vec[cross.PHI1], vec[cross.PHI2], max(cross.widths(vec)))
+        rows = self.kern.arm_figures(vec, xx, yy, data, _EMPTY if weights is None else weights,
+                                     PROFILES.index(profile), extent, float(half_extent[0]), float(half_extent[1]),
+                                     float(noise))
         return [tuple(row) for row in rows.tolist()]
+
+    def bar_values(self, vec, xx, yy, profile: str):
+        values = self.kern.bar_values(vec, xx, yy, PROFILES.index(profile))
+        return values[0], values[1]
 
     def centre_covariance(self, hessian: np.ndarray) -> np.ndarray:
         return self.kern.centre_covariance_block(hessian)

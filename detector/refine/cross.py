@@ -103,28 +103,16 @@ def _bar(d, t, w, s, lp, lm, e, profile, jacobian):
     return across * along, derivs
 
 
-def evaluate(params, xx: np.ndarray, yy: np.ndarray, profile: str, jacobian: bool = False):
-    """Model intensities (and analytic Jacobian) at pixel coordinates.
-
-    Parameters
-    ----------
-    params : (14,), (16,) or (18,) parameter vector (see module docstring).
-    xx, yy : (N,) pixel-centre coordinates relative to the reference point.
-    profile : "bar" or "double_edge".
-    jacobian : also return the (N, p) Jacobian.
-
-    Returns
-    -------
-    model : (N,) float64; jac : (N, p) float64 or None.
-    """
-    p = np.asarray(params, dtype=np.float64)
+def _bars(p, xx, yy, profile: str, jacobian: bool):
+    """Both bars' values on their bands, in one pass: ``(bars (2 N,): bar k's values at
+    ``k * N + pixel``, 0 outside its band; flat: the (bar, pixel) pairs of the bands; their
+    d and t; the derivatives of :func:`_bar` there; the bars' (cos, sin) (2, 2))``."""
     if profile not in PROFILES:
         raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
     n, count = xx.shape[0], p.shape[0]
     if count not in (14, 16, 18):
         raise ValueError(f"a parameter vector has 14, 16 or 18 entries, got {count}")
     tied = count == 14
-    c1, c2 = (p[C], p[C]) if tied else (p[C], p[C2])
     widths = p[[W, W]] if tied else p[[W, W2]]
     cos_sin = np.array([[math.cos(p[PHI1]), math.sin(p[PHI1])], [math.cos(p[PHI2]), math.sin(p[PHI2])]])
     offsets = np.vstack([xx - p[CX], yy - p[CY]])
@@ -144,16 +132,34 @@ def evaluate(params, xx: np.ndarray, yy: np.ndarray, profile: str, jacobian: boo
                          e, profile, jacobian)
     bars = np.zeros(2 * n)
     bars[flat] = value
+    return bars, flat, d_i, t_i, derivs, cos_sin
+
+
+def evaluate(params, xx: np.ndarray, yy: np.ndarray, profile: str, jacobian: bool = False):
+    """Model intensities (and analytic Jacobian) at pixel coordinates.
+
+    Parameters
+    ----------
+    params : (14,), (16,) or (18,) parameter vector (see module docstring).
+    xx, yy : (N,) pixel-centre coordinates relative to the reference point.
+    profile : "bar" or "double_edge".
+    jacobian : also return the (N, p) Jacobian.
+
+    Returns
+    -------
+    model : (N,) float64; jac : (N, p) float64 or None.
+    """
+    p = np.asarray(params, dtype=np.float64)
+    n, count = xx.shape[0], p.shape[0]
+    bars, flat, d_i, t_i, derivs, cos_sin = _bars(p, xx, yy, profile, jacobian)
+    second = flat >= n  # the pair belongs to bar 2
+    tied = count == 14
+    c1, c2 = (p[C], p[C]) if tied else (p[C], p[C2])
     b1, b2 = bars[:n], bars[n:]
-    plane = p[A] + p[BX] * xx + p[BY] * yy
-    if tied:
-        union = b1 + b2 - b1 * b2
-        model = plane + c1 * union
-    else:
-        mean_c = 0.5 * (c1 + c2)
-        model = plane + c1 * b1 + c2 * b2 - mean_c * b1 * b2
+    model = combine(p, xx, yy, b1, b2)
     if not jacobian:
         return model, None
+    union, mean_c = b1 + b2 - b1 * b2, 0.5 * (c1 + c2)
     # Built as (p, N) rows (flat indices into it: row * N + pixel) so that the scatters
     # write contiguous memory; returned as its (N, p) transpose.
     pix = flat % n
@@ -183,6 +189,25 @@ def evaluate(params, xx: np.ndarray, yy: np.ndarray, profile: str, jacobian: boo
     if count >= 18:
         rows[E1 * n + flat] = derivs["e"] * factor
     return model, jac_t.T
+
+
+def combine(params, xx: np.ndarray, yy: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """The model (N,) from the bars' values ``b1, b2`` (N,) at the pixels: the plane plus
+    the tied union ``C (B1 + B2 - B1 B2)`` (14 entries) or ``C1 B1 + C2 B2 - (C1 + C2) / 2
+    B1 B2`` (16, 18), as :func:`evaluate` (the same operations in the same order)."""
+    plane = params[A] + params[BX] * xx + params[BY] * yy
+    if params.shape[0] == 14:
+        return plane + params[C] * (b1 + b2 - b1 * b2)
+    c1, c2 = params[C], params[C2]
+    return plane + c1 * b1 + c2 * b2 - 0.5 * (c1 + c2) * b1 * b2
+
+
+def bar_values(params, xx: np.ndarray, yy: np.ndarray, profile: str) -> tuple[np.ndarray, np.ndarray]:
+    """Each bar's value ``B_k`` at the pixels (two (N,) arrays; 0 outside its band), as
+    :func:`evaluate` computes them."""
+    p = np.asarray(params, dtype=np.float64)
+    bars = _bars(p, xx, yy, profile, False)[0]
+    return bars[: xx.shape[0]], bars[xx.shape[0]:]
 
 
 def extend(vec: np.ndarray, profile: str) -> np.ndarray:

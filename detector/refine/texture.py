@@ -33,7 +33,7 @@ import numpy as np
 from detector.refine.accept import Outcome, better, judge_texture, texture_early_reason
 from detector.refine.common import NAN_COV, quantile, robust_noise_sigma
 from detector.refine.cross import (BX, BY, C2, CX, CY, L1M, L1P, L2M, L2P, PHI1, PHI2, PROFILES, A, C, W, W2,
-                                   bar_peak, extend, overlap_extent)
+                                   bar_peak, combine, extend, overlap_extent)
 from detector.refine.solve import PRIOR_WEIGHT, Problem, solve
 from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, smooth
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
@@ -76,33 +76,15 @@ def cauchy_sqrt_weights(residual: np.ndarray, scale: float) -> np.ndarray:
     return 1.0 / np.sqrt(1.0 + (residual / c) ** 2)
 
 
-def bar_signals(vec, xx, yy, profile, backend):
-    """Each bar's own model signal ``C_k B_k`` at the pixels (two arrays)."""
-    out = []
-    for k in range(2):
-        unit = vec.copy()
-        unit[[A, BX, BY]] = 0.0
-        unit[C], unit[C2] = (vec[C], 0.0) if k == 0 else (0.0, vec[C2])
-        # B_k alone: the other bar's contrast 0 and no union term (its length 0 drops it)
-        other = (L2P, L2M) if k == 0 else (L1P, L1M)
-        unit[list(other)] = -1e6
-        out.append(backend.evaluate(unit, xx, yy, profile))
-    return out
-
-
 def linear_contrasts(vec, profile, xx, yy, data_all, backend):
     """``(C1, C2, a, bx, by)`` by linear least squares at the geometry of ``vec`` on its
     band's finite pixels, or None."""
     sx, sy, sd = backend.select_band(vec, xx, yy, data_all, 4.0, 2.5)
     if sx.size < 30:
         return None
-    unit = vec.copy()
-    unit[[A, BX, BY]] = 0.0
-    columns = []
-    for c1, c2 in ((1.0, 0.0), (0.0, 1.0)):
-        unit[C], unit[C2] = c1, c2
-        columns.append(backend.evaluate(unit, sx, sy, profile))
-    design = np.column_stack(columns + [np.ones(sx.size), sx, sy])
+    b1, b2 = backend.bar_values(vec, sx, sy, profile)
+    # the model's columns of C1 and C2 (cross.evaluate's at C1 = 1, C2 = 0 and the reverse)
+    design = np.column_stack([b1 - 0.5 * b1 * b2, b2 - 0.5 * b1 * b2, np.ones(sx.size), sx, sy])
     try:
         return np.linalg.solve(design.T @ design, design.T @ sd)
     except np.linalg.LinAlgError:
@@ -244,7 +226,8 @@ def _judged(vec, profile, tophat, xx, yy, params, box_local, half_extent, noise,
         return Outcome(vec, profile, "fit diverged", NAN_COV, math.nan, math.inf, {})
     data_all = tophat.ravel()
     sx, sy, sd = backend.select_band(vec, xx, yy, data_all, 3.5, 2.0)
-    model = backend.evaluate(vec, sx, sy, profile)
+    b1, b2 = backend.bar_values(vec, sx, sy, profile)
+    model = combine(vec, sx, sy, b1, b2)
     residual = model - sd
     local = mad_sigma(residual)  # the band's residual scale
     outside = ~backend.band_mask(vec, xx, yy, 4.0, 4.0) & np.isfinite(data_all)
@@ -257,6 +240,6 @@ def _judged(vec, profile, tophat, xx, yy, params, box_local, half_extent, noise,
         cov = residual_variance * np.linalg.inv(hessian)[:2, :2]
     except np.linalg.LinAlgError:
         cov = np.full((2, 2), np.nan)
-    signals = bar_signals(vec, sx, sy, profile, backend)
+    signals = (vec[C] * b1, vec[C2] * b2)  # each bar's own model signal C_k B_k
     return judge_texture(vec, profile, (sx, sy, sd, model, sqrt_w), signals, local, clutter, noise, cov,
-                         residual_variance, params, box_local, half_extent)
+                         residual_variance, params, box_local, half_extent, backend)

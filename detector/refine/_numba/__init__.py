@@ -15,14 +15,14 @@ import math
 import numpy as np
 
 from detector.refine._numba.fit import (W, S, C, L1P, BAR, DOUBLE_EDGE, arm_figures, band_mask,
-                                        centre_covariance_block, evaluate, select_band)
+                                        bar_values, centre_covariance_block, evaluate, select_band)
 from detector.refine._numba.solve import levenberg_marquardt, normal_equations
 from detector.refine._numba import relief
 from detector.refine._numba.start import axis_directions, binned_mean, coarse_start, radon_sums
 
-__all__ = ["arm_figures", "axis_directions", "band_mask", "binned_mean", "centre_covariance_block", "coarse_start",
-           "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations", "radon_sums",
-           "relief", "select_band"]
+__all__ = ["arm_figures", "axis_directions", "band_mask", "bar_values", "binned_mean", "centre_covariance_block",
+           "coarse_start", "compile_all", "dispatchers", "evaluate", "levenberg_marquardt", "normal_equations",
+           "radon_sums", "relief", "select_band"]
 
 
 def compile_all() -> None:
@@ -34,9 +34,11 @@ def compile_all() -> None:
     prior = vec[L1P:].copy()
     kernel = np.full(5, 0.2)
     for profile in (BAR, DOUBLE_EDGE):
-        arm_figures(vec, xx, yy, data, profile, 2.0, 10.5, 10.5, 1.0)
         ext = np.concatenate((vec, np.array([vec[C], vec[W], 0.1, -0.1])))[: 18 if profile == DOUBLE_EDGE else 16]
         for v in (vec, ext):
+            for weights in (np.zeros(0), np.ones(xx.size)):
+                arm_figures(v, xx, yy, data, weights, profile, 2.0, 10.5, 10.5, 1.0)
+            bar_values(v, xx, yy, profile)
             evaluate(v, xx, yy, profile, True)
             evaluate(v, xx, yy, profile, False)
             q = v.copy()
@@ -73,6 +75,6 @@ def _compile_relief() -> None:
 
 def dispatchers():
     """The compiled functions (numba dispatchers), for compile statistics."""
-    return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures,
+    return (evaluate, normal_equations, levenberg_marquardt, band_mask, select_band, arm_figures, bar_values,
             centre_covariance_block, binned_mean, axis_directions, coarse_start, radon_sums, relief.relief_columns,
             relief.bar_grid_costs)

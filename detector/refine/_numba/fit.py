@@ -341,14 +341,19 @@ def _distance_to_edge(px, py, ux, uy, hx, hy):
 
 
 @numba.njit(**_JIT)
-def arm_figures(vec, xx, yy, data, profile, extent, hx, hy, noise):
-    """``accept.arm_figures`` of a plain 14-vector: per arm (+u1, -u1, +u2, -u2) a row ``(visible length,
-    amplitude, snr)``. The sums run over the pixels within ``w/2 + 2 s`` of the bar's
-    axis and more than ``extent + 2 s`` from the centre along it."""
-    energy = np.zeros(4)
-    product = np.zeros(4)
-    near = 0.5 * vec[W] + 2 * vec[S]
+def arm_figures(vec, xx, yy, data, weights, profile, extent, hx, hy, scale):
+    """``accept.arm_figures``: per arm (+u1, -u1, +u2, -u2) a row ``(visible length,
+    amplitude, snr)`` of a 14-, 16- or 18-vector, the amplitude weighted by ``weights``
+    (N,), or not when it is empty. The sums run over the pixels within ``w_k/2 + 2 s`` of
+    bar k's axis and more than ``extent + 2 s`` from the centre along it."""
+    p = vec.shape[0]
+    weighted = weights.shape[0] > 0
+    energy, product, weighted_energy = np.zeros(4), np.zeros(4), np.zeros(4)
     for k in range(2):
+        width = vec[W2] if k == 1 and p > 14 else vec[W]
+        contrast = vec[C2] if k == 1 and p > 14 else vec[C]
+        e = vec[E1 + k] if p >= 18 else 0.0
+        near = 0.5 * width + 2 * vec[S]
         phi = vec[PHI1 + k]
         c, s = math.cos(phi), math.sin(phi)
         lp, lm = vec[L1P + 2 * k], vec[L1M + 2 * k]
@@ -364,19 +369,45 @@ def arm_figures(vec, xx, yy, data, profile, extent, hx, hy, noise):
                 arm = 2 * k + 1
             else:
                 continue
-            signal = _bar_value(d, t, vec[W], vec[S], lp, lm, 0.0, profile) * vec[C]
+            signal = _bar_value(d, t, width, vec[S], lp, lm, e, profile) * contrast
             excess = data[i] - (vec[A] + vec[BX] * xx[i] + vec[BY] * yy[i])
             energy[arm] += signal * signal
-            product[arm] += excess * signal
+            if weighted:
+                weighted_energy[arm] += weights[i] * signal * signal
+                product[arm] += weights[i] * excess * signal
+            else:
+                product[arm] += excess * signal
+    if not weighted:
+        weighted_energy = energy
     figures = np.empty((4, 3))
     for arm in range(4):
         k, sign = arm // 2, 1.0 if arm % 2 == 0 else -1.0
         phi = vec[PHI1 + k]
         edge = _distance_to_edge(vec[CX], vec[CY], sign * math.cos(phi), sign * math.sin(phi), hx, hy)
         figures[arm, 0] = min(vec[L1P + arm], edge) - extent
-        figures[arm, 1] = product[arm] / energy[arm] if energy[arm] > 0 else 0.0
-        figures[arm, 2] = math.sqrt(energy[arm]) / noise if noise > 0 else np.inf
+        figures[arm, 1] = product[arm] / weighted_energy[arm] if weighted_energy[arm] > 0 else 0.0
+        figures[arm, 2] = math.sqrt(energy[arm]) / scale if scale > 0 else np.inf
     return figures
+
+
+@numba.njit(**_JIT)
+def bar_values(vec, xx, yy, profile):
+    """``cross.bar_values``: each bar's value (2, N), 0 outside its band, as :func:`_fill`
+    computes them (the same scalars and the same per-pixel function)."""
+    n, p = xx.shape[0], vec.shape[0]
+    out = np.zeros((2, n))
+    sigma = vec[S]
+    reach = _REACH * abs(sigma)
+    for k in range(2):
+        width = vec[W2] if k == 1 and p > 14 else vec[W]
+        e = vec[E1 + k] if p >= 18 else 0.0
+        co, si = math.cos(vec[PHI1 + k]), math.sin(vec[PHI1 + k])
+        lp, lm = vec[L1P + 2 * k], vec[L1M + 2 * k]
+        half = 0.5 * abs(width) + reach
+        for i in range(n):
+            out[k, i] = _one_bar(co, si, lp, lm, width, sigma, e, xx[i] - vec[CX], yy[i] - vec[CY], reach, half,
+                                 profile, False)[3]
+    return out
 
 
 @numba.njit(**_JIT)
