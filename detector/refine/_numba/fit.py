@@ -193,6 +193,10 @@ def _fill(vec, xx, yy, profile, want_jac, model, jt):
     co1, si1, co2, si2 = math.cos(vec[PHI1]), math.sin(vec[PHI1]), math.cos(vec[PHI2]), math.sin(vec[PHI2])
     reach = _REACH * abs(sigma)
     half1, half2 = 0.5 * abs(w1) + reach, 0.5 * abs(w2) + reach
+    if want_jac:  # zeroed row by row (contiguous, vectorised), not pixel by pixel
+        for k in range(p):
+            for i in range(xx.shape[0]):
+                jt[k, i] = 0.0
     for i in range(xx.shape[0]):
         x, y = xx[i], yy[i]
         dx, dy = x - cx, y - cy
@@ -207,8 +211,6 @@ def _fill(vec, xx, yy, profile, want_jac, model, jt):
             model[i] = a + bx * x + by * y + c1 * b1 + c2 * b2 - mean_c * b1 * b2
         if not want_jac:
             continue
-        for k in range(p):
-            jt[k, i] = 0.0
         # factor = dI/dB_k
         if tied:
             jt[C, i] = union
