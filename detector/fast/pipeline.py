@@ -61,7 +61,9 @@ class FastDetector:
     threads : torch intra-op threads (None: leave torch's setting).
     recentre_dots : move each dot's box onto its top face at full per-angle resolution
         where that is at least ``MIN_GRID_FACTOR`` times finer than the grid
-        (:mod:`detector.fast.dots`); False: the network's boxes as they are.
+        (:mod:`detector.fast.dots`); False: the network's boxes as they are; None (the
+        default): the weights' own choice, ``meta["recentre_dots"]`` (chosen on validation
+        with them; True for weights that do not say).
     refine_threads : crosses refined at once (threads; the refiner's compiled kernels
         release the GIL): 1 = one after the other. The results do not depend on it.
 
@@ -72,7 +74,7 @@ class FastDetector:
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
-                 threads: int | None = None, recentre_dots: bool = True, refine_threads: int = 1):
+                 threads: int | None = None, recentre_dots: bool | None = None, refine_threads: int = 1):
         import torch
 
         from detector.fast.net import load_fast
@@ -80,9 +82,9 @@ class FastDetector:
         if int(refine_threads) < 1:
             raise ValueError(f"refine_threads must be >= 1, got {refine_threads}")
         self.path = Path(path) if path is not None else SHIPPED_WEIGHTS
-        self.recentre_dots = bool(recentre_dots)
         self.refine_threads = int(refine_threads)
         self.net, self.meta = load_fast(self.path)
+        self.recentre_dots = bool(self.meta.get("recentre_dots", True) if recentre_dots is None else recentre_dots)
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.class_names = list(self.meta["class_names"])

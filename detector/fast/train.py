@@ -57,6 +57,9 @@ class FastTrainConfig:
     # also thresholds per grid factor (choose_operating_point); off: measured noisier than the
     # pooled ones with ~25 validation images of a resolution (docs/fast_detector.md)
     thresholds_per_grid: bool = False
+    # whether inference moves the dots' boxes onto their top face (detector.fast.dots), stored
+    # in the weights (meta["recentre_dots"]): a choice made on validation for these weights
+    recentre_dots: bool = True
     threads: int = 2
     progress: bool = True
 
@@ -390,7 +393,7 @@ def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, 
     meta, sweep, point = choose_operating_point(coco, dets, [it.image_id for it in val_items], class_names,
                                                 category_ids, factors)
     meta.update({"width": cfg.width, "in_channels": 2, "val_map50": val_map50, "step": rec["step"],
-                 "train_args": args})
+                 "recentre_dots": bool(cfg.recentre_dots), "train_args": args})
     save_fast(out / "model.pt", net, meta)
     (out / "threshold_sweep.json").write_text(json.dumps(sweep, indent=1))
     return {**point, "single_score_threshold": meta["score_threshold"],

@@ -123,8 +123,8 @@ class NumbaBackend(NumpyBackend):
     @staticmethod
     def _problem_args(problem) -> tuple:
         """A :class:`detector.refine.solve.Problem` as the kernels take it: ``(xx, yy, data,
-        sqrt weights (empty when unweighted: the kernels then read none), weighted, profile code, prior centre, prior
-        weights (4,))``."""
+        sqrt weights (empty when unweighted: the kernels then read none), weighted, profile
+        code, prior centre, prior weights (4,))``."""
         weighted = problem.sqrt_weights is not None
         prior = problem.prior_weight
         # speed (~1.5 % of a rendered crop's fit went to building these two small arrays):

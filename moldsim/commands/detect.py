@@ -36,10 +36,11 @@ def _split_model(model_path, captures):
                note="The fast detector: dolp, s0 or mosaic (the relief fit on the raw mosaic's own pixels: "
                     "--method model, with the view).")
 @options.method(param="refine_method")
-@click.option("--recentre-dots/--no-recentre-dots", default=True, show_default=True,
+@click.option("--recentre-dots/--no-recentre-dots", default=None,
               help="Fast detector: move each dot's box onto the dot's top face in the full-resolution S0 where "
                    "the per-angle image is at least 4x finer than the network's grid of 8 sensor pixels "
-                   "(docs/fast_detector.md); the dot's keypoint is that point.")
+                   "(docs/fast_detector.md); the dot's keypoint is that point. Default: the weights' own choice "
+                   "(made on their validation data; the shipped weights: off).")
 @click.option("--refine-threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Fast detector: crosses refined at once (threads; the same results whatever the number). "
                    "2 on a dedicated 2-core machine roughly halves the refinement's time.")
@@ -113,7 +114,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     write_text_atomic(out, json.dumps(results, indent=1))
     args = {"model": str(model_file), "captures": [str(c) for c in captures], "camera": camera_path,
             "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
-            "refine_method": refine_method, "recentre_dots": recentre_dots, "refine_threads": refine_threads,
+            "refine_method": refine_method, "recentre_dots": det.recentre_dots if fast else None, "refine_threads": refine_threads,
             "view": use_view, "view_file": view_file, "tta": tta}
     record_run(out, "detect", args, folder=False, fast=fast,
                model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

@@ -22,12 +22,13 @@ from moldsim.commands import options
 @click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
               help="Fast detector only: the recall and false positives per image at this score threshold (0-1) "
                    "instead of at the model's recommended one; mAP50 does not depend on it.")
-@click.option("--no-recentre-dots", is_flag=True,
-              help="Fast detector only: score the network's dot boxes as they are, without moving them onto the "
-                   "dot's top face at full resolution (docs/fast_detector.md).")
+@click.option("--recentre-dots/--no-recentre-dots", default=None,
+              help="Fast detector only: move the dots' boxes onto the dot's top face at full resolution before "
+                   "scoring, or score the network's boxes as they are (docs/fast_detector.md). Default: the "
+                   "weights' own choice (the shipped weights: off).")
 @options.tta()
 @options.no_progress()
-def command(model_path, dataset, split, out_path, batch_size, score_threshold, no_recentre_dots, tta, no_progress):
+def command(model_path, dataset, split, out_path, batch_size, score_threshold, recentre_dots, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -42,8 +43,9 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, n
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
         return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold,
-                              not no_recentre_dots)
-    for flag, given in (("--score-threshold", score_threshold is not None), ("--no-recentre-dots", no_recentre_dots)):
+                              recentre_dots)
+    for flag, given in (("--score-threshold", score_threshold is not None),
+                        ("--recentre-dots/--no-recentre-dots", recentre_dots is not None)):
         if given:
             from moldsim.errors import ConfigError
 
@@ -76,7 +78,7 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, n
                                  "batch_size": batch_size, "tta": tta}, folder=False)
 
 
-def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=True):
+def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=None):
     import json
     from pathlib import Path
 
@@ -119,7 +121,8 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
-                               "fast": True, "recentre_dots": recentre_dots, "moldsim_version": __version__, **result},
+                               "fast": True, "recentre_dots": det.recentre_dots, "moldsim_version": __version__,
+                               **result},
                               indent=2))
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
                                  "score_threshold": score_threshold, "recentre_dots": recentre_dots},

@@ -40,10 +40,14 @@ from moldsim.commands import options
                    "validation images, on those alone (stored in the weights; detect cuts a frame at its own). "
                    "Off by default: with ~25 validation images of a resolution they came out noisier than the "
                    "pooled ones (docs/fast_detector.md).")
+@click.option("--recentre-dots/--no-recentre-dots", default=True, show_default=True,
+              help="Whether detect and evaluate move these weights' dot boxes onto the dot's top face at full "
+                   "resolution by default (stored in the weights; choose it on validation: `moldsim evaluate "
+                   "MODEL DATASET --split val [--no-recentre-dots]`). The training itself does not depend on it.")
 @click.option("--threads", type=click.IntRange(min=1), default=2, show_default=True, help="torch CPU threads.")
 @options.no_progress()
 def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_fraction, val_every, seed, split_seed,
-            distractors, init, thresholds_per_resolution, threads, no_progress):
+            distractors, init, thresholds_per_resolution, recentre_dots, threads, no_progress):
     """Train the fast CenterNet-style detector on DATASETS (one or more dataset folders, e.g.
     renders at two resolution scales: their images are pooled, then split train/val).
 
@@ -68,7 +72,7 @@ def command(datasets, out_dir, steps, batch_size, crop, lr, width, stride, val_f
                           width=width, stride=int(stride), seed=seed, split_seed=split_seed,
                           split_fractions=(1.0 - val_fraction, val_fraction, 0.0), val_every=val_every, init=init,
                           distractors=distractors, thresholds_per_grid=thresholds_per_resolution,
-                          threads=threads, progress=not no_progress)
+                          recentre_dots=recentre_dots, threads=threads, progress=not no_progress)
     result = train_fast(cfg)
     commit = git_commit()
     described = []

@@ -33,11 +33,13 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     assert prov["val_at_threshold"]["threshold"] == {"1": per["cross"], "2": per["dot"]}
     assert meta["val_at_threshold"]["threshold"] == prov["val_at_threshold"]["threshold"]
     assert [h["step"] for h in json.loads((run / "history.json").read_text())] == [2, 4]
+    assert meta["recentre_dots"] is True  # the default, stored
     again = tmp_path / "again"  # continuing from those weights
     res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(again), "--steps", "2",
                                     "--batch-size", "2", "--crop", "32", "--init", str(run / "model.pt"),
-                                    "--threads", "1", "--no-progress"])
+                                    "--threads", "1", "--no-recentre-dots", "--no-progress"])
     assert res.exit_code == 0 and json.loads((again / "provenance.json").read_text())["config"]["init"], res.output
+    assert load_fast(again / "model.pt")[1]["recentre_dots"] is False  # the run's choice, in its weights
     res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(tmp_path / "bad"), "--steps", "2",
                                     "--width", "8", "--init", str(run / "model.pt"), "--no-progress"])
     assert res.exit_code == 2 and "model.pt" in res.output and "width" in res.output

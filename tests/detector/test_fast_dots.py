@@ -65,7 +65,7 @@ def test_the_detector_moves_a_dot_box_only_where_the_image_is_finer_than_its_gri
     w = 2.6 * radius
     bc = centre + np.array([w / 3, -w / 4])
     box_grid = ((np.array([bc[0] - w / 2, bc[1] - w / 2, bc[0] + w / 2, bc[1] + w / 2]) + 0.5) / f - 0.5)[None]
-    det = pipeline.FastDetector(threads=1)
+    det = pipeline.FastDetector(threads=1, recentre_dots=True)  # (the shipped weights' own choice is off)
     monkeypatch.setattr(det, "boxes", lambda x, thr=None, grid_factor=None: (box_grid, np.array([0.9]), np.array([2])))
     (found,) = det.detect_mosaic(mosaic, [[90, 45], [135, 0]], pitch_mm, refine=False)
     x, y, bw, bh = found["bbox"]

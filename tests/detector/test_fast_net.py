@@ -149,6 +149,19 @@ def test_the_detector_cuts_each_class_at_its_own_threshold(tmp_path):
     assert FastDetector(tmp_path / "old.pt").thresholds == {"cross": 0.5, "dot": 0.5}
 
 
+def test_the_weights_choose_whether_dots_are_recentred_unless_told(tmp_path):
+    from detector.fast.pipeline import FastDetector
+
+    net = build_net(2, 2, 8).eval()
+    meta = {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.5}
+    save_fast(tmp_path / "old.pt", net, meta)  # weights from before the choice was stored: re-centred
+    save_fast(tmp_path / "off.pt", net, {**meta, "recentre_dots": False})
+    save_fast(tmp_path / "on.pt", net, {**meta, "recentre_dots": True})
+    assert [FastDetector(tmp_path / f).recentre_dots for f in ("old.pt", "off.pt", "on.pt")] == [True, False, True]
+    assert FastDetector(tmp_path / "off.pt", recentre_dots=True).recentre_dots is True
+    assert FastDetector(tmp_path / "on.pt", recentre_dots=False).recentre_dots is False
+
+
 def test_each_grid_factor_gets_thresholds_chosen_on_its_own_validation_images():
     """``choose_operating_point`` with the images' grid factors: 12 quarter-resolution images
     (f = 1) whose crosses score 0.9 beside background boxes at 0.7, 12 full-resolution ones

@@ -99,11 +99,13 @@ def _residual_and_jacobian(q, xx, yy, data, sqrt_w, weighted, profile, prior_cen
     if want_jac:
         # row by row (contiguous, vectorised): each entry sees the same multiplications in
         # the same order as pixel by pixel (the log-unit scale, then the weight)
-        for k, scale in ((W, vec[W]), (S, vec[S]), (W2, vec[W2] if p > 14 else 1.0)):
-            if k == W2 and p <= 14:
-                continue
+        for i in range(n):
+            jt[W, i] *= vec[W]
+        for i in range(n):
+            jt[S, i] *= vec[S]
+        if p > 14:
             for i in range(n):
-                jt[k, i] *= scale
+                jt[W2, i] *= vec[W2]
         if weighted:
             for k in range(p):
                 for i in range(n):

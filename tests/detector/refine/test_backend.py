@@ -86,6 +86,18 @@ def test_compiled_model_and_jacobian_agree_with_numpy(rng):
                 assert np.abs(values_only - reference).max() <= TOLERANCE * scale
 
 
+def plain_and_extended(vec):
+    """``(profile, vector)`` pairs: ``vec`` (14) and its extended vectors of each profile,
+    the second bar its own contrast and width, "double_edge" with wall asymmetries."""
+    for profile in model.PROFILES:
+        extended = cross.extend(vec, profile)
+        extended[cross.C2:cross.W2 + 1] = -15.0, 1.7
+        if profile == "double_edge":
+            extended[cross.E1:] = 0.3, -0.2
+        yield profile, vec
+        yield profile, extended
+
+
 def test_the_bars_values_rebuild_the_model_bit_for_bit(rng):
     """The texture-tolerant fit builds its model, its contrast columns and each bar's signal
     from the bars' values (one evaluation where it took three): ``combine`` of them is
@@ -94,26 +106,21 @@ def test_the_bars_values_rebuild_the_model_bit_for_bit(rng):
     vec = np.array([0.3, -0.2, 0.4, 2.0, 2.5, 1.1, 20.0, 100.0, 0.1, -0.05, 22.0, 21.0, 20.0, 23.0])
     vec[:4] += rng.uniform(-0.5, 0.5, 4)
     backends = [backend.get_backend("numpy")] + ([backend.get_backend("numba")] if model.kernels("auto") else [])
-    for profile in model.PROFILES:
-        extended = cross.extend(vec, profile)
-        extended[cross.C2:cross.W2 + 1] = -15.0, 1.7
-        if profile == "double_edge":
-            extended[cross.E1:] = 0.3, -0.2
-        for v in (vec, extended):
-            values = []
-            for b in backends:
-                b1, b2 = b.bar_values(v, xx, yy, profile)
-                assert np.array_equal(cross.combine(v, xx, yy, b1, b2), b.evaluate(v, xx, yy, profile))
-                assert (b1 > 0).any() and (b2 > 0).any() and (b1 == 0).any()  # each bar on its band only
-                values.append(np.stack([b1, b2]))
-            assert np.abs(values[0] - values[-1]).max() <= TOLERANCE
-            if v.size > 14:  # the contrast columns: evaluate's at C1 = 1, C2 = 0 and the reverse
-                for k, (c1, c2) in enumerate(((1.0, 0.0), (0.0, 1.0))):
-                    unit = v.copy()
-                    unit[[cross.A, cross.BX, cross.BY, cross.C, cross.C2]] = 0.0, 0.0, 0.0, c1, c2
-                    b1, b2 = values[0]
-                    column = (b1, b2)[k] - 0.5 * b1 * b2
-                    assert np.array_equal(column, cross.evaluate(unit, xx, yy, profile)[0])
+    for profile, v in plain_and_extended(vec):
+        values = []
+        for b in backends:
+            b1, b2 = b.bar_values(v, xx, yy, profile)
+            assert np.array_equal(cross.combine(v, xx, yy, b1, b2), b.evaluate(v, xx, yy, profile))
+            assert (b1 > 0).any() and (b2 > 0).any() and (b1 == 0).any()  # each bar on its band only
+            values.append(np.stack([b1, b2]))
+        assert np.abs(values[0] - values[-1]).max() <= TOLERANCE
+        if v.size > 14:  # the contrast columns: evaluate's at C1 = 1, C2 = 0 and the reverse
+            for k, (c1, c2) in enumerate(((1.0, 0.0), (0.0, 1.0))):
+                unit = v.copy()
+                unit[[cross.A, cross.BX, cross.BY, cross.C, cross.C2]] = 0.0, 0.0, 0.0, c1, c2
+                b1, b2 = values[0]
+                column = (b1, b2)[k] - 0.5 * b1 * b2
+                assert np.array_equal(column, cross.evaluate(unit, xx, yy, profile)[0])
 
 
 @needs_numba
@@ -123,22 +130,17 @@ def test_compiled_arm_figures_agree_with_numpy_weighted_or_not(rng):
     yy, xx = (a.ravel().astype(float) for a in np.mgrid[-30:30, -30:30])
     vec = np.array([0.3, -0.2, 0.4, 2.0, 2.5, 1.1, 20.0, 100.0, 0.1, -0.05, 22.0, 21.0, 12.0, 23.0])
     numba_backend = backend.get_backend("numba")
-    for profile in model.PROFILES:
-        extended = cross.extend(vec, profile)
-        extended[cross.C2:cross.W2 + 1] = -15.0, 1.7
-        if profile == "double_edge":
-            extended[cross.E1:] = 0.3, -0.2
-        for v in (vec, extended):
-            data = model.evaluate(v, xx, yy, profile)[0] + rng.normal(0.0, 1.0, xx.size)
-            for weights in (None, rng.uniform(0.1, 1.0, xx.size)):
-                reference = arm_figures(v, profile, xx, yy, data, weights, 1.5, (29.5, 29.5))
-                rows = numba_backend.arm_figures(v, profile, xx, yy, data, 1.5, (29.5, 29.5), weights)
-                assert len(rows) == 4
-                for row, expected in zip(rows, reference):
-                    for a, b in zip(row, expected):
-                        assert_same(a, b)
-                amplitudes = [a for _, a, _ in reference]
-                assert min(amplitudes) > 0.5  # the arms are there: the test compares real sums
+    for profile, v in plain_and_extended(vec):
+        data = model.evaluate(v, xx, yy, profile)[0] + rng.normal(0.0, 1.0, xx.size)
+        for weights in (None, rng.uniform(0.1, 1.0, xx.size)):
+            reference = arm_figures(v, profile, xx, yy, data, weights, 1.5, (29.5, 29.5))
+            rows = numba_backend.arm_figures(v, profile, xx, yy, data, 1.5, (29.5, 29.5), weights)
+            assert len(rows) == 4
+            for row, expected in zip(rows, reference):
+                for a, b in zip(row, expected):
+                    assert_same(a, b)
+            amplitudes = [a for _, a, _ in reference]
+            assert min(amplitudes) > 0.5  # the arms are there: the test compares real sums
 
 
 @needs_numba
