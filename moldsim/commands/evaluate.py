@@ -16,8 +16,9 @@ from moldsim.commands import options
                    "data is a dataset of its own; its val is the run's own validation images of DATASET (the "
                    "split of every dataset it pooled, DATASET must be one of them).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
-              help="Result JSON (default: evaluate-<split>.json next to MODEL); the arguments go to OUT with the "
-                   "suffix .run_args.json.")
+              help="Result JSON (default: evaluate-<DATASET folder name>-<split>.json next to MODEL, or in the "
+                   "current folder for the shipped weights, which live in the repository's assets); the arguments "
+                   "go to OUT with the suffix .run_args.json.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=2, show_default=True)
 @click.option("--score-threshold", type=click.FloatRange(0, 1), default=None,
               help="Fast detector only: the recall and false positives per image at this score threshold (0-1) "
@@ -70,7 +71,7 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
                f"{result['n_gt']} ground-truth box(es), {len(dets)} detection(s)")
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
-    out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
+    out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset),
                                "split": split, "batch_size": batch_size, "tta": tta, "moldsim_version": __version__,
                                **result}, indent=2))
@@ -119,7 +120,7 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
                    + " / ".join(str(n) for n in p["false_positive_kinds"].values()) + mark)
     for name, ap in result["ap50_per_class"].items():
         click.echo(f"  AP50[{name}] = {ap:.4f}")
-    out = Path(out_path) if out_path else Path(model_path).parent / f"evaluate-{split}.json"
+    out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "recentre_dots": det.recentre_dots, "moldsim_version": __version__,
                                **result},
@@ -127,3 +128,16 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
                                  "score_threshold": score_threshold, "recentre_dots": recentre_dots},
                 folder=False, fast=True)
+
+
+def default_out(model_path, dataset, split: str):
+    """Where a result goes without ``--out``: ``evaluate-<dataset name>-<split>.json`` beside the
+    model (one file per dataset: a second dataset does not overwrite the first's), or in the
+    current folder when the model is the shipped weights (not into the repository's assets)."""
+    from pathlib import Path
+
+    from moldsim.paths import assets_dir
+
+    model = Path(model_path).resolve()
+    name = f"evaluate-{Path(dataset).resolve().name}-{split}.json"
+    return (Path.cwd() if model.is_relative_to(assets_dir().resolve()) else model.parent) / name

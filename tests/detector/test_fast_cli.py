@@ -90,6 +90,21 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     assert dets and all(d["image_id"] == 4 and len(d["bbox"]) == 4 and d["keypoints"][2] in (0, 2) for d in dets)
 
 
+def test_evaluating_the_shipped_weights_writes_into_the_current_folder_not_the_assets(tiny_dataset, tmp_path,
+                                                                                       monkeypatch):
+    from detector.fast.pipeline import SHIPPED_WEIGHTS
+    from moldsim.cli import main
+
+    before = sorted(p.name for p in SHIPPED_WEIGHTS.parent.iterdir())
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(main, ["evaluate", str(SHIPPED_WEIGHTS), str(tiny_dataset), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / f"evaluate-{tiny_dataset.name}-all.json"
+    assert json.loads(out.read_text())["model"] == str(SHIPPED_WEIGHTS)
+    assert out.with_suffix(".run_args.json").is_file()
+    assert sorted(p.name for p in SHIPPED_WEIGHTS.parent.iterdir()) == before
+
+
 def test_detect_refuses_tta_with_the_fast_detector(tiny_dataset, tmp_path):
     from moldsim.cli import main
 

@@ -83,7 +83,7 @@ def test_train_detect_evaluate_commands(tiny_dataset, tmp_path):
     res = CliRunner().invoke(evaluate, [str(run / "model.pt"), str(tiny_dataset), "--split", "test"])
     assert res.exit_code == 0, res.output
     assert "mAP50 = " in res.output
-    ev = json.loads((run / "evaluate-test.json").read_text())
+    ev = json.loads((run / f"evaluate-{tiny_dataset.name}-test.json").read_text())  # beside the model
     # the test split's own ground truth, counted here from the files (a wrong split moves it)
     coco = json.loads((tiny_dataset / "annotations.json").read_text())
     test_ids = set(MoldsimDetectionDataset(tiny_dataset, "test", representation="stokes", image_size=128).splits["test"])
