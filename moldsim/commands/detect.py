@@ -114,7 +114,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     write_text_atomic(out, json.dumps(results, indent=1))
     args = {"model": str(model_file), "captures": [str(c) for c in captures], "camera": camera_path,
             "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
-            "refine_method": refine_method, "recentre_dots": det.recentre_dots if fast else None, "refine_threads": refine_threads,
-            "view": use_view, "view_file": view_file, "tta": tta}
+            "refine_method": refine_method, "recentre_dots": det.recentre_dots if fast else None,
+            "refine_threads": refine_threads, "view": use_view, "view_file": view_file, "tta": tta}
     record_run(out, "detect", args, folder=False, fast=fast,
                model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

@@ -123,10 +123,10 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "recentre_dots": det.recentre_dots, "moldsim_version": __version__,
-                               **result},
-                              indent=2))
+                               **result}, indent=2))
+    # the re-centring in effect (the flag's, or the weights' own where none was given), as detect records it
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
-                                 "score_threshold": score_threshold, "recentre_dots": recentre_dots},
+                                 "score_threshold": score_threshold, "recentre_dots": det.recentre_dots},
                 folder=False, fast=True)
 
 

@@ -101,7 +101,8 @@ def test_evaluating_the_shipped_weights_writes_into_the_current_folder_not_the_a
     assert res.exit_code == 0, res.output
     out = tmp_path / f"evaluate-{tiny_dataset.name}-all.json"
     assert json.loads(out.read_text())["model"] == str(SHIPPED_WEIGHTS)
-    assert out.with_suffix(".run_args.json").is_file()
+    run = json.loads(out.with_suffix(".run_args.json").read_text())[-1]
+    assert run["args"]["recentre_dots"] is False  # the shipped weights' own choice, recorded as in effect
     assert sorted(p.name for p in SHIPPED_WEIGHTS.parent.iterdir()) == before
 
 
