@@ -171,16 +171,16 @@ def main(argv=None) -> None:
           f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(refine4_threads)[0]) * 1e3:.1f}"
           f" ms ({a.refine_threads})")
     kp4 = np.array([x["keypoints"][:2] for x in anns])
-    errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits4, kp4) if ok]
-    print(f"  those fits: {sum(ok for _, ok in fits4)}/{len(fits4)} accepted, distance to the top-face centre "
+    errs = [float(np.hypot(*(c - k))) for (c, ok, _), k in zip(fits4, kp4) if ok]
+    print(f"  those fits: {sum(ok for _, ok, _ in fits4)}/{len(fits4)} accepted, distance to the top-face centre "
           f"{np.round(errs, 2).tolist()} px (no view given)")
     if with_view is not None:
         times1, times_n, fits_v = with_view
-        errs = [float(np.hypot(*(c - k))) for (c, ok), k in zip(fits_v, kp4) if ok]
+        errs = [float(np.hypot(*(c - k))) for (c, ok, _), k in zip(fits_v, kp4) if ok]
         print(f"  with the frame's view (relief fit): median {_stats(times1)[0] * 1e3:.1f} ms on one thread, "
               f"{_stats(times_n)[0] * 1e3:.1f} ms on {a.refine_threads}; fast total with it: "
               f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(times_n)[0]) * 1e3:.1f}"
-              f" ms ({a.refine_threads}); {sum(ok for _, ok in fits_v)}/{len(fits_v)} accepted, distance to the "
+              f" ms ({a.refine_threads}); {sum(ok for _, ok, _ in fits_v)}/{len(fits_v)} accepted, distance to the "
               f"top-face centre {np.round(errs, 2).tolist()} px")
     rmed, rmn = _stats(rep)
     print(f"paper's replica: median {rmed * 1e3:.0f} ms (min {rmn * 1e3:.0f}) over {a.replica_repeats} runs")
@@ -203,7 +203,7 @@ def _time_refine(det, mosaic, cam, boxes, view, a):
     """(times on one thread, times on ``a.refine_threads``, fits) of the refine stage on
     ``boxes`` (the model refiner on DoLP, with ``view`` or None), ``a.repeats`` runs of each
     after one untimed run (the view's relief kernels loaded)."""
-    which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False)] * len(boxes)
+    which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False, "")] * len(boxes)
 
     def run():
         return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model", view,

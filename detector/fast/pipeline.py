@@ -37,6 +37,19 @@ SHIPPED_WEIGHTS = assets_dir() / "detector" / "fast_centrenet.pt"
 REFINE_MARGIN_PX = 4.0
 
 
+def resolve_refine_image(refine_image: str, method: str, view) -> str:
+    """The image the crosses are refined on: ``refine_image`` itself, or for ``"auto"`` the
+    raw mosaic (:func:`detector.refine.mosaic.refine_cross_mosaic`) where the model refiner
+    has a capture's full view (camera and panel pose: a sample's meta.json or a view file
+    with ``world_to_camera``), else DoLP (no view, the pose unknown, or ``hough``). Chosen on
+    development data (``make demo``'s samples and three held-out detector sets, seen for it:
+    with the view the mosaic fit puts 2.6x more crosses within 0.5 px of the top face;
+    docs/fast_detector.md "Refined on the raw mosaic")."""
+    if refine_image != "auto":
+        return refine_image
+    return "mosaic" if method == "model" and hasattr(view, "world_to_camera") else "dolp"
+
+
 def _shift_view(view, ox: int, oy: int):
     """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
     if view is None or (ox == 0 and oy == 0) or not hasattr(view, "K"):
@@ -163,16 +176,18 @@ class FastDetector:
         t2b = time.perf_counter()
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
             view = self._panel_view(mosaic, layout, black_level, view, boxes, names)
-        centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True) for b in boxes]
+        centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True, "") for b in boxes]
         crosses = [k for k, name in enumerate(names) if refine and name == "cross"]
         fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres)
         for k, fit in zip(crosses, fits):
             centres[k] = fit
         out = []
-        for b, s, lab, (c, ok) in zip(boxes, scores, labels, centres):
+        for b, s, lab, (c, ok, reason) in zip(boxes, scores, labels, centres):
             out.append({"image_id": int(image_id), "category_id": self.category_ids[int(lab) - 1],
                         "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
                         "score": float(s), "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
+            if not ok:  # why the refiner rejected it (``moldsim score`` tallies these)
+                out[-1]["reason"] = reason
         t3 = time.perf_counter()
         if timings is not None:
             for k, v in (("polarimetry", t1 - t0), ("network", t2 - t1), ("dots", t2b - t2), ("refine", t3 - t2b)):
@@ -226,6 +241,8 @@ class FastDetector:
 
     @staticmethod
     def _refine(mosaic, layout, box, black_level, image, method, view, fallback):
+        """``(centre (2,), accepted, reason)`` of the cross in ``box``: the refined centre in
+        the frame's per-angle px, or ``fallback`` with the refiner's reason for rejecting it."""
         from detector.refine import refine_cross
 
         from detector.demosaic import REFINE_DEMOSAIC
@@ -242,8 +259,8 @@ class FastDetector:
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
             fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
-            return np.array([fit.x + ox, fit.y + oy]), True
-        return fallback, False
+            return np.array([fit.x + ox, fit.y + oy]), True, ""
+        return fallback, False, fit.reason or "rejected (the refiner gave no reason)"
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
                        method: str = "model", view=None, score_threshold: float | None = None) -> list[dict]:

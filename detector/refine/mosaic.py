@@ -54,7 +54,7 @@ from detector.refine.accept import max_relief_shift, relief_shared_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected, robust_noise_sigma
 from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import ModelParams, refine_model
-from detector.refine.relief import ReliefStart, fit_relief
+from detector.refine.relief import ReliefStart, fit_relief, relief_residuals
 from detector.refine.view import MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -224,23 +224,55 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
         else:
             probes.append((probe.residual_variance, len(probes), name, prepared))
-    best, accepted = None, 0
+    accepted = []
     for _, _, name, prepared in sorted(probes, key=lambda item: item[:2]):
-        outcome = _fit_from(prepared, box, view, params)
+        outcome, relief = _fit_and_judge(prepared, box, view, params)
         if isinstance(outcome, CrossFit):
             outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
             outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
-            if best is None or outcome.residual_variance < best.residual_variance:
-                best = outcome
-            accepted += 1
-            if accepted == MOSAIC_FITS:
+            accepted.append((outcome, prepared, relief))
+            if len(accepted) == MOSAIC_FITS:
                 break
         else:
             reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
     if not probes and far and not reason:
         reason = (f"no start within {START_RADIUS:g} of the box's side of its centre "
                   f"({far} start fit{'s' if far > 1 else ''} further)")
-    return best, reason
+    return _best_fit(accepted, view, params), reason
+
+
+def _best_fit(accepted: list, view: MarkerView, params: ModelParams) -> CrossFit | None:
+    """Of the accepted fits ``(CrossFit, _Start, ReliefFit)``, the one whose model explains
+    the union of their bands best (:func:`_costs_on_common_band`), or None."""
+    if len(accepted) < 2:
+        return accepted[0][0] if accepted else None
+    return accepted[int(np.argmin(_costs_on_common_band(accepted, view, params)))][0]
+
+
+def _costs_on_common_band(accepted, view: MarkerView, params: ModelParams) -> list[float]:
+    """The cost each accepted fit ``(CrossFit, _Start, ReliefFit)`` minimised, evaluated on the
+    union of their bands at its own parameters (:func:`~detector.refine.relief.relief_residuals`):
+    the sum of squares for plain fits; for texture-tolerant ones (Cauchy-reweighted) the
+    Cauchy loss at one scale for all, the median of their residuals' robust sigmas there.
+
+    Each fit's own residual is over its own band, laid round its start: a start on a weave's
+    edge 12 px off gets a larger band, more of it plain panel that any model explains, so a
+    lower mean residual (found on held-out ``fast_heldout_half_1492`` sample 17: the fit
+    12.7 px off kept over one 0.4 px off, 2018 against 2485 on 10353 and 7508 pixels). All
+    starts share the box, so their pixels are one list and the bands' union one mask."""
+    from detector.refine.relief import _mad_sigma  # the fits' own scale (robust_rounds)
+    from detector.refine.texture import CAUCHY
+
+    use = np.logical_or.reduce([prepared.use for _, prepared, _ in accepted])
+    residuals = [relief_residuals(prepared.pixels, use, prepared.xx, prepared.yy, relief, view.dims,
+                                  prepared.geometry, params.relief_free_top, params.backend, prepared.factors,
+                                  prepared.cells, prepared.fixed) for _, prepared, relief in accepted]
+    if not accepted[0][1].tolerant:
+        return [math.inf if r is None else float(r @ r) for r in residuals]
+    scale = float(np.median([_mad_sigma(r) for r in residuals if r is not None] or [math.nan]))
+    return [math.inf if r is None or not scale > 0 else float(np.sum(np.log1p((r / (CAUCHY * scale)) ** 2)))
+            for r in residuals]
+
 
 
 def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, params: ModelParams | None = None,
@@ -400,19 +432,31 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
     """The mosaic's relief fit from a :class:`_Start`: an accepted :class:`CrossFit`, or a
     reason string; with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit`
     after one evaluation (its residual is the start's)."""
-    fit = fit_relief(prepared.pixels, prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
+    if probe:
+        return _relief_from(prepared, view, params, probe=True)
+    return _fit_and_judge(prepared, box, view, params)[0]
+
+
+def _relief_from(prepared: _Start, view: MarkerView, params: ModelParams, probe: bool = False):
+    """The :class:`~detector.refine.relief.ReliefFit` (or a reason string) from a :class:`_Start`."""
+    return fit_relief(prepared.pixels, prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
                      prepared.geometry, params.relief_free_top, max_nfev=1 if probe else 60, backend=params.backend,
                      hops=MOSAIC_HOPS if prepared.tolerant and not probe else 0,
                      robust_rounds=MOSAIC_ROBUST_ROUNDS if prepared.tolerant and not probe else 0,
                      stokes_factors=prepared.factors, cells=prepared.cells, fixed_columns=prepared.fixed,
                      solver=params.relief_solver)
-    if isinstance(fit, str) or probe:
-        return fit
+
+
+def _fit_and_judge(prepared: _Start, box, view: MarkerView, params: ModelParams):
+    """``(accepted CrossFit or a reason string, the ReliefFit or None)`` from a :class:`_Start`."""
+    fit = _relief_from(prepared, view, params)
+    if isinstance(fit, str):
+        return fit, None
     noise = mosaic_noise_sigma(prepared.values)
     cx, cy = prepared.centre
     reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent, prepared.origin)
     if reason:
-        return reason
+        return reason, fit
     ox, oy = prepared.origin
     x, y = ox + fit.centre[0], oy + fit.centre[1]
     p = np.asarray(view.height_vector(x, y), dtype=np.float64)
@@ -423,7 +467,7 @@ def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, prob
                     height_vector=(float(p[0]), float(p[1])), base_centre=(float(x - p[0]), float(y - p[1])),
                     relief_cov=fit.cov, view=True, blur_sigma=math.sqrt(max(fit.s ** 2 - _PIXEL_AREA_MOSAIC, 0.0)),
                     profile="mosaic", noise_sigma=noise, residual_variance=fit.residual_variance,
-                    reduced_chi2=quality["relief_reduced_chi2"], quality=quality)
+                    reduced_chi2=quality["relief_reduced_chi2"], quality=quality), fit
 
 
 def _skew_deg(fit, view: MarkerView, origin) -> float:

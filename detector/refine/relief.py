@@ -67,7 +67,7 @@ from detector.refine.texture import CAUCHY
 from detector.refine.view import BarGeometry, MarkerDims
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["LINEAR_NAMES", "ReliefFit", "ReliefStart", "fit_relief", "relief_kernel"]
+__all__ = ["LINEAR_NAMES", "ReliefFit", "ReliefStart", "fit_relief", "relief_kernel", "relief_residuals"]
 
 START_CANDIDATES = 2  # per bar, the grid's best top-axis offsets at least 0.75 px apart (with a view)
 _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
@@ -441,3 +441,38 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                      quality={"relief_nfev": float(best.nfev),
                               "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},
                      arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)
+
+
+def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geometry: list[BarGeometry],
+                     free_top: bool = False, backend: str = "auto", stokes_factors=None, cells=None,
+                     fixed_columns=None) -> np.ndarray | None:
+    """The residuals of a view's relief fit, at its parameters, on other pixels.
+
+    Two fits of one crop made from different starts were each judged on their own pixels
+    (the bars' band round the start); to say which explains the crop better, both are
+    evaluated here on one set (:func:`detector.refine.mosaic._costs_on_common_band`). The
+    linear amplitudes are solved again on ``use``, without robust weights.
+
+    Parameters
+    ----------
+    pixels, use, xx, yy, stokes_factors, cells, fixed_columns : as :func:`fit_relief`'s.
+    fit : the :class:`ReliefFit` (its centre, axes, blur, arms) of a fit with a view.
+    geometry : the two bars' :class:`BarGeometry` the fit was made with (p from the view).
+
+    Returns
+    -------
+    (n,) float residuals on the noise's scale, one per ``use`` pixel (a pixel map's projection
+    undone, :meth:`_Relief.unweighted`), or None where fewer than 40 pixels are used.
+    """
+    mask = np.asarray(use, dtype=bool).ravel()
+    if mask.sum() < 40:
+        return None
+    factors = None if stokes_factors is None else np.asarray(stokes_factors, dtype=np.float64).reshape(-1, 3)[mask]
+    groups = None if cells is None else np.asarray(cells).ravel()[mask]
+    fixed = None if fixed_columns is None else np.asarray(fixed_columns).reshape(mask.size, -1)[mask]
+    normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in fit.phis])
+    view_p = np.linalg.inv(normals) @ np.array([-g.offset for g in geometry])
+    model = _Relief(xx[mask], yy[mask], pixels.ravel()[mask], dims, geometry, view_p, free_top,
+                    kernel=relief_kernel(backend), stokes_factors=factors, cells=groups, fixed_columns=fixed)
+    q = np.array([fit.centre[0], fit.centre[1], *fit.phis, fit.s, *fit.arms], dtype=np.float64)
+    return model.unweighted(model.residual(q))

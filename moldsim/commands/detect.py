@@ -32,9 +32,10 @@ def _split_model(model_path, captures):
                    "for a Faster R-CNN model.")
 @click.option("--refine/--no-refine", default=True, show_default=True,
               help="Refine each box's centre with the accurate refiner (else the keypoint is the box centre).")
-@options.image(param="refine_image", choices=REFINE_IMAGES,
+@options.image(param="refine_image", choices=("auto",) + REFINE_IMAGES, default="auto",
                note="The fast detector: dolp, s0 or mosaic (the relief fit on the raw mosaic's own pixels: "
-                    "--method model, with the view).")
+                    "--method model, with the view); auto: mosaic where the capture carries its full view "
+                    "(camera and panel pose) and --method is model, else dolp (for a Faster R-CNN model: dolp).")
 @options.method(param="refine_method")
 @click.option("--recentre-dots/--no-recentre-dots", default=None,
               help="Fast detector: move each dot's box onto the dot's top face in the full-resolution S0 where "
@@ -75,11 +76,11 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     model_file = Path(model_path) if model_path is not None else SHIPPED_WEIGHTS
     fast = model_path is None or is_fast_checkpoint(model_file)
     if fast:
-        from detector.fast.pipeline import FastDetector
+        from detector.fast.pipeline import FastDetector, resolve_refine_image
 
         if tta:
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
-        if refine and refine_image not in ("dolp", "s0", "mosaic"):
+        if refine and refine_image not in ("auto", "dolp", "s0", "mosaic"):
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots, refine_threads=refine_threads)
         meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
@@ -91,6 +92,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
 
         model, meta = load_checkpoint(model_file)
         threshold = 0.05 if score_threshold is None else score_threshold
+        refine_image = "dolp" if refine_image == "auto" else refine_image
         centre_fn = refined_centre(refine_image, refine_method, use_view=use_view,
                                    view_file=view_file) if refine else box_centre
     results, per_capture = [], []
@@ -104,11 +106,14 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
                 from detector.refine import view_for_capture
 
                 view = view_for_capture(capture.source, view_file, capture.crop_origin)
-            dets = det.detect_capture(capture, image_id, refine, refine_image, refine_method, view)
+            image = resolve_refine_image(refine_image, refine_method, view)
+            dets = det.detect_capture(capture, image_id, refine, image, refine_method, view)
         else:
+            image = refine_image
             dets = detect_capture(model, meta, capture, image_id, threshold, centre_fn, tta=tta)
         results.extend(dets)
-        per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets)})
+        per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets),
+                            "refine_image": image if refine else None})
         click.echo(f"{cap_path}: {len(dets)} detection(s)")
     out = Path(out_path)
     write_text_atomic(out, json.dumps(results, indent=1))

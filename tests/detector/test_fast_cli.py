@@ -87,6 +87,7 @@ def test_train_fast_then_detect(tiny_dataset, tmp_path):
     run = json.loads(out.with_suffix(".run_args.json").read_text())[-1]
     assert run["fast"] is True and run["args"]["score_threshold"] == 0.0 and run["args"]["recentre_dots"] is False
     assert run["args"]["refine_threads"] == 2
+    assert run["args"]["refine_image"] == "auto" and run["per_capture"][0]["refine_image"] == "dolp"  # no view
     assert dets and all(d["image_id"] == 4 and len(d["bbox"]) == 4 and d["keypoints"][2] in (0, 2) for d in dets)
 
 

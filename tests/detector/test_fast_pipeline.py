@@ -47,6 +47,23 @@ def test_crosses_refined_on_two_threads_are_those_of_one(monkeypatch):
     found = np.array([d["keypoints"] for d in results[0]])
     assert (found[:, 2] == 2).all()
     np.testing.assert_allclose(found[:, :2], centres, atol=0.05)
+    assert not any("reason" in d for d in results[0])
+
+
+def test_a_rejected_cross_keeps_its_box_centre_and_says_why(monkeypatch, rng):
+    """A cross box on a markerless noisy DoLP: the refiner rejects it, so the detection keeps
+    the box centre with v = 0 and carries the refiner's reason (``moldsim score`` tallies it)."""
+    pytest.importorskip("torch")
+    from detector.fast import pipeline
+
+    mosaic = _polarized_mosaic(0.05 + rng.normal(0.0, 0.01, (120, 120)))
+    box = ((np.array([[24.0, 24.0, 96.0, 96.0]]) + 0.5) / 4 - 0.5)
+    det = pipeline.FastDetector(threads=1)
+    monkeypatch.setattr(det, "boxes", lambda x, thr=None, grid_factor=None: (box, np.array([0.9]), np.array([1])))
+    (found,) = det.detect_mosaic(mosaic, LAYOUT, 0.00345)
+    assert det.class_names[0] == "cross"
+    assert found["keypoints"] == pytest.approx([60.0, 60.0, 0])
+    assert isinstance(found["reason"], str) and found["reason"]
 
 
 def test_refine_threads_must_be_positive():
@@ -55,3 +72,18 @@ def test_refine_threads_must_be_positive():
 
     with pytest.raises(ValueError, match="refine_threads"):
         FastDetector(refine_threads=0)
+
+
+def test_auto_refines_on_the_mosaic_only_with_the_full_view_and_the_model():
+    """``moldsim detect``'s default ``--image auto``: the raw-mosaic fit where the model refiner
+    has the capture's camera and panel pose, DoLP without a view, with intrinsics alone (pose
+    unknown) or with hough; an image asked for by name is kept."""
+    from types import SimpleNamespace
+
+    from detector.fast.pipeline import resolve_refine_image
+
+    full, intrinsics = SimpleNamespace(world_to_camera=None, K=None), SimpleNamespace(K=None)
+    assert resolve_refine_image("auto", "model", full) == "mosaic"
+    assert [resolve_refine_image("auto", m, v) for m, v in (("model", None), ("model", intrinsics),
+                                                             ("hough", full))] == ["dolp"] * 3
+    assert resolve_refine_image("s0", "model", full) == "s0"

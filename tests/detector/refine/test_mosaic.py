@@ -178,6 +178,69 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
     assert not isinstance(errors[0], str) and errors[0] > 1.0, errors  # the minimum the hops leave
 
 
+def _fit_started(mosaic, box, view, c, phis, across_px: float, arms: float, monkeypatch, tolerant: bool = False):
+    """The mosaic fit (plain or texture-tolerant, no hops) started ``across_px`` across bar 1
+    from the top face: ``(CrossFit or reason, _Start, ReliefFit)``."""
+    from types import SimpleNamespace
+
+    from detector.refine import mosaic as mosaic_module
+    from detector.refine.model import ModelParams
+
+    monkeypatch.setattr(mosaic_module, "MOSAIC_HOPS", 0)
+    origin = (round(c[0]), round(c[1]))
+    across = across_px * np.array([-math.sin(phis[0]), math.cos(phis[0])])
+    start = SimpleNamespace(centre=np.subtract(c, origin) + across, phis=phis, arms=(arms,) * 4, s=0.8)
+    prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant)
+    outcome, relief = mosaic_module._fit_and_judge(prepared, box, view, ModelParams())
+    return outcome, prepared, relief
+
+
+def test_relief_residuals_are_the_fits_own_and_least_at_the_fit(rng, monkeypatch):
+    """``relief_residuals`` on the fit's own band, at its parameters, give its residual sum of
+    squares (the residual variance times the degrees of freedom, which differ by the fit's
+    ~50 parameters in ~9600 pixels: 1 %), and moving the centre 0.05 px any way raises it."""
+    from dataclasses import replace
+
+    from detector.refine.relief import relief_residuals
+
+    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    view = LocalView(tuple(p), K_SCALE)
+    _, prepared, relief = _fit_started(mosaic, box, view, c, phis, 0.0, 32.9, monkeypatch)
+
+    def cost(fit):
+        r = relief_residuals(prepared.pixels, prepared.use, prepared.xx, prepared.yy, fit, view.dims,
+                             prepared.geometry, stokes_factors=prepared.factors)
+        return float(r @ r)
+
+    at_fit = cost(relief)
+    assert at_fit == pytest.approx(relief.residual_variance * relief.n_pixels, rel=0.01)
+    for step in ((0.05, 0.0), (-0.05, 0.0), (0.0, 0.05), (0.0, -0.05)):
+        assert cost(replace(relief, centre=relief.centre + np.array(step))) > at_fit
+
+
+@pytest.mark.parametrize("tolerant", [False, True])
+def test_of_two_accepted_fits_the_one_explaining_their_common_band_is_kept(rng, monkeypatch, tolerant):
+    """Two starts, one on the top face and one 2 px across bar 1, whose fit stays on the wall
+    side of it (0.9 px off) and passes every test. The fits' own residuals are over their own
+    bands; where the wrong one's reads lower (as on a textured panel, where a larger band
+    round a start on a weave's edge holds more plain panel: found on a held-out render), the
+    one kept is still the one whose model explains the union of the two bands better: by
+    least squares, or for the texture-tolerant (Cauchy-reweighted) fits by the Cauchy loss."""
+    from dataclasses import replace
+
+    from detector.refine import mosaic as mosaic_module
+    from detector.refine.model import ModelParams
+
+    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    view = LocalView(tuple(p), K_SCALE)
+    right = _fit_started(mosaic, box, view, c, phis, 0.0, 32.9, monkeypatch, tolerant)
+    wrong = _fit_started(mosaic, box, view, c, phis, 2.0, 32.9, monkeypatch, tolerant)
+    assert not isinstance(wrong[0], str) and math.hypot(wrong[0].x - c[0], wrong[0].y - c[1]) > 0.5
+    wrong = (replace(wrong[0], residual_variance=0.5 * right[0].residual_variance), *wrong[1:])  # its own figure
+    for order in ([wrong, right], [right, wrong]):
+        assert mosaic_module._best_fit(order, view, ModelParams()) is right[0]
+
+
 def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixels(rng):
     """``moldsim detect --image mosaic`` (the fast detector's per-box refine): the mosaic fit
     on the box's raw superpixels (cut with a margin, black level subtracted) lands where
@@ -188,9 +251,9 @@ def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixe
     mosaic, box, c, p = _mosaic_case(rng)
     view = LocalView(tuple(p), K_SCALE)
     whole = refine_cross_mosaic(mosaic, LAYOUT, box, view)
-    centre, ok = FastDetector._refine(mosaic + 64.0, LAYOUT, np.array(box), 64.0, "mosaic", "model", view,
+    centre, ok, reason = FastDetector._refine(mosaic + 64.0, LAYOUT, np.array(box), 64.0, "mosaic", "model", view,
                                       np.array([np.nan, np.nan]))
-    assert whole.accepted and ok
+    assert whole.accepted and ok and reason == ""
     np.testing.assert_allclose(centre, (whole.x, whole.y), atol=1e-3)
 
 
