@@ -35,7 +35,7 @@ demo: setup
 	@echo "Preview:     $(DEMO)/preview.png"
 	@echo "Refiners:    $(DEMO)-score/report.html  (the refiners on the ground-truth boxes; summary.json beside it)"
 	@echo "Raw mosaic:  $(DEMO)-score-mosaic/report.html  (the relief fit on the raw mosaic's own pixels, the same boxes)"
-	@echo "Detections:  $(DEMO)/detections.json  (the shipped fast detector + the model refiner on DoLP)"
+	@echo "Detections:  $(DEMO)/detections.json  (the shipped fast detector + the relief fit on the raw mosaic, with each sample's view)"
 	@echo "Detector:    $(DEMO)-detect-score/report.html  (detect -> refine -> score)"
 
 test: setup

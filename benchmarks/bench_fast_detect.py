@@ -18,7 +18,8 @@ The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
 * ``--view``: the refine stage on the 4 ground-truth boxes again with the frame's view (its
   ``meta.json``: camera and panel pose), which makes the model refiner fit the relief for
   the top-face centre (the 2-D fit's centre without a view is 4-5 px off it at full
-  resolution); timed and scored as the plain one.
+  resolution), on the DoLP and on the raw mosaic (``moldsim detect``'s default with a view,
+  ``--image auto``); timed and scored as the plain one.
 
 Times are medians of ``--repeats`` after one warm-up (min beside). The ratio is
 replica / fast, both measured here, in this process, on the same cores.
@@ -114,12 +115,12 @@ def main(argv=None) -> None:
     gt4 = [(b[0], b[1], b[0] + b[2], b[1] + b[3]) for b in (x["bbox"] for x in anns)]
     boxes4 = np.array(gt4, dtype=np.float64)
     refine4, refine4_threads, fits4 = _time_refine(det, mosaic, cam, boxes4, None, a)
-    with_view = None
+    with_view = {}
     if a.view:
         from detector.refine import view_from_sample_meta
 
         view = view_from_sample_meta(json.loads((SAMPLE / "meta.json").read_text()), str(SAMPLE / "meta.json"))
-        with_view = _time_refine(det, mosaic, cam, boxes4, view, a)
+        with_view = {image: _time_refine(det, mosaic, cam, boxes4, view, a, image) for image in ("dolp", "mosaic")}
 
     # --- the paper's replica
     from detector.model import build_model
@@ -174,10 +175,9 @@ def main(argv=None) -> None:
     errs = [float(np.hypot(*(c - k))) for (c, ok, _), k in zip(fits4, kp4) if ok]
     print(f"  those fits: {sum(ok for _, ok, _ in fits4)}/{len(fits4)} accepted, distance to the top-face centre "
           f"{np.round(errs, 2).tolist()} px (no view given)")
-    if with_view is not None:
-        times1, times_n, fits_v = with_view
+    for image, (times1, times_n, fits_v) in with_view.items():
         errs = [float(np.hypot(*(c - k))) for (c, ok, _), k in zip(fits_v, kp4) if ok]
-        print(f"  with the frame's view (relief fit): median {_stats(times1)[0] * 1e3:.1f} ms on one thread, "
+        print(f"  with the frame's view (relief fit on {image}): median {_stats(times1)[0] * 1e3:.1f} ms on one thread, "
               f"{_stats(times_n)[0] * 1e3:.1f} ms on {a.refine_threads}; fast total with it: "
               f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(times_n)[0]) * 1e3:.1f}"
               f" ms ({a.refine_threads}); {sum(ok for _, ok, _ in fits_v)}/{len(fits_v)} accepted, distance to the "
@@ -199,14 +199,14 @@ def main(argv=None) -> None:
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
-def _time_refine(det, mosaic, cam, boxes, view, a):
+def _time_refine(det, mosaic, cam, boxes, view, a, image="dolp"):
     """(times on one thread, times on ``a.refine_threads``, fits) of the refine stage on
-    ``boxes`` (the model refiner on DoLP, with ``view`` or None), ``a.repeats`` runs of each
-    after one untimed run (the view's relief kernels loaded)."""
+    ``boxes`` (the model refiner on ``image``, with ``view`` or None), ``a.repeats`` runs of
+    each after one untimed run (the view's relief kernels loaded)."""
     which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False, "")] * len(boxes)
 
     def run():
-        return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, "dolp", "model", view,
+        return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, image, "model", view,
                                no_centres)
 
     run()
