@@ -46,7 +46,7 @@ Convention: pixels
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -75,10 +75,8 @@ MOSAIC_MAX_RESIDUAL_SCALE = 3.3
 #: on the development renders (relief_clean straight and tilted, 14 markers) every centre
 #: is the one of fitting from every start, at 1.3x the speed
 MOSAIC_FITS = 2
-#: starts closer than this (px) to one already tried, with axes within DISTINCT_START_DEG
-#: of its, are not tried again
+#: starts closer than this (px) to one already tried are not tried again
 DISTINCT_START_PX = 0.3
-DISTINCT_START_DEG = 1.0
 #: starts further than this fraction of the box's shorter side from its centre are not
 #: tried (a per-angle fit on a weave's edge: on ``make demo``'s renders those started 10-38 px
 #: from the top face, the good ones within 2.2 px; set on those, development data)
@@ -173,7 +171,6 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     starts, reasons = _start_fits(per_angle, box, params, view)
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
-    starts = _with_squared_axes(starts, view)
     # the plain fit first; where it is rejected (on a textured panel, by its residuals), the
     # texture-tolerant one (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS)
     best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False)
@@ -198,36 +195,6 @@ def _start_fits(per_angle: dict, box, params: ModelParams, view: MarkerView) -> 
     return starts, reasons
 
 
-def _with_squared_axes(starts: list, view: MarkerView) -> list:
-    """``starts`` and, for each whose bars are more than :data:`MAX_SKEW_DEG` from
-    perpendicular on the panel (a per-angle fit's second axis on a weave's edge), two more:
-    each axis kept and the other put perpendicular to it on the panel, as the view sees it
-    (the CAD's bars are perpendicular; a fit started skewed stays skewed and is rejected)."""
-    out = list(starts)
-    for name, fit, origin in starts:
-        if not _skew_deg(fit, view, origin) > MAX_SKEW_DEG or not math.isfinite(_skew_deg(fit, view, origin)):
-            continue
-        x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
-        for keep in (0, 1):
-            other = view.perpendicular(x, y, fit.phis[keep])
-            if other is None:
-                continue
-            near = fit.phis[1 - keep]  # the representative mod pi nearest the old axis: the arms keep their order
-            other += math.pi * round((near - other) / math.pi)
-            phis = (fit.phis[0], other) if keep == 0 else (other, fit.phis[1])
-            out.append((name, replace(fit, phis=phis), origin))
-    return out
-
-
-def _same_axes(phis, others) -> bool:
-    """Whether both axes (radians) lie within :data:`DISTINCT_START_DEG` of the others' (mod pi)."""
-    def apart(a, b):
-        d = (a - b) % math.pi
-        return math.degrees(min(d, math.pi - d))
-
-    return all(apart(a, b) <= DISTINCT_START_DEG for a, b in zip(phis, others))
-
-
 def _far_from_box_centre(centre, box) -> bool:
     """Whether a start's ``centre`` (per-angle px) lies further than :data:`START_RADIUS` of
     the box's shorter side from the box's centre (such a start is not tried)."""
@@ -245,12 +212,12 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     probes, reason, tried, far = [], "", [], 0
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
-        if any(math.dist(centre, c) < DISTINCT_START_PX and _same_axes(start_fit.phis, phis) for c, phis in tried):
+        if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
         if _far_from_box_centre(centre, box):
             far += 1
             continue
-        tried.append((centre, start_fit.phis))
+        tried.append(centre)
         prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture)
         probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):

@@ -241,37 +241,6 @@ def test_of_two_accepted_fits_the_one_explaining_their_common_band_is_kept(rng, 
         assert mosaic_module._best_fit(order, view, ModelParams()) is right[0]
 
 
-@pytest.mark.parametrize("skewed_axis", [0, 1])
-def test_a_start_with_one_axis_off_perpendicular_is_squared_by_the_view(rng, monkeypatch, skewed_axis):
-    """Every per-angle start with one axis 20 deg off (as when a weave's edge wins the axis
-    search): from those alone the mosaic fit is rejected (skewed) or lands 0.2-1.5 px off
-    (measured); with the squared variants (the other axis kept, this one put perpendicular
-    on the panel by the view; same centre, so not merged with the skewed start) it finds
-    the top-face centre as from unskewed starts."""
-    from dataclasses import replace
-
-    from detector.refine import mosaic as mosaic_module
-    from detector.refine.model import ModelParams
-
-    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
-    view = LocalView(tuple(p), K_SCALE)
-    starts, _ = mosaic_module._start_fits(per_angle_images(mosaic, LAYOUT, None), box, ModelParams(), view)
-    assert starts
-
-    def skew(fit):
-        turned = list(fit.phis)
-        turned[skewed_axis] += math.radians(20.0)
-        return replace(fit, phis=tuple(turned))
-
-    skewed = [(name, skew(fit), origin) for name, fit, origin in starts]
-    monkeypatch.setattr(mosaic_module, "_start_fits", lambda *args: (skewed, []))
-    fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
-    assert fit.accepted and math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.05, fit
-    monkeypatch.setattr(mosaic_module, "_with_squared_axes", lambda starts, view: starts)
-    fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
-    assert not (fit.accepted and math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.05), fit
-
-
 def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixels(rng):
     """``moldsim detect --image mosaic`` (the fast detector's per-box refine): the mosaic fit
     on the box's raw superpixels (cut with a margin, black level subtracted) lands where
