@@ -35,7 +35,9 @@ def _split_model(model_path, captures):
 @options.image(param="refine_image", choices=("auto",) + REFINE_IMAGES, default="auto",
                note="The fast detector: dolp, s0 or mosaic (the relief fit on the raw mosaic's own pixels: "
                     "--method model, with the view); auto: mosaic where the capture carries its full view "
-                    "(camera and panel pose) and --method is model, else dolp (for a Faster R-CNN model: dolp).")
+                    "(camera and panel pose) and --method is model, else dolp (for a Faster R-CNN model: dolp). The "
+                    "mosaic fit is the more accurate and the slower: seconds a cross at full resolution, where "
+                    "dolp takes ~0.1 s.")
 @options.method(param="refine_method")
 @click.option("--recentre-dots/--no-recentre-dots", default=None,
               help="Fast detector: move each dot's box onto the dot's top face in the full-resolution S0 where "
