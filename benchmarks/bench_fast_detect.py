@@ -177,7 +177,8 @@ def main(argv=None) -> None:
           f"{np.round(errs, 2).tolist()} px (no view given)")
     for image, (times1, times_n, fits_v) in with_view.items():
         errs = [float(np.hypot(*(c - k))) for (c, ok, _), k in zip(fits_v, kp4) if ok]
-        print(f"  with the frame's view (relief fit on {image}): median {_stats(times1)[0] * 1e3:.1f} ms on one thread, "
+        print(f"  with the frame's view (relief fit on {image}): median {_stats(times1)[0] * 1e3:.1f} ms on one "
+              f"thread, "
               f"{_stats(times_n)[0] * 1e3:.1f} ms on {a.refine_threads}; fast total with it: "
               f"{(_stats(stages['polarimetry'])[0] + _stats(stages['network'])[0] + _stats(times_n)[0]) * 1e3:.1f}"
               f" ms ({a.refine_threads}); {sum(ok for _, ok, _ in fits_v)}/{len(fits_v)} accepted, distance to the "

@@ -257,9 +257,10 @@ def _costs_on_common_band(accepted, view: MarkerView, params: ModelParams) -> li
 
     Each fit's own residual is over its own band, laid round its start: a start on a weave's
     edge 12 px off gets a larger band, more of it plain panel that any model explains, so a
-    lower mean residual (found on held-out ``fast_heldout_half_1492`` sample 17: the fit
-    12.7 px off kept over one 0.4 px off, 2018 against 2485 on 10353 and 7508 pixels). All
-    starts share the box, so their pixels are one list and the bands' union one mask."""
+    lower mean residual (found on the detector's held-out set ``fast_heldout_half_1492``,
+    development data for this, sample 17: the fit 12.7 px off kept over one 0.4 px off, 2018
+    against 2485 on 10353 and 7508 pixels). All starts share the box, so their pixels are one
+    list and the bands' union one mask."""
     from detector.refine.relief import _mad_sigma  # the fits' own scale (robust_rounds)
     from detector.refine.texture import CAUCHY
 
@@ -272,7 +273,6 @@ def _costs_on_common_band(accepted, view: MarkerView, params: ModelParams) -> li
     scale = float(np.median([_mad_sigma(r) for r in residuals if r is not None] or [math.nan]))
     return [math.inf if r is None or not scale > 0 else float(np.sum(np.log1p((r / (CAUCHY * scale)) ** 2)))
             for r in residuals]
-
 
 
 def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, params: ModelParams | None = None,
