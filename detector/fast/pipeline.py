@@ -37,19 +37,6 @@ SHIPPED_WEIGHTS = assets_dir() / "detector" / "fast_centrenet.pt"
 REFINE_MARGIN_PX = 4.0
 
 
-def resolve_refine_image(refine_image: str, method: str, view) -> str:
-    """The image the crosses are refined on: ``refine_image`` itself, or for ``"auto"`` the
-    raw mosaic (:func:`detector.refine.mosaic.refine_cross_mosaic`) where the model refiner
-    has a capture's full view (camera and panel pose: a sample's meta.json or a view file
-    with ``world_to_camera``), else DoLP (no view, the pose unknown, or ``hough``). Chosen on
-    development data (``make demo``'s samples and three held-out detector sets, seen for it:
-    with the view the mosaic fit puts 2.6x more crosses within 0.5 px of the top face;
-    docs/fast_detector.md "Refined on the raw mosaic")."""
-    if refine_image != "auto":
-        return refine_image
-    return "mosaic" if method == "model" and hasattr(view, "world_to_camera") else "dolp"
-
-
 def _shift_view(view, ox: int, oy: int):
     """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
     if view is None or (ox == 0 and oy == 0) or not hasattr(view, "K"):

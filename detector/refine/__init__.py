@@ -28,11 +28,12 @@ from detector.refine.common import CrossFit, check_box, check_boxes, check_image
 from detector.refine.height_field import estimate_panel, refine_pooled
 from detector.refine.hough import HoughParams, refine_hough
 from detector.refine.model import ModelParams, refine_model
-from detector.refine.view import MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
+from detector.refine.view import (MarkerDims, MarkerView, resolve_refine_image, view_for_capture,
+                                  view_from_sample_meta)
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 __all__ = ["CrossFit", "estimate_panel", "HoughParams", "MarkerDims", "MarkerView", "ModelParams", "METHODS", "refine_cross",
-           "refine_crosses", "view_for_capture", "view_from_sample_meta"]
+           "refine_crosses", "resolve_refine_image", "view_for_capture", "view_from_sample_meta"]
 
 METHODS = {"hough": (refine_hough, HoughParams), "model": (refine_model, ModelParams)}
 

@@ -232,6 +232,20 @@ def view_from_sample_meta(meta: dict, source: str = dataset_format.META, pose: b
     return MarkerView(K, dist, w2c, float(radius) if radius else None, dims)
 
 
+def resolve_refine_image(refine_image: str, method: str, view) -> str:
+    """The image the crosses are refined on: ``refine_image`` itself, or for ``"auto"`` the
+    raw mosaic (:func:`detector.refine.mosaic.refine_cross_mosaic`) where the model refiner
+    has a capture's full view (camera and panel pose: a sample's meta.json or a view file
+    with ``world_to_camera``), else DoLP (no view, the pose unknown, or ``hough``). Chosen on
+    development data (``make demo``'s samples and three held-out detector sets, seen for it:
+    with the view the mosaic fit puts 2.6x more crosses within 0.5 px of the top face;
+    docs/fast_detector.md "Refined on the raw mosaic"). ``moldsim detect`` and ``moldsim
+    refine`` resolve their ``--image auto`` with it."""
+    if refine_image != "auto":
+        return refine_image
+    return "mosaic" if method == "model" and hasattr(view, "world_to_camera") else "dolp"
+
+
 def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0, 0)):
     """The view a capture carries (:class:`MarkerView`), or None.
 

@@ -78,7 +78,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     model_file = Path(model_path) if model_path is not None else SHIPPED_WEIGHTS
     fast = model_path is None or is_fast_checkpoint(model_file)
     if fast:
-        from detector.fast.pipeline import FastDetector, resolve_refine_image
+        from detector.fast.pipeline import FastDetector
 
         if tta:
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
@@ -108,6 +108,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
                 from detector.refine import view_for_capture
 
                 view = view_for_capture(capture.source, view_file, capture.crop_origin)
+            from detector.refine import resolve_refine_image
+
             image = resolve_refine_image(refine_image, refine_method, view)
             dets = det.detect_capture(capture, image_id, refine, image, refine_method, view)
         else:

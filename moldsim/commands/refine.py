@@ -15,8 +15,11 @@ from moldsim.errors import MoldsimError
 @click.option("--boxes", "boxes_path", type=click.Path(exists=True, dir_okay=False), required=True,
               help='JSON list of boxes in per-angle pixels (integer = pixel centre): COCO objects '
                    '{"bbox": [x, y, w, h]} (detections, or a COCO file\'s "annotations"), or [x0, y0, x1, y1] lists.')
-@options.image(param="image_name", choices=REFINE_IMAGES,
-               note="mosaic = the relief fit on the raw mosaic's own pixels (--method model, with the view).")
+@options.image(param="image_name", choices=("auto",) + REFINE_IMAGES, default="auto",
+               note="mosaic = the relief fit on the raw mosaic's own pixels (--method model, with the view); "
+                    "auto: mosaic where the capture carries its full view (camera and panel pose) and --method "
+                    "is model, else dolp. The mosaic fit is the more accurate and the slower (seconds a cross "
+                    "at full resolution).")
 @options.method()
 @options.camera()
 @options.view()
@@ -48,13 +51,14 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
         from detector.polarimetry import image_by_name
     except ImportError as exc:
         raise MoldsimError(f"detector.capture / detector.polarimetry unavailable: {exc}") from None
-    from detector.refine import HoughParams, ModelParams, refine_crosses, view_for_capture
+    from detector.refine import HoughParams, ModelParams, refine_crosses, resolve_refine_image, view_for_capture
     from detector.refine.view import CameraIntrinsics
 
     boxes = read_boxes(boxes_path)
     if image_name == "mosaic" and method != "model":
         raise MoldsimError("--image mosaic: only --method model refines the mosaic")
     view = view_for_capture(capture, view_file) if use_view and method == "model" else None
+    asked, image_name = image_name, resolve_refine_image(image_name, method, view)
     if image_name == "mosaic" and view is None:
         raise MoldsimError(f"{capture}: --image mosaic needs the capture's view (a sample folder's meta.json, or "
                            "--view-file)")
@@ -74,8 +78,8 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
         s0, s1, s2 = stokes or raw.stokes(REFINE_DEMOSAIC)
         image = image_by_name(s0, s1, s2, image_name)
         fits = refine_crosses(image, boxes, method=method, params=params, view=view)
-    args = {"capture": str(capture), "boxes": str(boxes_path), "image": image_name, "method": method,
-            "camera": camera_path, "view": view is not None, "view_file": view_file, "box_margin_px": box_margin,
+    args = {"capture": str(capture), "boxes": str(boxes_path), "image": asked, "refined_on": image_name,
+            "method": method, "camera": camera_path, "view": view is not None, "view_file": view_file, "box_margin_px": box_margin,
             "out": str(out_path)}
     out = Path(out_path)
     write_text_atomic(out, json.dumps({"fits": [f.to_dict() for f in fits]}, indent=1, default=str))

@@ -155,8 +155,9 @@ def test_refine_cli_refines_dolp_demosaiced_bilinearly(tmp_path, rng):
 
 def test_refine_cli_refines_the_mosaic_with_the_view(tmp_path):
     """``--image mosaic``: the fits of :func:`detector.refine.mosaic.refine_crosses_mosaic`
-    on the capture's raw mosaic with its view; with ``--method hough`` or without a view, a
-    one-line error and no output file."""
+    on the capture's raw mosaic with its view (and so the default ``--image auto`` with the
+    sample's view; without it, DoLP); with ``--method hough`` or without a view, a one-line
+    error and no output file."""
     from detector.capture import read_capture
     from detector.refine import view_for_capture
     from detector.refine.mosaic import refine_crosses_mosaic
@@ -176,6 +177,16 @@ def test_refine_cli_refines_the_mosaic_with_the_view(tmp_path):
     assert cli["accepted"] == api.accepted and cli["reason"] == api.reason
     if api.accepted:
         assert (cli["x"], cli["y"]) == (api.x, api.y)
+    # the default, --image auto: the same fits on the mosaic with the sample's view, DoLP without it
+    auto = [a for a in base if a not in ("--image", "mosaic")]
+    for extra, refined_on in (([], "mosaic"), (["--no-view"], "dolp")):
+        out_auto = tmp_path / f"auto{len(extra)}.json"
+        r = subprocess.run(auto + [str(out_auto)] + extra, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        run = json.loads(out_auto.with_suffix(".run_args.json").read_text())[-1]["args"]
+        assert (run["image"], run["refined_on"]) == ("auto", refined_on)
+        if refined_on == "mosaic":
+            assert json.loads(out_auto.read_text())["fits"][0] == cli
     for extra, message in ((["--method", "hough"], "only --method model"), (["--no-view"], "needs the capture's view")):
         bad = tmp_path / f"bad{extra[-1]}.json"
         r = subprocess.run(base + [str(bad)] + extra, capture_output=True, text=True)
