@@ -75,6 +75,9 @@ MOSAIC_MAX_RESIDUAL_SCALE = 3.3
 #: on the development renders (relief_clean straight and tilted, 14 markers) every centre
 #: is the one of fitting from every start, at 1.3x the speed
 MOSAIC_FITS = 2
+#: threads the mosaic's fits from different starts run on (the same results whatever the
+#: number: :func:`_fit_all`); 2 for the project's 2-core machines
+MOSAIC_FIT_THREADS = 2
 #: starts closer than this (px) to one already tried are not tried again
 DISTINCT_START_PX = 0.3
 #: starts further than this fraction of the box's shorter side from its centre are not
@@ -224,21 +227,34 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
         else:
             probes.append((probe.residual_variance, len(probes), name, prepared))
-    accepted = []
-    for _, _, name, prepared in sorted(probes, key=lambda item: item[:2]):
-        outcome, relief = _fit_and_judge(prepared, box, view, params)
-        if isinstance(outcome, CrossFit):
-            outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
-            outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
-            accepted.append((outcome, prepared, relief))
-            if len(accepted) == MOSAIC_FITS:
-                break
-        else:
-            reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
+    accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
+    while ranked and len(accepted) < MOSAIC_FITS:
+        # the next fits that could complete MOSAIC_FITS, at once: each is used (each accepted
+        # one is needed), so the outcome is the one-by-one loop's, to the bit (tested)
+        batch, ranked = ranked[:MOSAIC_FITS - len(accepted)], ranked[MOSAIC_FITS - len(accepted):]
+        for (name, prepared), (outcome, relief) in zip(batch, _fit_all(batch, box, view, params)):
+            if isinstance(outcome, CrossFit):
+                outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
+                outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
+                accepted.append((outcome, prepared, relief))
+            else:
+                reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
     if not probes and far and not reason:
         reason = (f"no start within {START_RADIUS:g} of the box's side of its centre "
                   f"({far} start fit{'s' if far > 1 else ''} further)")
     return _best_fit(accepted, view, params), reason
+
+
+def _fit_all(batch: list, box, view: MarkerView, params: ModelParams) -> list:
+    """:func:`_fit_and_judge` of each ``(name, _Start)`` of ``batch``, on up to
+    :data:`MOSAIC_FIT_THREADS` threads (the compiled relief kernel and BLAS release the GIL;
+    each fit has its own model, so they share nothing but the read-only pixels)."""
+    if MOSAIC_FIT_THREADS < 2 or len(batch) < 2:
+        return [_fit_and_judge(prepared, box, view, params) for _, prepared in batch]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(min(MOSAIC_FIT_THREADS, len(batch))) as pool:
+        return list(pool.map(lambda item: _fit_and_judge(item[1], box, view, params), batch))
 
 
 def _best_fit(accepted: list, view: MarkerView, params: ModelParams) -> CrossFit | None:

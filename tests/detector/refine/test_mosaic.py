@@ -298,6 +298,22 @@ def test_mosaic_fit_on_the_clean_renders_burst_meets_the_issue_goal(renderer, tm
     assert np.median(errors) <= 0.1 and errors.max() <= 0.3, errors
 
 
+def test_the_mosaic_fits_on_two_threads_are_those_made_one_by_one(rng, monkeypatch):
+    """On a twill (plain fits rejected, then the texture-tolerant ones from several starts)
+    and on a plain panel: the fit with ``MOSAIC_FIT_THREADS`` 2 is the one-by-one loop's,
+    every field to the bit, rejection reasons included."""
+    from dataclasses import asdict
+
+    from detector.refine import mosaic as mosaic_module
+
+    for mosaic, box, c, p in (_twill_case(rng, 40.0, 5.0), _mosaic_case(rng)):
+        fits = []
+        for threads in (1, 2):
+            monkeypatch.setattr(mosaic_module, "MOSAIC_FIT_THREADS", threads)
+            fits.append(asdict(refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))))
+        np.testing.assert_equal(fits[0], fits[1])  # dicts, arrays and NaN alike, exactly
+
+
 def test_the_mosaic_fit_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypatch):
     """BLAS's threads do not pay on the relief fit's small problems (measured 2.6x the wall
     time with two): inside the fit BLAS has one thread, afterwards what it had before."""
