@@ -40,7 +40,9 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
     on the capture's ``image`` demosaiced by ``demosaic`` (default
     :data:`detector.demosaic.REFINE_DEMOSAIC`, not the network's demosaic) (``s0``, ``dolp``, ... see :func:`detector.polarimetry.image_by_name`),
     or ``"mosaic"``: :func:`detector.refine.mosaic.refine_crosses_mosaic` on the raw mosaic
-    (the model method with the view; without one every box is rejected).
+    (the model method with the view; without one every box is rejected), or ``"auto"``: the
+    mosaic where the capture carries its full view, else DoLP
+    (:func:`detector.refine.resolve_refine_image`).
     With ``use_view`` the "model" refiner gets the capture's view
     (:func:`detector.refine.view_for_capture`: ``view_file``, else a sample's meta.json).
 
@@ -49,26 +51,27 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
 
     def centre(boxes: np.ndarray, capture: Capture | None = None) -> np.ndarray:
         from detector.polarimetry import image_by_name
-        from detector.refine import refine_crosses, view_for_capture
+        from detector.refine import refine_crosses, resolve_refine_image, view_for_capture
         from detector.refine.view import CameraIntrinsics
 
         if capture is None:
             raise ValueError("refined_centre needs the capture")
         view = view_for_capture(capture.source, view_file, capture.crop_origin) \
             if use_view and method == "model" else None
+        name = resolve_refine_image(image, method, view)  # "auto": the mosaic with a full view
         stokes = None
         if isinstance(view, CameraIntrinsics):  # intrinsics alone: the panel's pose from the markers on S0
             from detector.refine.height_field import resolve_view
 
             stokes = capture.stokes(demosaic)
             view = resolve_view(view, np.asarray(stokes[0], dtype=np.float64), boxes)
-        if image == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
+        if name == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
             from detector.refine.mosaic import refine_crosses_mosaic
 
             fits = refine_crosses_mosaic(capture.mosaic, capture.layout, np.asarray(boxes, dtype=np.float64), view,
                                          saturated=capture.saturated)
         else:
-            img = image_by_name(*(stokes or capture.stokes(demosaic)), image)
+            img = image_by_name(*(stokes or capture.stokes(demosaic)), name)
             fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64),
                                   method=method, view=view)
         return np.array([[f.x, f.y] for f in fits], dtype=np.float64).reshape(-1, 2)

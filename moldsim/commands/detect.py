@@ -35,7 +35,7 @@ def _split_model(model_path, captures):
 @options.image(param="refine_image", choices=("auto",) + REFINE_IMAGES, default="auto",
                note="The fast detector: dolp, s0 or mosaic (the relief fit on the raw mosaic's own pixels: "
                     "--method model, with the view); auto: mosaic where the capture carries its full view "
-                    "(camera and panel pose) and --method is model, else dolp (for a Faster R-CNN model: dolp). The "
+                    "(camera and panel pose) and --method is model, else dolp (either detector). The "
                     "mosaic fit is the more accurate and the slower: seconds a cross at full resolution, where "
                     "dolp takes ~0.1 s.")
 @options.method(param="refine_method")
@@ -94,7 +94,6 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
 
         model, meta = load_checkpoint(model_file)
         threshold = 0.05 if score_threshold is None else score_threshold
-        refine_image = "dolp" if refine_image == "auto" else refine_image
         centre_fn = refined_centre(refine_image, refine_method, use_view=use_view,
                                    view_file=view_file) if refine else box_centre
     results, per_capture = [], []
@@ -102,18 +101,17 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         image_id = dataset_image_id(cap_path)
         image_id = k + 1 if image_id is None else image_id
         capture = read_capture(cap_path, camera_path)
+        view = None  # the capture's view: the model refiner's, and what --image auto follows
+        if refine and use_view and refine_method == "model":
+            from detector.refine import view_for_capture
+
+            view = view_for_capture(capture.source, view_file, capture.crop_origin)
+        from detector.refine import resolve_refine_image
+
+        image = resolve_refine_image(refine_image, refine_method, view)
         if fast:
-            view = None
-            if refine and use_view and refine_method == "model":
-                from detector.refine import view_for_capture
-
-                view = view_for_capture(capture.source, view_file, capture.crop_origin)
-            from detector.refine import resolve_refine_image
-
-            image = resolve_refine_image(refine_image, refine_method, view)
             dets = det.detect_capture(capture, image_id, refine, image, refine_method, view)
         else:
-            image = refine_image
             dets = detect_capture(model, meta, capture, image_id, threshold, centre_fn, tta=tta)
         results.extend(dets)
         per_capture.append({"capture": str(cap_path), "image_id": image_id, "detections": len(dets),

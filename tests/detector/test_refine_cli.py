@@ -197,7 +197,7 @@ def test_refine_cli_refines_the_mosaic_with_the_view(tmp_path):
 def test_the_faster_rcnn_paths_mosaic_centres_are_the_mosaic_fits(tmp_path):
     """``detector.infer.refined_centre("mosaic")`` (``moldsim detect --image mosaic`` with a
     Faster R-CNN model): each box's centre is :func:`refine_crosses_mosaic`'s on the
-    capture's raw mosaic with its view."""
+    capture's raw mosaic with its view; ``"auto"`` is that with the view, DoLP without."""
     from detector.capture import read_capture
     from detector.infer import refined_centre
     from detector.refine import view_for_capture
@@ -209,6 +209,10 @@ def test_the_faster_rcnn_paths_mosaic_centres_are_the_mosaic_fits(tmp_path):
     got = refined_centre("mosaic")(boxes, raw)
     fit = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view_for_capture(d), saturated=raw.saturated)[0]
     np.testing.assert_array_equal(got, [[fit.x, fit.y]])
+    # "auto" (detect's default): the mosaic with the sample's view, DoLP without it
+    np.testing.assert_array_equal(refined_centre("auto")(boxes, raw), got)
+    np.testing.assert_array_equal(refined_centre("auto", use_view=False)(boxes, raw),
+                                  refined_centre("dolp", use_view=False)(boxes, raw))
 
 
 
