@@ -140,7 +140,8 @@ class FastDetector:
         layout : the camera's mosaic layout; pixel_pitch_mm : its pixel pitch (sets the
             grid factor, :func:`detector.fast.prep.grid_factor`); black_level : DN.
         refine : refine each cross's centre (else the box centre, v = 2).
-        refine_image : "dolp" or "s0"; method : "model" or "hough" (:mod:`detector.refine`).
+        refine_image : "dolp", "s0", "mosaic" or "auto" (:func:`detector.refine.resolve_refine_image`:
+            the mosaic with a full view); method : "model" or "hough" (:mod:`detector.refine`).
         view : optional :class:`detector.refine.view.MarkerView` of the full frame, or its
             :class:`~detector.refine.view.CameraIntrinsics` alone (the panel's pose is then
             fitted to the detected crosses on S0).
@@ -150,6 +151,9 @@ class FastDetector:
         -------
         list of COCO result dicts (module docstring).
         """
+        from detector.refine import resolve_refine_image
+
+        refine_image = resolve_refine_image(refine_image, method, view)  # before a pose is fitted, as the CLI's
         t0 = time.perf_counter()
         f = grid_factor(pixel_pitch_mm)
         x = network_input(mosaic, layout, f, black_level)

@@ -251,6 +251,15 @@ def _centre_unconstrained(jac: np.ndarray, rcond: float = 1e-12) -> bool:
     return bool(np.any(np.abs(vectors[:2, null]) > 1e-6))
 
 
+def _masked_inputs(mask: np.ndarray, stokes_factors, cells, fixed_columns) -> tuple:
+    """``(factors (m, 3), groups (m,), fixed (m, k))`` of the ``mask``-ed pixels (each None
+    where its input is), as :func:`fit_relief` and :func:`relief_residuals` take them."""
+    factors = None if stokes_factors is None else np.asarray(stokes_factors, dtype=np.float64).reshape(-1, 3)[mask]
+    groups = None if cells is None else np.asarray(cells).ravel()[mask]
+    fixed = None if fixed_columns is None else np.asarray(fixed_columns).reshape(mask.size, -1)[mask]
+    return factors, groups, fixed
+
+
 def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                geometry: list[BarGeometry] | None = None, free_top: bool = False,
                max_nfev: int = 60, jacobian: str = "analytic", backend: str = "auto",
@@ -323,7 +332,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         return "too few pixels in the bars' band"
     bx, by, data = xx[mask], yy[mask], pixels.ravel()[mask]
     mosaic = stokes_factors is not None
-    factors = np.asarray(stokes_factors, dtype=np.float64).reshape(-1, 3)[mask] if mosaic else None
+    factors, groups, fixed = _masked_inputs(mask, stokes_factors, cells, fixed_columns)
     s0 = max(start.s, 0.35)
     if mosaic:
         offsets, base_offsets = [[0.0], [0.0]], [[0.0], [0.0]]
@@ -341,8 +350,6 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         p0, view_p = -inverse @ np.array([base_offsets[0][0], base_offsets[1][0]]), None
     else:  # the view's p, from its offsets b_j = -p . n_j of both bars
         p0, view_p = None, inverse @ np.array([-g.offset for g in geometry])
-    groups = None if cells is None else np.asarray(cells).ravel()[mask]
-    fixed = None if fixed_columns is None else np.asarray(fixed_columns).reshape(mask.size, -1)[mask]
 
     def make_model(weights=None):
         return _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend),
@@ -467,12 +474,9 @@ def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geom
     mask = np.asarray(use, dtype=bool).ravel()
     if mask.sum() < 40:
         return None
-    factors = None if stokes_factors is None else np.asarray(stokes_factors, dtype=np.float64).reshape(-1, 3)[mask]
-    groups = None if cells is None else np.asarray(cells).ravel()[mask]
-    fixed = None if fixed_columns is None else np.asarray(fixed_columns).reshape(mask.size, -1)[mask]
-    normals = np.array([[-math.sin(phi), math.cos(phi)] for phi in fit.phis])
-    view_p = np.linalg.inv(normals) @ np.array([-g.offset for g in geometry])
-    model = _Relief(xx[mask], yy[mask], pixels.ravel()[mask], dims, geometry, view_p, free_top,
+    factors, groups, fixed = _masked_inputs(mask, stokes_factors, cells, fixed_columns)
+    # the fit's own p: the view's, as its model held it (from the start's axes, fixed in the fit)
+    model = _Relief(xx[mask], yy[mask], pixels.ravel()[mask], dims, geometry, np.asarray(fit.p, np.float64), free_top,
                     kernel=relief_kernel(backend), stokes_factors=factors, cells=groups, fixed_columns=fixed)
     q = np.array([fit.centre[0], fit.centre[1], *fit.phis, fit.s, *fit.arms], dtype=np.float64)
     return model.unweighted(model.residual(q))

@@ -108,9 +108,9 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             view = view_for_capture(capture.source, view_file, capture.crop_origin)
         from detector.refine import resolve_refine_image
 
-        image = resolve_refine_image(refine_image, refine_method, view)
+        image = resolve_refine_image(refine_image, refine_method, view)  # the run's record: both detectors resolve it
         if fast:
-            dets = det.detect_capture(capture, image_id, refine, image, refine_method, view)
+            dets = det.detect_capture(capture, image_id, refine, refine_image, refine_method, view)
         else:
             dets = detect_capture(model, meta, capture, image_id, threshold, centre_fn, tta=tta)
         results.extend(dets)

@@ -44,6 +44,7 @@ def test_crosses_refined_on_two_threads_are_those_of_one(monkeypatch):
                             lambda x, thr=None, grid_factor=None: (boxes, np.full(3, 0.9), np.ones(3, dtype=np.int64)))
         results.append(det.detect_mosaic(mosaic, LAYOUT, 0.00345))
     assert results[0] == results[1]
+    assert det.detect_mosaic(mosaic, LAYOUT, 0.00345, refine_image="auto") == results[0]  # no view: DoLP
     found = np.array([d["keypoints"] for d in results[0]])
     assert (found[:, 2] == 2).all()
     np.testing.assert_allclose(found[:, :2], centres, atol=0.05)
