@@ -71,10 +71,17 @@ class Capture:
         """``{0: I0, 45: I45, 90: I90, 135: I135}``, each (H/2, W/2) float64 DN."""
         return demosaic(self.mosaic, self.layout, method)
 
-    def stokes(self, method: str = "superpixel") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(S0, S1, S2)`` in the per-angle frame (Equation 1), each (H/2, W/2) float64."""
+    def stokes(self, method: str = "superpixel", saturated_as_nan: bool = False
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(S0, S1, S2)`` in the per-angle frame (Equation 1), each (H/2, W/2) float64;
+        with ``saturated_as_nan`` NaN where :meth:`saturated_per_angle` (the refiners treat
+        NaN pixels as missing: a clipped pixel is not a measurement)."""
         i = self.per_angle(method)
-        return stokes_from_intensities(i[0], i[45], i[90], i[135])
+        s = stokes_from_intensities(i[0], i[45], i[90], i[135])
+        if not saturated_as_nan:
+            return s
+        bad = self.saturated_per_angle()
+        return tuple(np.where(bad, np.nan, v) for v in s)
 
     def saturated_per_angle(self) -> np.ndarray:
         """(H/2, W/2) bool: True where any of the superpixel's four pixels saturated."""

@@ -63,7 +63,7 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
         if isinstance(view, CameraIntrinsics):  # intrinsics alone: the panel's pose from the markers on S0
             from detector.refine.height_field import resolve_view
 
-            stokes = capture.stokes(demosaic)
+            stokes = capture.stokes(demosaic, saturated_as_nan=True)
             view = resolve_view(view, np.asarray(stokes[0], dtype=np.float64), boxes)
         if name == "mosaic":  # the relief fit on the raw mosaic's own pixels (detector.refine.mosaic)
             from detector.refine.mosaic import refine_crosses_mosaic
@@ -71,7 +71,7 @@ def refined_centre(image: str = "dolp", method: str = "model", demosaic: str = R
             fits = refine_crosses_mosaic(capture.mosaic, capture.layout, np.asarray(boxes, dtype=np.float64), view,
                                          saturated=capture.saturated)
         else:
-            img = image_by_name(*(stokes or capture.stokes(demosaic)), name)
+            img = image_by_name(*(stokes or capture.stokes(demosaic, saturated_as_nan=True)), name)
             fits = refine_crosses(np.asarray(img, dtype=np.float64), np.asarray(boxes, dtype=np.float64),
                                   method=method, view=view)
         return np.array([[f.x, f.y] for f in fits], dtype=np.float64).reshape(-1, 2)

@@ -131,7 +131,8 @@ class FastDetector:
 
     def detect_mosaic(self, mosaic: np.ndarray, layout, pixel_pitch_mm: float, black_level: float = 0.0,
                       refine: bool = True, refine_image: str = "dolp", method: str = "model", view=None,
-                      image_id: int = 1, score_threshold: float | None = None, timings: dict | None = None):
+                      image_id: int = 1, score_threshold: float | None = None, timings: dict | None = None,
+                      saturated: np.ndarray | None = None):
         """Markers of one raw mosaic.
 
         Parameters
@@ -146,6 +147,9 @@ class FastDetector:
             :class:`~detector.refine.view.CameraIntrinsics` alone (the panel's pose is then
             fitted to the detected crosses on S0).
         timings : if a dict, seconds per stage are added to it.
+        saturated : (H, W) bool, the mosaic's pixels at the camera's maximum DN (in any frame
+            of a burst), or None: the refiners leave them out (the mosaic fit its raw pixels,
+            the per-angle images their superpixels, as ``moldsim score`` does).
 
         Returns
         -------
@@ -166,10 +170,11 @@ class FastDetector:
             boxes = self._recentre_dots(mosaic, layout, black_level, boxes, names)
         t2b = time.perf_counter()
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
-            view = self._panel_view(mosaic, layout, black_level, view, boxes, names)
+            view = self._panel_view(mosaic, layout, black_level, view, boxes, names, saturated)
         centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True, "") for b in boxes]
         crosses = [k for k, name in enumerate(names) if refine and name == "cross"]
-        fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres)
+        fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres,
+                                saturated)
         for k, fit in zip(crosses, fits):
             centres[k] = fit
         out = []
@@ -185,7 +190,7 @@ class FastDetector:
                 timings[k] = timings.get(k, 0.0) + v
         return out
 
-    def _refine_all(self, mosaic, layout, boxes, which, black_level, image, method, view, centres):
+    def _refine_all(self, mosaic, layout, boxes, which, black_level, image, method, view, centres, saturated):
         """:meth:`_refine` of ``boxes[k]`` for each k of ``which``, on ``refine_threads``
         threads (BLAS on one thread for all of them: a limit set and reset by threads
         that overlap would leave it wrong)."""
@@ -194,7 +199,7 @@ class FastDetector:
         from detector.refine import one_blas_thread
 
         def one(k):
-            return self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0])
+            return self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0], saturated)
 
         if self.refine_threads == 1 or len(which) < 2:
             return [one(k) for k in which]
@@ -218,22 +223,26 @@ class FastDetector:
         return out
 
     @staticmethod
-    def _panel_view(mosaic, layout, black_level, intrinsics, boxes, names):
+    def _panel_view(mosaic, layout, black_level, intrinsics, boxes, names, saturated=None):
         """A :class:`detector.refine.view.CameraIntrinsics` (no pose) made a view: the
         panel's pose fitted to the detected crosses (``names``: each box's class) on the
-        frame's S0 (:func:`detector.refine.height_field.resolve_view`), or None."""
-        from detector.demosaic import REFINE_DEMOSAIC
+        frame's S0 (:func:`detector.refine.height_field.resolve_view`; ``saturated``
+        superpixels NaN), or None."""
+        from detector.demosaic import REFINE_DEMOSAIC, any_in_superpixel
         from detector.refine.height_field import resolve_view
 
         crosses = boxes[np.array([name == "cross" for name in names], dtype=bool)]
         h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
         s0, _ = crop_image(mosaic, layout, (0, 0, w - 1, h - 1), "s0", black_level, 0.0, REFINE_DEMOSAIC)
+        if saturated is not None:
+            s0 = np.where(any_in_superpixel(saturated), np.nan, s0)
         return resolve_view(intrinsics, np.asarray(s0, dtype=np.float64), crosses)
 
     @staticmethod
-    def _refine(mosaic, layout, box, black_level, image, method, view, fallback):
+    def _refine(mosaic, layout, box, black_level, image, method, view, fallback, saturated=None):
         """``(centre (2,), accepted, reason)`` of the cross in ``box``: the refined centre in
-        the frame's per-angle px, or ``fallback`` with the refiner's reason for rejecting it."""
+        the frame's per-angle px, or ``fallback`` with the refiner's reason for rejecting it;
+        ``saturated`` (the mosaic's shape, or None) left out."""
         from detector.refine import refine_cross
 
         from detector.demosaic import REFINE_DEMOSAIC
@@ -243,10 +252,15 @@ class FastDetector:
 
             sub, (ox, oy) = crop_mosaic(mosaic, box, REFINE_MARGIN_PX)
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+            sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
             fit = refine_cross_mosaic(np.asarray(sub, dtype=np.float64) - black_level, layout, local,
-                                      _shift_view(view, ox, oy))
+                                      _shift_view(view, ox, oy), saturated=sat)
         else:
             crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
+            if saturated is not None:  # a clipped pixel is missing (as moldsim score's saturated superpixels)
+                from detector.demosaic import any_in_superpixel
+
+                crop = np.where(any_in_superpixel(crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]), np.nan, crop)
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
             fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
@@ -259,4 +273,4 @@ class FastDetector:
         already subtracted; a crop's detections stay in the crop's frame)."""
         cam = capture.camera
         return self.detect_mosaic(capture.mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, 0.0, refine,
-                                  refine_image, method, view, image_id, score_threshold)
+                                  refine_image, method, view, image_id, score_threshold, saturated=capture.saturated)

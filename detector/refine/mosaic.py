@@ -405,10 +405,10 @@ def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin
     rows, cols, cells = rows.ravel()[order], cols.ravel()[order], cells.ravel()[order]
     xx, yy = (cols - 0.5) / 2.0 - ox, (rows - 0.5) / 2.0 - oy
     values = mosaic[r0:r1 + 1, c0:c1 + 1]
+    if saturated is not None:  # missing, for the noise's estimate too (a clipped crop's differences are 0)
+        values = np.where(np.asarray(saturated, dtype=bool)[r0:r1 + 1, c0:c1 + 1], np.nan, values)
     pixels = values.ravel()[order]
     usable = np.isfinite(pixels)
-    if saturated is not None:
-        usable &= ~np.asarray(saturated, dtype=bool)[r0:r1 + 1, c0:c1 + 1].ravel()[order]
     cx, cy = (float(v) for v in start_fit.centre + shift)
     geometry = view.bar_geometry(ox + cx, oy + cy, start_fit.phis)
     if geometry is None:

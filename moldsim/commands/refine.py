@@ -68,14 +68,14 @@ def command(capture, boxes_path, image_name, method, camera_path, use_view, view
     if isinstance(view, CameraIntrinsics):  # intrinsics alone (no pose): the panel's pose from the markers on S0
         from detector.refine.height_field import resolve_view
 
-        stokes = raw.stokes(REFINE_DEMOSAIC)
+        stokes = raw.stokes(REFINE_DEMOSAIC, saturated_as_nan=True)  # a clipped pixel is missing
         view = resolve_view(view, stokes[0], boxes)
     if image_name == "mosaic":
         from detector.refine.mosaic import refine_crosses_mosaic
 
         fits = refine_crosses_mosaic(raw.mosaic, raw.layout, boxes, view, params, raw.saturated)
     else:
-        s0, s1, s2 = stokes or raw.stokes(REFINE_DEMOSAIC)
+        s0, s1, s2 = stokes or raw.stokes(REFINE_DEMOSAIC, saturated_as_nan=True)
         image = image_by_name(s0, s1, s2, image_name)
         fits = refine_crosses(image, boxes, method=method, params=params, view=view)
     args = {"capture": str(capture), "boxes": str(boxes_path), "image": asked, "refined_on": image_name,

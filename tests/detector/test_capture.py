@@ -57,6 +57,11 @@ def test_12bit_png_black_level_subtracted_and_saturation_flagged(tmp_path, rng):
     assert c.n_frames == 1 and c.mosaic.dtype == np.float64
     assert c.saturated.sum() == 1 and c.saturated[2, 3]
     assert c.saturated_per_angle()[1, 1] and c.saturated_per_angle().sum() == 1
+    # for the refiners a clipped superpixel is missing, every other one as it was
+    plain, missing = c.stokes("bilinear"), c.stokes("bilinear", saturated_as_nan=True)
+    for a, b in zip(plain, missing):
+        assert np.isnan(b[1, 1]) and np.isfinite(a).all() and np.isnan(b).sum() == 1
+        np.testing.assert_array_equal(np.where(np.isnan(b), a, b), a)
 
 
 def test_tiff_and_burst_folder_average_frame_by_frame(tmp_path, rng):

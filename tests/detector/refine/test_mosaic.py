@@ -341,3 +341,62 @@ def test_the_mosaic_fit_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypat
     assert before and all(n == 2 for n in before), before
     assert all(n == 1 for threads in seen for n in threads), seen
     assert after == before
+
+
+def _clip_corner(mosaic, box, level: float):
+    """``mosaic`` with the raw pixels of the box's lower-right corner beyond 14 per-angle px
+    from its centre on both axes (between two arms, ~16 % of the box) set to ``level``, as a
+    glint saturating the sensor there, and that region's mask."""
+    cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
+    rows, cols = np.mgrid[:mosaic.shape[0], :mosaic.shape[1]]
+    x, y = (cols - 0.5) / 2.0, (rows - 0.5) / 2.0  # per-angle places (moldsim.conventions)
+    mask = (x > cx + 14) & (y > cy + 14) & (x <= box[2]) & (y <= box[3])
+    return np.where(mask, level, mosaic), mask
+
+
+def test_saturated_pixels_are_left_out_of_the_noise_estimate_too(rng):
+    """A glint saturating a corner of the box (flagged): the fit leaves those pixels out of
+    its noise estimate as of its fit -- a clipped region's differences are zeros, which had
+    pulled the median absolute difference down (to 0 where most of a box is clipped: a
+    reduced chi^2 of inf rejected every such cross of the detector's full-resolution set
+    1491) -- so the noise it reports is the one without the glint."""
+    mosaic, box, c, p = _mosaic_case(rng)
+    view = LocalView(tuple(p), K_SCALE)
+    clean = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    clipped, mask = _clip_corner(mosaic, box, 4000.0)
+    fit = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+    assert clean.accepted and fit.accepted, (clean.reason, fit.reason)
+    # the estimates' own scatter: ~1.2 / sqrt(n/4) relative for a MAD of n/4 differences per lattice
+    n = np.isfinite(np.where(mask, np.nan, mosaic)[int(2 * box[1]):int(2 * box[3]), int(2 * box[0]):int(2 * box[2])]).sum()
+    tol = 3 * 1.2 / math.sqrt(n / 4)
+    assert abs(fit.noise_sigma / clean.noise_sigma - 1.0) <= tol, (fit.noise_sigma, clean.noise_sigma, tol)
+    assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
+
+
+@pytest.mark.parametrize("image", ["mosaic", "dolp"])
+def test_the_fast_detector_leaves_saturated_pixels_out_as_score_does(rng, image):
+    """``moldsim detect`` (the fast detector's per-box refine) is given the capture's
+    saturated pixels and leaves them out, as ``moldsim score`` does: the mosaic fit its raw
+    pixels, the DoLP fit their superpixels (NaN). Before, it refined the clipped values: a
+    saturated corner's DoLP of 0 beside the panel's, and a mosaic crop's noise read from
+    clipped zeros. Its centre is the one of the refiner given the same mask directly."""
+    from detector.demosaic import any_in_superpixel
+    from detector.fast.pipeline import FastDetector
+
+    mosaic, box, c, p = _mosaic_case(rng)
+    view = LocalView(tuple(p), K_SCALE)
+    clipped, mask = _clip_corner(mosaic, box, 4000.0)
+    centre, ok, reason = FastDetector._refine(clipped + 64.0, LAYOUT, np.array(box), 64.0, image, "model", view,
+                                              np.array([np.nan, np.nan]), saturated=mask)
+    if image == "mosaic":
+        direct = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+        tol = 1e-3  # the crop's bilinear starts differ at its border only (the test above)
+    else:
+        dolp = np.where(any_in_superpixel(mask), np.nan, per_angle_images(clipped, LAYOUT, None)["dolp"])
+        direct = refine_cross(dolp, box, view=view)
+        tol = 1e-6
+    assert ok and direct.accepted, (reason, direct.reason)
+    np.testing.assert_allclose(centre, (direct.x, direct.y), atol=tol)
+    if image == "mosaic":  # the clipped corner unflagged: rejected in 3 of 3 one-off draws (no start near the centre,
+        # a skewed fit); flagged, within 0.02 px
+        assert math.hypot(centre[0] - c[0], centre[1] - c[1]) <= 0.1
