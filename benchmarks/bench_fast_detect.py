@@ -9,7 +9,8 @@ The frame is ``data/bench_fast/samples/000000`` (generated first if missing:
 
 * **fast**: :meth:`detector.fast.pipeline.FastDetector.detect_mosaic` on the uint16 mosaic
   as a camera SDK delivers it; stages ``polarimetry`` (network input), ``network``,
-  ``refine`` (model refiner on the full-resolution DoLP inside each box).
+  ``refine`` (model refiner on the full-resolution DoLP inside each box; the clipped pixels,
+  ``mosaic >= max_dn``, left out, their mask made in the timed call).
 * **replica** (the paper's stack): :func:`detector.capture.Capture` of the same mosaic
   (float64), Stokes + DoLP at full per-angle resolution in float64, Faster R-CNN
   ResNet-50-FPN at 1024 px (untrained weights: the timing is the architecture's), then the
@@ -101,12 +102,12 @@ def main(argv=None) -> None:
     # --- fast
     det = FastDetector(a.model, refine_threads=a.refine_threads)
     args = (mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, cam.black_level_dn)
-    det.detect_mosaic(*args)  # warm-up (numba kernels of the refiner, torch's first call)
+    det.detect_mosaic(*args, saturated=mosaic >= cam.max_dn)  # warm-up (the refiner's kernels, torch's first call)
     fast, stages = [], {"polarimetry": [], "network": [], "dots": [], "refine": []}
     for _ in range(a.repeats):
         tm = {}
         t0 = time.perf_counter()
-        found = det.detect_mosaic(*args, timings=tm)
+        found = det.detect_mosaic(*args, timings=tm, saturated=mosaic >= cam.max_dn)  # the clipped pixels: timed too
         fast.append(time.perf_counter() - t0)
         for k in stages:
             stages[k].append(tm[k])
@@ -205,10 +206,11 @@ def _time_refine(det, mosaic, cam, boxes, view, a, image="dolp"):
     ``boxes`` (the model refiner on ``image``, with ``view`` or None), ``a.repeats`` runs of
     each after one untimed run (the view's relief kernels loaded)."""
     which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False, "")] * len(boxes)
+    saturated = mosaic >= cam.max_dn
 
     def run():
         return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, image, "model", view,
-                               no_centres)
+                               no_centres, saturated)
 
     run()
     times1, times_n, fits = [], [], []

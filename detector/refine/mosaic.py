@@ -71,6 +71,16 @@ START_IMAGES = ("s0", "dolp")
 #: within 0.18 px), the textured demo's 3.9-46 (most 0.4-4.9 px off). Its root mean square
 #: is not used: a render's sparse fireflies (the default windows) inflate it to 14x
 MOSAIC_MAX_RESIDUAL_SCALE = 3.3
+#: the plain fits are skipped (a speed-up only: their outcome would be a rejection) where
+#: the residuals' robust sigma at every start (the probe) is above this multiple of
+#: MOSAIC_MAX_RESIDUAL_SCALE x the noise: a plain fit ends at a residual scale no lower than
+#: 0.574x its box's lowest probe (worst over 201 plain fits of 50 boxes: make demo's six
+#: samples and the detector set 1492's first ten, development data; most end within 10 % of
+#: it), so a skipped fit would need to end at a third of it to pass. There 17 boxes' lowest
+#: probe was above 9.9x the noise (up to 35x), and their 88 plain fits (2-16 each) were all
+#: rejected; the plainly kept fits' boxes read 0.98-2.06x, the textureless relief_clean
+#: renders' (straight, tilted 25 deg) 0.92-1.88x
+MOSAIC_SKIP_PLAIN_FACTOR = 3.0
 #: fits from the best-ranked starts until this many are accepted (then the best is kept):
 #: on the development renders (relief_clean straight and tilted, 14 markers) every centre
 #: is the one of fitting from every start, at 1.3x the speed
@@ -212,7 +222,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     wall: the error is then ~|p|, and the mosaic's fit from there stays there), ranked by
     the residual at the start (one evaluation each), is fitted in that order until
     :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept."""
-    probes, reason, tried, far = [], "", [], 0
+    probes, scales, reason, tried, far = [], [], "", [], 0
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
@@ -227,6 +237,13 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
         else:
             probes.append((probe.residual_variance, len(probes), name, prepared))
+            scales.append(probe.quality["relief_residual_mad_sigma"])
+    if not tolerant and probes:
+        noise = mosaic_noise_sigma(probes[0][3].values)  # one box: the same crop for every start
+        lowest = min(scales) / noise if noise > 0 else math.inf
+        if lowest > MOSAIC_SKIP_PLAIN_FACTOR * MOSAIC_MAX_RESIDUAL_SCALE:
+            return None, (f"residuals at every start {lowest:.1f}x the noise (> {MOSAIC_SKIP_PLAIN_FACTOR:g} x "
+                          f"{MOSAIC_MAX_RESIDUAL_SCALE:g}: the plain fit skipped)")
     accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
     while ranked and len(accepted) < MOSAIC_FITS:
         # the next fits that could complete MOSAIC_FITS, at once: each is used (each accepted

@@ -367,7 +367,8 @@ def test_saturated_pixels_are_left_out_of_the_noise_estimate_too(rng):
     fit = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
     assert clean.accepted and fit.accepted, (clean.reason, fit.reason)
     # the estimates' own scatter: ~1.2 / sqrt(n/4) relative for a MAD of n/4 differences per lattice
-    n = np.isfinite(np.where(mask, np.nan, mosaic)[int(2 * box[1]):int(2 * box[3]), int(2 * box[0]):int(2 * box[2])]).sum()
+    rows, cols = slice(int(2 * box[1]), int(2 * box[3])), slice(int(2 * box[0]), int(2 * box[2]))
+    n = int((~mask[rows, cols]).sum())
     tol = 3 * 1.2 / math.sqrt(n / 4)
     assert abs(fit.noise_sigma / clean.noise_sigma - 1.0) <= tol, (fit.noise_sigma, clean.noise_sigma, tol)
     assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
@@ -400,3 +401,35 @@ def test_the_fast_detector_leaves_saturated_pixels_out_as_score_does(rng, image)
     if image == "mosaic":  # the clipped corner unflagged: rejected in 3 of 3 one-off draws (no start near the centre,
         # a skewed fit); flagged, within 0.02 px
         assert math.hypot(centre[0] - c[0], centre[1] - c[1]) <= 0.1
+
+
+def test_the_plain_fit_is_skipped_only_where_its_residuals_rule_it_out(rng, monkeypatch):
+    """MOSAIC_SKIP_PLAIN_FACTOR: on a twill (the weave's raw S0 in every pixel, ~100x the
+    noise) no plain fit runs and the outcome is the one with every plain fit run and
+    rejected; on a plain panel the plain fits run (and are kept)."""
+    import detector.refine.mosaic as mosaic_module
+
+    calls = []
+    judge = mosaic_module._fit_and_judge
+
+    def counted(prepared, *args):
+        calls.append(prepared.tolerant)
+        return judge(prepared, *args)
+
+    monkeypatch.setattr(mosaic_module, "_fit_and_judge", counted)
+    mosaic, box, c, p = _mosaic_case(rng, weave=True)
+    view = LocalView(tuple(p), K_SCALE)
+    skipped = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    plain_runs = calls.count(False)
+    monkeypatch.setattr(mosaic_module, "MOSAIC_SKIP_PLAIN_FACTOR", math.inf)
+    calls.clear()
+    every = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    assert plain_runs == 0 and calls.count(False) > 0
+    assert (skipped.accepted, skipped.reason == "") == (every.accepted, every.reason == "")
+    np.testing.assert_array_equal([skipped.x, skipped.y], [every.x, every.y])
+    assert skipped.accepted or "plain fit skipped" in skipped.reason
+    monkeypatch.setattr(mosaic_module, "MOSAIC_SKIP_PLAIN_FACTOR", 3.0)
+    calls.clear()
+    mosaic, box, c, p = _mosaic_case(rng)
+    fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
+    assert fit.accepted and calls.count(False) > 0 and fit.quality["mosaic_texture_tolerant"] == 0.0
