@@ -76,14 +76,15 @@ def main(argv=None) -> None:
     import cv2
     import torch
 
-    from detector.camera import load_camera
     from detector.capture import read_capture
     from detector.fast.pipeline import FastDetector
 
     torch.set_num_threads(a.threads)
     cv2.setNumThreads(a.threads)
-    cam = load_camera(ROOT / "assets/cameras/bfs-pge-123s6p-c.yaml")
     mosaic, anns = _frame()
+    # the frame's own camera (its meta.json): its black level, 16 DN (the shipped camera file
+    # says 0, a camera that subtracts it itself; until session 16 the benchmark used that)
+    cam = read_capture(SAMPLE).camera
     assert mosaic.shape == (3000, 4096) and mosaic.dtype == np.uint16, (mosaic.shape, mosaic.dtype)
     load = os.getloadavg()[0]
     print(f"frame {SAMPLE} ({mosaic.shape[1]}x{mosaic.shape[0]} uint16, {len(anns)} markers); torch "
