@@ -16,13 +16,14 @@ mean time per marker (one thread; this machine, as loaded as it is). With ``-v``
 fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic`), ``--mosaic-only``
 skips the per-angle rows, ``--no-mosaic`` the mosaic's; ``--param NAME=VALUE`` (repeatable) sets a
 :class:`~detector.refine.ModelParams` field for every fit (e.g. ``--param max_relief_shift_mm=0``).
-``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
+``--plain-first`` runs the plain mosaic fit first and the texture-tolerant one only where it is
+rejected (``MOSAIC_PLAIN_FIRST``, the default until session 16). ``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
 moved onto the true top-face centre (their axes as they are) and prints each one's distance
 and weighted residual variance beside the kept fit's: a kept fit off the truth whose
 residual is lower than those is the model's doing (the cost prefers it), one whose residual
 is higher is the search's.
 
-Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only] [--from-truth]``
+Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only] [--from-truth] [--plain-first]``
 (e.g. ``data/demo/samples/*``, or renders of ``scenes/checks/relief_heldout.yaml``).
 Prints figures; asserts nothing.
 """
@@ -60,8 +61,13 @@ def main() -> None:
     ap.add_argument("--no-mosaic", action="store_true")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--from-truth", action="store_true")
+    ap.add_argument("--plain-first", action="store_true")
     args = ap.parse_args()
     from detector.refine import mosaic
+
+    if args.plain_first:
+        mosaic.MOSAIC_PLAIN_FIRST = True
+        print("plain fit first: mosaic.MOSAIC_PLAIN_FIRST = True")
 
     for name in args.without:
         setattr(mosaic, _WITHOUT[name], type(getattr(mosaic, _WITHOUT[name]))(0))

@@ -22,7 +22,9 @@ kept. Each is judged on its own: its centre's sigma, its shift from the start, i
 residuals' robust sigma against the raw pixels' noise, four arms of one strength.
 
 A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
-relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md):
+relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md);
+since session 16 this texture-tolerant fit is the mosaic fit on every panel (the plain one
+first, :data:`MOSAIC_PLAIN_FIRST`, kept centres 0.2-0.8 px off on lightly textured ones):
 
 - a free S0 constant per 2 x 2 cell (:data:`PROJECT_CELLS`): the cell's four pixels see one
   place of the panel, so whatever its intensity there, it is projected out, leaving the
@@ -71,16 +73,6 @@ START_IMAGES = ("s0", "dolp")
 #: within 0.18 px), the textured demo's 3.9-46 (most 0.4-4.9 px off). Its root mean square
 #: is not used: a render's sparse fireflies (the default windows) inflate it to 14x
 MOSAIC_MAX_RESIDUAL_SCALE = 3.3
-#: the plain fits are skipped (a speed-up only: their outcome would be a rejection) where
-#: the residuals' robust sigma at every start (the probe) is above this multiple of
-#: MOSAIC_MAX_RESIDUAL_SCALE x the noise: a plain fit ends at a residual scale no lower than
-#: 0.574x its box's lowest probe (worst over 201 plain fits of 50 boxes: make demo's six
-#: samples and the detector set 1492's first ten, development data; most end within 10 % of
-#: it), so a skipped fit would need to end at a third of it to pass. There 17 boxes' lowest
-#: probe was above 9.9x the noise (up to 35x), and their 88 plain fits (2-16 each) were all
-#: rejected; the plainly kept fits' boxes read 0.98-2.06x, the textureless relief_clean
-#: renders' (straight, tilted 25 deg) 0.92-1.88x
-MOSAIC_SKIP_PLAIN_FACTOR = 3.0
 #: fits from the best-ranked starts until this many are accepted (then the best is kept):
 #: on the development renders (relief_clean straight and tilted, 14 markers) every centre
 #: is the one of fitting from every start, at 1.3x the speed
@@ -113,6 +105,10 @@ MOSAIC_HOPS = 3
 #: bar on a weave's edge, 3.5 px off, was 7 (tests/detector/refine/test_mosaic.py)
 MAX_SKEW_DEG = 2.0
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
+#: run the plain fit first and the texture-tolerant one only where it is rejected (until
+#: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
+#: residual test 0.2-0.8 px off where the tolerant fit lands within 0.1 px
+MOSAIC_PLAIN_FIRST = False
 _PIXEL_AREA_MOSAIC = PIXEL_AREA_VARIANCE / 4.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
 
 
@@ -184,13 +180,16 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     starts, reasons = _start_fits(per_angle, box, params, view)
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
-    # the plain fit first; where it is rejected (on a textured panel, by its residuals), the
-    # texture-tolerant one (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS)
-    best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False)
+    # the texture-tolerant fit (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS);
+    # with MOSAIC_PLAIN_FIRST the plain one first, the tolerant one where it is rejected;
+    # without _TEXTURE_TOLERANT the plain one alone
+    best, reason = None, ""
+    if MOSAIC_PLAIN_FIRST or not _TEXTURE_TOLERANT:
+        best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False)
     if best is None and _TEXTURE_TOLERANT:
         best, tolerant_reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=True,
                                             texture=texture_background(per_angle["s0"], box))
-        reason = f"{reason}; texture-tolerant fit: {tolerant_reason}"
+        reason = f"{reason}; texture-tolerant fit: {tolerant_reason}" if reason else tolerant_reason
     return best if best is not None else rejected(reason, box, "model")
 
 
@@ -222,7 +221,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     wall: the error is then ~|p|, and the mosaic's fit from there stays there), ranked by
     the residual at the start (one evaluation each), is fitted in that order until
     :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept."""
-    probes, scales, reason, tried, far = [], [], "", [], 0
+    probes, reason, tried, far = [], "", [], 0
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
@@ -237,13 +236,6 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
         else:
             probes.append((probe.residual_variance, len(probes), name, prepared))
-            scales.append(probe.quality["relief_residual_mad_sigma"])
-    if not tolerant and probes:
-        noise = mosaic_noise_sigma(probes[0][3].values)  # one box: the same crop for every start
-        lowest = min(scales) / noise if noise > 0 else math.inf
-        if lowest > MOSAIC_SKIP_PLAIN_FACTOR * MOSAIC_MAX_RESIDUAL_SCALE:
-            return None, (f"residuals at every start {lowest:.1f}x the noise (> {MOSAIC_SKIP_PLAIN_FACTOR:g} x "
-                          f"{MOSAIC_MAX_RESIDUAL_SCALE:g}: the plain fit skipped)")
     accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
     while ranked and len(accepted) < MOSAIC_FITS:
         # the next fits that could complete MOSAIC_FITS, at once: each is used (each accepted

@@ -30,7 +30,7 @@ def _twill(shape, tow_px: float, angle_deg: float, levels, rng) -> np.ndarray:
 
 
 def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: bool = False, theta=None,
-                 weave_angle=None):
+                 weave_angle=None, weave_dn: float = 400.0):
     """A molded cross drawn on the mosaic's own grid (each pixel at its own place, twice the
     per-angle resolution): S0 with dark walls, S1 and S2 with walls polarized across their
     direction, mixed per pixel by its polarizer, plus Gaussian noise. Returns the mosaic,
@@ -52,7 +52,7 @@ def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: boo
     if weave:  # the panel's weave beside the cross (its polarization a few percent), not on it
         panel = draw_relief_cross(background=0.0, wall_levels=np.ones(4), top_level=1.0, **common) < 1e-3
         weave_angle = rng.uniform(-10, 10) if weave_angle is None else weave_angle
-        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-400.0, 400.0), rng)
+        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-weave_dn, weave_dn), rng)
         s0 = s0 + np.where(panel, weave_s0, 0.0)
         s1 = s1 + np.where(panel, 0.02 * weave_s0, 0.0)
     rows, cols = np.mgrid[:162, :162]
@@ -403,33 +403,20 @@ def test_the_fast_detector_leaves_saturated_pixels_out_as_score_does(rng, image)
         assert math.hypot(centre[0] - c[0], centre[1] - c[1]) <= 0.1
 
 
-def test_the_plain_fit_is_skipped_only_where_its_residuals_rule_it_out(rng, monkeypatch):
-    """MOSAIC_SKIP_PLAIN_FACTOR: on a twill (the weave's raw S0 in every pixel, ~100x the
-    noise) no plain fit runs and the outcome is the one with every plain fit run and
-    rejected; on a plain panel the plain fits run (and are kept)."""
+
+def test_the_mosaic_fit_is_the_texture_tolerant_one_on_a_plain_panel_too(rng, monkeypatch):
+    """Since session 16 the texture-tolerant fit is the mosaic fit everywhere (no plain fit
+    first: on lightly textured renders the plain one passed its residual test 0.2-0.8 px off,
+    docs/fast_detector.md); on a textureless drawn cross it lands where the plain one does,
+    within 0.1 px of the top face, as the plain one (MOSAIC_PLAIN_FIRST) does."""
     import detector.refine.mosaic as mosaic_module
 
-    calls = []
-    judge = mosaic_module._fit_and_judge
-
-    def counted(prepared, *args):
-        calls.append(prepared.tolerant)
-        return judge(prepared, *args)
-
-    monkeypatch.setattr(mosaic_module, "_fit_and_judge", counted)
-    mosaic, box, c, p = _mosaic_case(rng, weave=True)
-    view = LocalView(tuple(p), K_SCALE)
-    skipped = refine_cross_mosaic(mosaic, LAYOUT, box, view)
-    plain_runs = calls.count(False)
-    monkeypatch.setattr(mosaic_module, "MOSAIC_SKIP_PLAIN_FACTOR", math.inf)
-    calls.clear()
-    every = refine_cross_mosaic(mosaic, LAYOUT, box, view)
-    assert plain_runs == 0 and calls.count(False) > 0
-    assert (skipped.accepted, skipped.reason == "") == (every.accepted, every.reason == "")
-    np.testing.assert_array_equal([skipped.x, skipped.y], [every.x, every.y])
-    assert skipped.accepted or "plain fit skipped" in skipped.reason
-    monkeypatch.setattr(mosaic_module, "MOSAIC_SKIP_PLAIN_FACTOR", 3.0)
-    calls.clear()
     mosaic, box, c, p = _mosaic_case(rng)
-    fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
-    assert fit.accepted and calls.count(False) > 0 and fit.quality["mosaic_texture_tolerant"] == 0.0
+    view = LocalView(tuple(p), K_SCALE)
+    tolerant = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    monkeypatch.setattr(mosaic_module, "MOSAIC_PLAIN_FIRST", True)
+    plain = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    assert tolerant.accepted and plain.accepted, (tolerant.reason, plain.reason)
+    assert tolerant.quality["mosaic_texture_tolerant"] == 1.0 and plain.quality["mosaic_texture_tolerant"] == 0.0
+    for fit in (tolerant, plain):  # measured 0.01-0.04 px each (the drawn cross is not exactly either model)
+        assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
