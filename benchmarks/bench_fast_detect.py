@@ -108,7 +108,7 @@ def main(argv=None) -> None:
     for _ in range(a.repeats):
         tm = {}
         t0 = time.perf_counter()
-        found = det.detect_mosaic(*args, timings=tm, saturated=mosaic >= cam.max_dn)  # the clipped pixels: timed too
+        found = det.detect_mosaic(*args, timings=tm, saturated=mosaic >= cam.max_dn)  # the mask: timed too
         fast.append(time.perf_counter() - t0)
         for k in stages:
             stages[k].append(tm[k])

@@ -17,13 +17,15 @@ fit, or one of its ways with a textured panel, off (:mod:`detector.refine.mosaic
 skips the per-angle rows, ``--no-mosaic`` the mosaic's; ``--param NAME=VALUE`` (repeatable) sets a
 :class:`~detector.refine.ModelParams` field for every fit (e.g. ``--param max_relief_shift_mm=0``).
 ``--plain-first`` runs the plain mosaic fit first and the texture-tolerant one only where it is
-rejected (``MOSAIC_PLAIN_FIRST``, the default until session 16). ``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
+rejected (``MOSAIC_PLAIN_FIRST``, the default until session 16).
+``--from-truth`` (with ``-v``) also fits the mosaic, texture-tolerant, from its start fits
 moved onto the true top-face centre (their axes as they are) and prints each one's distance
 and weighted residual variance beside the kept fit's: a kept fit off the truth whose
 residual is lower than those is the model's doing (the cost prefers it), one whose residual
 is higher is the search's.
 
-Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only] [--from-truth] [--plain-first]``
+Usage: ``python benchmarks/bench_mosaic_fit.py SAMPLE_DIR [SAMPLE_DIR ...] [-v] [--without NAME] [--mosaic-only]
+[--from-truth] [--plain-first]``
 (e.g. ``data/demo/samples/*``, or renders of ``scenes/checks/relief_heldout.yaml``).
 Prints figures; asserts nothing.
 """

@@ -23,8 +23,9 @@ residuals' robust sigma against the raw pixels' noise, four arms of one strength
 
 A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
 relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md);
-since session 16 this texture-tolerant fit is the mosaic fit on every panel (the plain one
-first, :data:`MOSAIC_PLAIN_FIRST`, kept centres 0.2-0.8 px off on lightly textured ones):
+since session 16 this texture-tolerant fit is the mosaic fit on every panel (with the plain
+fit first, :data:`MOSAIC_PLAIN_FIRST`, kept centres were 0.2-0.8 px off on lightly textured
+ones):
 
 - a free S0 constant per 2 x 2 cell (:data:`PROJECT_CELLS`): the cell's four pixels see one
   place of the panel, so whatever its intensity there, it is projected out, leaving the

@@ -30,7 +30,7 @@ def _twill(shape, tow_px: float, angle_deg: float, levels, rng) -> np.ndarray:
 
 
 def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: bool = False, theta=None,
-                 weave_angle=None, weave_dn: float = 400.0):
+                 weave_angle=None):
     """A molded cross drawn on the mosaic's own grid (each pixel at its own place, twice the
     per-angle resolution): S0 with dark walls, S1 and S2 with walls polarized across their
     direction, mixed per pixel by its polarizer, plus Gaussian noise. Returns the mosaic,
@@ -52,7 +52,7 @@ def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: boo
     if weave:  # the panel's weave beside the cross (its polarization a few percent), not on it
         panel = draw_relief_cross(background=0.0, wall_levels=np.ones(4), top_level=1.0, **common) < 1e-3
         weave_angle = rng.uniform(-10, 10) if weave_angle is None else weave_angle
-        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-weave_dn, weave_dn), rng)
+        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-400.0, 400.0), rng)
         s0 = s0 + np.where(panel, weave_s0, 0.0)
         s1 = s1 + np.where(panel, 0.02 * weave_s0, 0.0)
     rows, cols = np.mgrid[:162, :162]
@@ -403,12 +403,11 @@ def test_the_fast_detector_leaves_saturated_pixels_out_as_score_does(rng, image)
         assert math.hypot(centre[0] - c[0], centre[1] - c[1]) <= 0.1
 
 
-
 def test_the_mosaic_fit_is_the_texture_tolerant_one_on_a_plain_panel_too(rng, monkeypatch):
     """Since session 16 the texture-tolerant fit is the mosaic fit everywhere (no plain fit
     first: on lightly textured renders the plain one passed its residual test 0.2-0.8 px off,
-    docs/fast_detector.md); on a textureless drawn cross it lands where the plain one does,
-    within 0.1 px of the top face, as the plain one (MOSAIC_PLAIN_FIRST) does."""
+    docs/fast_detector.md); on a textureless drawn cross it is within 0.1 px of the top face,
+    as the plain fit (MOSAIC_PLAIN_FIRST) is."""
     import detector.refine.mosaic as mosaic_module
 
     mosaic, box, c, p = _mosaic_case(rng)
