@@ -239,10 +239,15 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             probes.append((probe.residual_variance, len(probes), name, prepared))
     accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
     while ranked and len(accepted) < MOSAIC_FITS:
-        # the next fits that could complete MOSAIC_FITS, at once: each is used (each accepted
-        # one is needed), so the outcome is the one-by-one loop's, to the bit (tested)
-        batch, ranked = ranked[:MOSAIC_FITS - len(accepted)], ranked[MOSAIC_FITS - len(accepted):]
+        # the next fits that could complete MOSAIC_FITS, at once, and where fewer are needed
+        # than there are threads, the next-ranked ones beside them (speculatively: a result is
+        # used only while MOSAIC_FITS are not yet accepted, in rank order), so the outcome is
+        # the one-by-one loop's, to the bit (tested)
+        width = max(MOSAIC_FITS - len(accepted), MOSAIC_FIT_THREADS)
+        batch, ranked = ranked[:width], ranked[width:]
         for (name, prepared), (outcome, relief) in zip(batch, _fit_all(batch, box, view, params)):
+            if len(accepted) == MOSAIC_FITS:
+                break  # a fit the one-by-one loop would not have made
             if isinstance(outcome, CrossFit):
                 outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
                 outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)

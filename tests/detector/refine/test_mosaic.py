@@ -314,6 +314,42 @@ def test_the_mosaic_fits_on_two_threads_are_those_made_one_by_one(rng, monkeypat
         np.testing.assert_equal(fits[0], fits[1])  # dicts, arrays and NaN alike, exactly
 
 
+def test_the_speculative_fits_beside_the_needed_ones_change_nothing(rng, monkeypatch):
+    """Where fewer fits are needed than there are threads, the next-ranked starts are fitted
+    beside them and used only in rank order: over every accept/reject pattern of a twill's
+    six starts (the fits stood in by the pattern), the starts kept and the reason are the
+    one-by-one loop's, and some patterns do make fits that are then not used."""
+    from detector.refine import mosaic as mosaic_module
+    from detector.refine.common import rejected
+    from detector.refine.model import ModelParams
+
+    mosaic, box, c, p = _twill_case(rng, 40.0, 5.0)
+    view, params = LocalView(tuple(p), K_SCALE), ModelParams()
+    starts, _ = mosaic_module._start_fits(mosaic_module.per_angle_images(mosaic, LAYOUT, None), box, params, view)
+    keys, calls = [], []
+
+    def stand_in(prepared, box, view, params):
+        key = tuple(np.round(prepared.centre, 9))
+        keys.append(key) if key not in keys else None
+        calls.append(key)
+        ok = pattern >> keys.index(key) & 1
+        return (rejected("stand-in", box, "model"), None) if ok else (f"rejected {keys.index(key)}", None)
+
+    monkeypatch.setattr(mosaic_module, "_fit_and_judge", stand_in)
+    monkeypatch.setattr(mosaic_module, "_best_fit", lambda accepted, view, params: [a[1].centre for a in accepted])
+    extra = 0
+    for pattern in range(64):
+        out = []
+        for threads in (1, 2):
+            monkeypatch.setattr(mosaic_module, "MOSAIC_FIT_THREADS", threads)
+            calls.clear()
+            out.append((mosaic_module._fit_starts(mosaic, LAYOUT, None, box, view, params, starts, tolerant=False),
+                        len(calls)))
+        assert out[0][0] == out[1][0], pattern
+        extra += out[1][1] - out[0][1]
+    assert len(keys) == 6 and extra > 0
+
+
 def test_the_mosaic_fit_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypatch):
     """BLAS's threads do not pay on the relief fit's small problems (measured 2.6x the wall
     time with two): inside the fit BLAS has one thread, afterwards what it had before."""
