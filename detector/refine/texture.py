@@ -35,7 +35,7 @@ from detector.refine.common import NAN_COV, quantile, robust_noise_sigma
 from detector.refine.cross import (BX, BY, C2, CX, CY, L1M, L1P, L2M, L2P, PHI1, PHI2, PROFILES, A, C, W, W2,
                                    bar_peak, combine, extend, overlap_extent)
 from detector.refine.solve import PRIOR_WEIGHT, Problem, solve
-from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, smooth
+from detector.refine.start import binned_crop, binned_mean, follow_arm, grids, smooth, smoothing_kernel
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 CAUCHY = 2.385  # Cauchy loss scale in residual sigmas: 95 % efficient on Gaussian noise
@@ -107,6 +107,11 @@ def robust_arm_lengths(vec, xx, yy, data_all, finite):
         if band.sum() < 10:
             continue
         profile, counts, lo = binned_mean(t[band], sign * data_all[band])
+        if profile.size < smoothing_kernel(1.5).size:
+            # a bar shorter than its smoothing kernel (a tiny box): nothing to re-estimate, and
+            # np.convolve's "same" would come back longer than the profile (it had raised a
+            # ValueError out of refine_cross on a quarter-resolution crop)
+            continue
         present = counts > 0.5
         profile = smooth(np.where(present, profile, 0.0), 1.5)
         positions = np.arange(profile.size) + lo

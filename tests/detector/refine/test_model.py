@@ -323,6 +323,35 @@ def test_bad_arguments_raise_and_bad_content_is_rejected(rng):
         assert not fit.accepted and fit.reason and math.isnan(fit.x) and np.all(np.isnan(fit.cov))
 
 
+def test_tiny_textured_crosses_never_raise(rng):
+    """Image content never raises: tiny crosses (12-19 px crops, arms 3-6 px, 10 % of the
+    pixels speckled so the texture-tolerant fit runs) came back from refine_cross as a
+    ValueError in some draws (the texture-tolerant fit's arm profile shorter than its
+    smoothing kernel, which np.convolve's "same" returns longer; found on a
+    quarter-resolution crop of the detector set 1493), and now as fits, each accepted or
+    with a reason."""
+    from detector.refine import cross, texture
+    from detector.testing.synthetic import draw_relief_cross
+
+    # the arm re-estimate itself on a 7 x 7 crop: each bar's profile is shorter than the kernel
+    vec = np.zeros(18)
+    vec[[cross.PHI1, cross.PHI2, cross.W, cross.W2, cross.C, cross.C2]] = [0.2, 0.2 + math.pi / 2, 1.5, 1.5, 1, 1]
+    vec[[cross.L1P, cross.L1M, cross.L2P, cross.L2M]] = 3.0
+    yy, xx = (v.ravel() - 3.0 for v in np.mgrid[:7, :7].astype(float))
+    before = vec.copy()
+    texture.robust_arm_lengths(vec, xx, yy, rng.normal(size=49), np.ones(49, bool))
+    np.testing.assert_array_equal(vec, before)  # nothing to re-estimate on such a bar
+    for _ in range(80):
+        n = int(rng.integers(12, 20))
+        c = np.array([n / 2, n / 2]) + rng.uniform(-1, 1, 2)
+        theta = rng.uniform(0, 90)
+        image = draw_relief_cross((n, n), c, (theta, theta + 90), 1.5, rng.uniform(3, 6), 0.3,
+                                  rng.uniform(-0.5, 0.5, 2), 0.6, 1.0, rng.uniform(-1, 1, 4))
+        image = image + rng.normal(0, 0.3, image.shape) + rng.choice([0.0, 2.0], image.shape, p=[0.9, 0.1])
+        fit = refine_cross(image, (0.5, 0.5, n - 1.5, n - 1.5))
+        assert fit.accepted or fit.reason
+
+
 def test_refine_crosses_keeps_the_order_of_the_boxes(unit_crosses, rng):
     big = np.full((SIZE, 3 * SIZE), BACKGROUND)
     boxes = []
