@@ -110,6 +110,15 @@ def any_in_superpixel(mask: np.ndarray) -> np.ndarray:
     return mask[0::2, 0::2] | mask[0::2, 1::2] | mask[1::2, 0::2] | mask[1::2, 1::2]
 
 
+def saturated_as_nan(image: np.ndarray, saturated: np.ndarray | None) -> np.ndarray:
+    """A per-angle ``image`` (H/2, W/2) with NaN where :func:`any_in_superpixel` of the
+    mosaic's (H, W) ``saturated`` mask is set (the refiners treat NaN pixels as missing), or
+    ``image`` itself when ``saturated`` is None."""
+    if saturated is None:
+        return image
+    return np.where(any_in_superpixel(np.asarray(saturated, dtype=bool)), np.nan, image)
+
+
 def mosaic_from_angles(per_angle: dict[int, np.ndarray], layout) -> np.ndarray:
     """Inverse of :func:`split_superpixel`: interleave four (h, w) images into (2h, 2w).
 

@@ -228,15 +228,13 @@ class FastDetector:
         panel's pose fitted to the detected crosses (``names``: each box's class) on the
         frame's S0 (:func:`detector.refine.height_field.resolve_view`; ``saturated``
         superpixels NaN), or None."""
-        from detector.demosaic import REFINE_DEMOSAIC, any_in_superpixel
+        from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
         from detector.refine.height_field import resolve_view
 
         crosses = boxes[np.array([name == "cross" for name in names], dtype=bool)]
         h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
         s0, _ = crop_image(mosaic, layout, (0, 0, w - 1, h - 1), "s0", black_level, 0.0, REFINE_DEMOSAIC)
-        if saturated is not None:
-            s0 = np.where(any_in_superpixel(saturated), np.nan, s0)
-        return resolve_view(intrinsics, np.asarray(s0, dtype=np.float64), crosses)
+        return resolve_view(intrinsics, np.asarray(saturated_as_nan(s0, saturated), dtype=np.float64), crosses)
 
     @staticmethod
     def _refine(mosaic, layout, box, black_level, image, method, view, fallback, saturated=None):
@@ -245,22 +243,19 @@ class FastDetector:
         ``saturated`` (the mosaic's shape, or None) left out."""
         from detector.refine import refine_cross
 
-        from detector.demosaic import REFINE_DEMOSAIC
+        from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
 
+        sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
         if image == "mosaic":  # the relief fit on the raw pixels of the box (detector.refine.mosaic)
             from detector.refine.mosaic import refine_cross_mosaic
 
             sub, (ox, oy) = crop_mosaic(mosaic, box, REFINE_MARGIN_PX)
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
-            sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
             fit = refine_cross_mosaic(np.asarray(sub, dtype=np.float64) - black_level, layout, local,
                                       _shift_view(view, ox, oy), saturated=sat)
         else:
             crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
-            if saturated is not None:  # a clipped pixel is missing (as moldsim score's saturated superpixels)
-                from detector.demosaic import any_in_superpixel
-
-                crop = np.where(any_in_superpixel(crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]), np.nan, crop)
+            crop = saturated_as_nan(crop, sat)  # a clipped pixel is missing (as moldsim score's saturated superpixels)
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
             fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):

@@ -99,6 +99,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         threshold = 0.05 if score_threshold is None else score_threshold
         centre_fn = refined_centre(refine_image, refine_method, use_view=use_view,
                                    view_file=view_file) if refine else box_centre
+    from detector.refine import resolve_refine_image, view_for_capture
+
     results, per_capture = [], []
     for k, cap_path in enumerate(captures):
         image_id = dataset_image_id(cap_path)
@@ -106,11 +108,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         capture = read_capture(cap_path, camera_path)
         view = None  # the capture's view: the model refiner's, and what --image auto follows
         if refine and use_view and refine_method == "model":
-            from detector.refine import view_for_capture
-
             view = view_for_capture(capture.source, view_file, capture.crop_origin)
-        from detector.refine import resolve_refine_image
-
         image = resolve_refine_image(refine_image, refine_method, view)  # the run's record: both detectors resolve it
         if fast:
             dets = det.detect_capture(capture, image_id, refine, refine_image, refine_method, view)
