@@ -128,15 +128,25 @@ def sweep_thresholds(coco: dict, detections: list[dict], image_ids, thresholds) 
     return sweep
 
 
+def counted_fp_per_image(point: dict, count_localization: bool = True) -> float:
+    """False positives per image of an :func:`operating_point`, the "localization" kind (a
+    marker's own box placed too far off) left out unless ``count_localization``."""
+    n = point["false_positives"] - (0 if count_localization else point["false_positive_kinds"]["localization"])
+    return n / point["n_images"] if point["n_images"] else 0.0
+
+
 def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_image: float = 0.05,
-                     grid=None) -> tuple[float, list[dict]]:
+                     grid=None, count_localization: bool = True) -> tuple[float, list[dict]]:
     """The recommended score threshold, from validation data only.
 
     Among thresholds on ``grid`` (default 0.05, 0.06, ..., 0.95) whose false positives per
     image are <= ``max_fp_per_image``, those with the highest ``recall_complete``; of these
     the middle one (the median of that interval: the margin on both sides is what keeps it
     from being tuned to the last detection); with no complete marker, the middle of those
-    within the budget. Falls back to 0.5 without validation data.
+    within the budget. Falls back to 0.5 without validation data. ``count_localization``
+    False: a box on a marker of its class but too far off for IoU 0.5 does not count against
+    the budget (it is a placement error, made at any threshold; it still counts as a false
+    positive in every operating point reported).
 
     Returns
     -------
@@ -147,7 +157,7 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
         return 0.5, []
     grid = np.round(np.arange(0.05, 0.951, 0.01), 2) if grid is None else np.asarray(grid)
     sweep = sweep_thresholds(coco, detections, ids, grid)
-    ok = [p for p in sweep if p["fp_per_image"] <= max_fp_per_image] or sweep
+    ok = [p for p in sweep if counted_fp_per_image(p, count_localization) <= max_fp_per_image] or sweep
 
     def recall(p):  # no complete marker (NaN): every threshold ties
         return p["recall_complete"] if p["recall_complete"] == p["recall_complete"] else 0.0
@@ -158,7 +168,8 @@ def choose_threshold(coco: dict, detections: list[dict], image_ids, max_fp_per_i
 
 
 def choose_class_thresholds(coco: dict, detections: list[dict], image_ids, category_ids,
-                            max_fp_per_image: float = 0.05, grid=None) -> tuple[dict, dict]:
+                            max_fp_per_image: float = 0.05, grid=None,
+                            count_localization: bool = True) -> tuple[dict, dict]:
     """One recommended score threshold per class, from validation data only.
 
     :func:`choose_threshold`'s rule applied to each class alone (its markers, its
@@ -166,6 +177,7 @@ def choose_class_thresholds(coco: dict, detections: list[dict], image_ids, categ
     (``max_fp_per_image / len(category_ids)``), so that the classes' thresholds together keep
     at most ``max_fp_per_image``. (One threshold for all let the dots' poorly placed boxes,
     false positives of the "localization" kind, set the crosses' threshold too.)
+    ``count_localization``: as :func:`choose_threshold`'s.
 
     Returns
     -------
@@ -177,5 +189,5 @@ def choose_class_thresholds(coco: dict, detections: list[dict], image_ids, categ
     for c in cats:
         coco_c = {**coco, "annotations": [a for a in coco["annotations"] if int(a["category_id"]) == c]}
         dets_c = [d for d in detections if int(d["category_id"]) == c]
-        thresholds[c], sweeps[c] = choose_threshold(coco_c, dets_c, image_ids, budget, grid)
+        thresholds[c], sweeps[c] = choose_threshold(coco_c, dets_c, image_ids, budget, grid, count_localization)
     return thresholds, sweeps

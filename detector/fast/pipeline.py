@@ -2,9 +2,10 @@
 
 Stages (each timed by :meth:`FastDetector.detect_mosaic`): ``polarimetry`` (the network
 input, :func:`detector.fast.prep.network_input`), ``network`` (the forward pass and
-decoding), ``dots`` (where the per-angle image is at least ``MIN_GRID_FACTOR`` = 4 times
-finer than the network's grid, each dot's box moved onto its top face in the
-full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
+decoding), ``dots`` (each dot's box fused with a partner network's where the weights name one,
+:func:`detector.fast.dots.fuse_dot_boxes`; or, for weights that ask for it and where the
+per-angle image is at least ``MIN_GRID_FACTOR`` = 4 times finer than the network's grid,
+moved onto its top face in the full-resolution S0, :func:`detector.fast.dots.recentre_dot`),
 ``refine`` (per cross, ``refine_threads`` at once: the full-resolution DoLP inside its box,
 :func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
 ``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
@@ -64,6 +65,10 @@ class FastDetector:
         (:mod:`detector.fast.dots`); False: the network's boxes as they are; None (the
         default): the weights' own choice, ``meta["recentre_dots"]`` (chosen on validation
         with them; True for weights that do not say).
+    dot_box_partner : weights of a second network whose dot boxes are fused with this one's
+        (:func:`detector.fast.dots.fuse_dot_boxes`; its scores decide nothing); False: none;
+        None (the default): the weights' own, ``meta["dot_box_partner"]`` (a path relative to
+        the weights' folder), if any.
     refine_threads : crosses refined at once (threads; the refiner's compiled kernels
         release the GIL): 1 = one after the other. The results do not depend on it.
 
@@ -74,7 +79,8 @@ class FastDetector:
     """
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
-                 threads: int | None = None, recentre_dots: bool | None = None, refine_threads: int = 1):
+                 threads: int | None = None, recentre_dots: bool | None = None, refine_threads: int = 1,
+                 dot_box_partner: str | Path | bool | None = None):
         import torch
 
         from detector.fast.net import load_fast
@@ -85,6 +91,12 @@ class FastDetector:
         self.refine_threads = int(refine_threads)
         self.net, self.meta = load_fast(self.path)
         self.recentre_dots = bool(self.meta.get("recentre_dots", True) if recentre_dots is None else recentre_dots)
+        self.partner_path = self._partner_path(dot_box_partner)
+        self.partner = None if self.partner_path is None else FastDetector(self.partner_path, dot_box_partner=False)
+        if self.partner is not None and "dot" not in self.partner.class_names:
+            from moldsim.errors import ConfigError
+
+            raise ConfigError(f"{self.partner_path}: dot box partner has no 'dot' class")
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.class_names = list(self.meta["class_names"])
@@ -97,6 +109,18 @@ class FastDetector:
                                    for f, t in (by_grid or {}).items()}
         self.score_threshold = min([*self.thresholds.values(),
                                     *(t for cut in self.thresholds_by_grid.values() for t in cut.values())])
+
+    def _partner_path(self, given) -> Path | None:
+        if given is False:
+            return None
+        if given is None or given is True:
+            own = self.meta.get("dot_box_partner")
+            if given is True and not own:
+                from moldsim.errors import ConfigError
+
+                raise ConfigError(f"{self.path}: dot_box_partner: these weights name none")
+            return None if not own else (self.path.parent / own)
+        return Path(given)
 
     def thresholds_at(self, grid_factor: int | None = None) -> dict:
         """``{class name: threshold}`` for a frame of ``grid_factor``
@@ -163,9 +187,13 @@ class FastDetector:
         x = network_input(mosaic, layout, f, black_level)
         t1 = time.perf_counter()
         boxes, scores, labels = self.boxes(x, score_threshold, f)
-        boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
-        t2 = time.perf_counter()
         names = [self.class_names[int(lab) - 1] for lab in labels]
+        t2 = time.perf_counter()
+        if self.partner is not None:
+            from detector.fast.dots import fuse_dot_boxes
+
+            boxes = fuse_dot_boxes(self.partner, x, boxes, np.array([n == "dot" for n in names], dtype=bool))
+        boxes = np.concatenate([grid_to_per_angle(boxes[:, :2], f), grid_to_per_angle(boxes[:, 2:], f)], axis=1)
         if self.recentre_dots and f >= MIN_GRID_FACTOR:
             boxes = self._recentre_dots(mosaic, layout, black_level, boxes, names)
         t2b = time.perf_counter()

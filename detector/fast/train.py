@@ -405,7 +405,7 @@ def _save_best(out, net, cfg, args, class_names, category_ids, coco, val_items, 
 MIN_GRID_IMAGES = 10
 
 
-def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=None):
+def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=None, count_localization=True):
     """The recommended thresholds of a detector from its validation detections: one per class
     (:func:`detector.fast.metrics.choose_class_thresholds`), and the single one of
     :func:`~detector.fast.metrics.choose_threshold` beside it; with ``factors``
@@ -413,6 +413,7 @@ def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=N
     :data:`MIN_GRID_IMAGES` validation images, chosen on those alone (the network's scores
     need not be calibrated alike at every resolution), in
     ``meta["class_score_thresholds_by_grid"]`` ``{str(f): {class name: threshold}}``.
+    ``count_localization``: :func:`detector.fast.metrics.choose_threshold`'s.
     Returns ``(meta entries, sweeps, validation operating point at the thresholds in use)``."""
     from detector.fast.metrics import (choose_class_thresholds, choose_threshold, operating_point,
                                        operating_point_per_grid)
@@ -420,14 +421,15 @@ def choose_operating_point(coco, dets, ids, class_names, category_ids, factors=N
     def by_name(per_category: dict) -> dict:
         return {name: per_category[int(c)] for name, c in zip(class_names, category_ids)}
 
-    thr, sweep = choose_threshold(coco, dets, ids)
-    per, per_sweeps = choose_class_thresholds(coco, dets, ids, category_ids)
+    thr, sweep = choose_threshold(coco, dets, ids, count_localization=count_localization)
+    per, per_sweeps = choose_class_thresholds(coco, dets, ids, category_ids, count_localization=count_localization)
     named = by_name(per)
     by_grid, grid_sweeps = {}, {}
     for f in sorted({int(factors[i]) for i in ids} if factors else ()):
         ids_f = [i for i in ids if int(factors[i]) == f]
         if len(ids_f) >= MIN_GRID_IMAGES:
-            per_f, sweeps_f = choose_class_thresholds(coco, dets, ids_f, category_ids)
+            per_f, sweeps_f = choose_class_thresholds(coco, dets, ids_f, category_ids,
+                                                      count_localization=count_localization)
             by_grid[f] = per_f
             grid_sweeps[str(f)] = by_name(sweeps_f)
     if by_grid:

@@ -27,9 +27,11 @@ from moldsim.commands import options
               help="Fast detector only: move the dots' boxes onto the dot's top face at full resolution before "
                    "scoring, or score the network's boxes as they are (docs/fast_detector.md). Default: the "
                    "weights' own choice (the shipped weights: off).")
+@options.dot_box_partner()
 @options.tta()
 @options.no_progress()
-def command(model_path, dataset, split, out_path, batch_size, score_threshold, recentre_dots, tta, no_progress):
+def command(model_path, dataset, split, out_path, batch_size, score_threshold, recentre_dots, dot_box_partner,
+            no_dot_box_partner, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -44,9 +46,10 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
         return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold,
-                              recentre_dots)
+                              recentre_dots, options.partner_choice(dot_box_partner, no_dot_box_partner))
     for flag, given in (("--score-threshold", score_threshold is not None),
-                        ("--recentre-dots/--no-recentre-dots", recentre_dots is not None)):
+                        ("--recentre-dots/--no-recentre-dots", recentre_dots is not None),
+                        ("--dot-box-partner/--no-dot-box-partner", dot_box_partner is not None or no_dot_box_partner)):
         if given:
             from moldsim.errors import ConfigError
 
@@ -79,7 +82,8 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
                                  "batch_size": batch_size, "tta": tta}, folder=False)
 
 
-def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=None):
+def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=None,
+                   dot_box_partner=None):
     import json
     from pathlib import Path
 
@@ -90,7 +94,8 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     from moldsim import __version__
     from moldsim.provenance import record_run
 
-    det = FastDetector(model_path, score_threshold, recentre_dots=recentre_dots)
+    det = FastDetector(model_path, score_threshold, recentre_dots=recentre_dots, dot_box_partner=dot_box_partner)
+    partner = None if det.partner_path is None else str(det.partner_path)
     ids = None
     if split != "all":
         targs = det.meta.get("train_args", {})
@@ -122,11 +127,13 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
         click.echo(f"  AP50[{name}] = {ap:.4f}")
     out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
-                               "fast": True, "recentre_dots": det.recentre_dots, "moldsim_version": __version__,
+                               "fast": True, "recentre_dots": det.recentre_dots, "dot_box_partner": partner,
+                               "moldsim_version": __version__,
                                **result}, indent=2))
     # the re-centring in effect (the flag's, or the weights' own where none was given), as detect records it
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
-                                 "score_threshold": score_threshold, "recentre_dots": det.recentre_dots},
+                                 "score_threshold": score_threshold, "recentre_dots": det.recentre_dots,
+                                 "dot_box_partner": partner},
                 folder=False, fast=True)
 
 

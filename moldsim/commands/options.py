@@ -56,6 +56,11 @@ HELP = {
     "--set": "Override a field of the YAML file (KEY=VALUE, the value in YAML), e.g. --set render.spp=64; "
              "repeatable.",
     "--no-progress": "No progress bars.",
+    "--dot-box-partner": "Fast detector: weights of a second fast detector whose dot boxes are fused with the "
+                         "model's (each dot's box the mean of the two; the partner's scores decide nothing; "
+                         "docs/fast_detector.md). Default: the weights' own partner (the shipped weights: "
+                         "assets/detector/fast_centrenet_s2.pt).",
+    "--no-dot-box-partner": "Fast detector: no dot-box partner (the network's own dot boxes).",
 }
 
 
@@ -152,6 +157,26 @@ def overrides(note: str | None = None):
 
 def no_progress():
     return click.option("--no-progress", is_flag=True, help=HELP["--no-progress"])
+
+
+def dot_box_partner():
+    """``--dot-box-partner PATH`` and ``--no-dot-box-partner`` (parameters ``dot_box_partner``,
+    ``no_dot_box_partner``; :func:`partner_choice` turns them into the FastDetector argument)."""
+    def decorate(f):
+        f = click.option("--no-dot-box-partner", is_flag=True, help=HELP["--no-dot-box-partner"])(f)
+        return click.option("--dot-box-partner", type=click.Path(exists=True, dir_okay=False), default=None,
+                            help=HELP["--dot-box-partner"])(f)
+    return decorate
+
+
+def partner_choice(path, off: bool):
+    """The ``dot_box_partner`` of :class:`detector.fast.pipeline.FastDetector`: the path, False
+    (``--no-dot-box-partner``) or None (the weights' own); both flags: a one-line error."""
+    if path is not None and off:
+        from moldsim.errors import ConfigError
+
+        raise ConfigError("--dot-box-partner and --no-dot-box-partner: give one")
+    return False if off else path
 
 
 _ALIAS_KEY = "moldsim.deprecated_alias"

@@ -4,6 +4,7 @@ analytic dataset of conftest.py (a smoke run: the weights learn nothing in 4 ste
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -124,3 +125,50 @@ def test_detect_refuses_the_mosaic_without_the_model_or_the_view(tiny_dataset, t
                                         *extra])
         assert res.exit_code == 2 and "--image mosaic" in res.output and not (tmp_path / "d.json").exists()
 
+
+
+def test_fast_thresholds_chooses_again_on_the_validation_images_through_the_partner(tiny_dataset, make_tiny,
+                                                                                     tmp_path):
+    from detector.fast.net import load_fast
+    from detector.fast.pipeline import FastDetector
+    from detector.fast.train import pooled_split
+    from moldsim.cli import main
+
+    runs = {}
+    for name, stride in (("main", "4"), ("partner", "2")):
+        runs[name] = tmp_path / name
+        res = CliRunner().invoke(main, ["train-fast", str(tiny_dataset), "--out", str(runs[name]), "--steps", "2",
+                                        "--batch-size", "2", "--crop", "32", "--stride", stride, "--threads", "1",
+                                        "--val-fraction", "0.25", "--no-progress"])
+        assert res.exit_code == 0, res.output
+    model, partner, out = runs["main"] / "model.pt", runs["partner"] / "model.pt", tmp_path / "w" / "again.pt"
+    res = CliRunner().invoke(main, ["fast-thresholds", str(model), str(tiny_dataset), "--out", str(out),
+                                    "--dot-box-partner", str(partner), "--no-count-localization", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    net, meta = load_fast(out)
+    before = load_fast(model)
+    assert all((a == b).all() for a, b in zip(net.state_dict().values(), before[0].state_dict().values()))
+    assert meta["dot_box_partner"] == "../partner/model.pt" and meta["threshold_rule"]["count_localization"] is False
+    det = FastDetector(out)
+    assert det.partner_path.resolve() == partner.resolve()
+    assert det.thresholds == meta["class_score_thresholds"] and meta["train_args"] == before[1]["train_args"]
+    n_val = len(pooled_split(before[1]["train_args"], tiny_dataset)["val"])
+    assert meta["val_at_threshold"]["n_images"] == n_val == 2  # the validation images only
+    assert out.with_name("again.threshold_sweep.json").is_file()
+    assert json.loads(out.with_name("again.run_args.json").read_text())[-1]["command"] == "fast-thresholds"
+    dets = tmp_path / "dets.json"  # detect follows the weights' partner, and records it
+    res = CliRunner().invoke(main, ["detect", str(tiny_dataset / "samples" / "000003"), "--model", str(out),
+                                    "--out", str(dets), "--no-refine"])
+    assert res.exit_code == 0, res.output
+    record = json.loads(dets.with_suffix(".run_args.json").read_text())[-1]["args"]
+    assert Path(record["dot_box_partner"]).resolve() == partner.resolve()
+    res = CliRunner().invoke(main, ["detect", str(tiny_dataset / "samples" / "000003"), "--model", str(out),
+                                    "--out", str(dets), "--no-refine", "--no-dot-box-partner"])
+    assert res.exit_code == 0 and json.loads(dets.with_suffix(".run_args.json").read_text())[-1]["args"][
+        "dot_box_partner"] is None, res.output
+    other = make_tiny("other", 4)  # not a dataset the model was trained on
+    res = CliRunner().invoke(main, ["fast-thresholds", str(model), str(other), "--out", str(tmp_path / "x.pt"),
+                                    "--no-progress"])
+    assert res.exit_code == 2 and "other" in res.output and "not one of the datasets" in res.output
+    res = CliRunner().invoke(main, ["fast-thresholds", str(model), str(tiny_dataset), "--out", str(model)])
+    assert res.exit_code == 2 and "MODEL itself" in res.output

@@ -65,7 +65,8 @@ def test_the_detector_moves_a_dot_box_only_where_the_image_is_finer_than_its_gri
     w = 2.6 * radius
     bc = centre + np.array([w / 3, -w / 4])
     box_grid = ((np.array([bc[0] - w / 2, bc[1] - w / 2, bc[0] + w / 2, bc[1] + w / 2]) + 0.5) / f - 0.5)[None]
-    det = pipeline.FastDetector(threads=1, recentre_dots=True)  # (the shipped weights' own choice is off)
+    # (the shipped weights' own choice is off, and their dot boxes fused with a partner's instead)
+    det = pipeline.FastDetector(threads=1, recentre_dots=True, dot_box_partner=False)
     monkeypatch.setattr(det, "boxes", lambda x, thr=None, grid_factor=None: (box_grid, np.array([0.9]), np.array([2])))
     (found,) = det.detect_mosaic(mosaic, [[90, 45], [135, 0]], pitch_mm, refine=False)
     x, y, bw, bh = found["bbox"]
@@ -76,3 +77,95 @@ def test_the_detector_moves_a_dot_box_only_where_the_image_is_finer_than_its_gri
         assert np.hypot(*(box_centre - centre)) <= 1.0
     else:
         np.testing.assert_allclose(box_centre, bc, atol=1e-9)
+
+
+class _BrightestPixelPartner:
+    """A stand-in partner network (stride 1): in each cut it sees, one dot box of side
+    ``side`` centred on the cut's brightest channel-0 pixel, so the box it reports is where
+    that pixel lies in the frame only if the cut's origin is handled right."""
+
+    class_names = ["cross", "dot"]
+
+    def __init__(self, side: float):
+        import torch
+
+        self.side = side
+        self.calls = []
+
+        class _Net(torch.nn.Module):
+            stride = 1
+
+            def forward(net, cuts):  # noqa: N805 - the partner's attributes, not the module's
+                n, _, h, w = cuts.shape
+                self.calls.append(tuple(cuts.shape))
+                heat = torch.full((n, 2, h, w), -20.0)
+                for k in range(n):
+                    v, u = divmod(int(torch.argmax(cuts[k, 0])), w)
+                    heat[k, 1, v, u] = 5.0
+                reg = torch.zeros((n, 4, h, w))
+                reg[:, :2] = float(np.log(self.side))
+                return heat, reg
+
+        self.net = _Net()
+
+
+def _frame_with_bright_pixels(shape, points):
+    x = np.zeros((2,) + shape, np.float32)
+    for i, (u, v) in enumerate(points):
+        x[0, v, u] = 1.0 + i
+    return x
+
+
+def test_each_dot_box_moves_to_the_mean_of_its_own_and_the_partners_box():
+    from detector.fast.dots import fuse_dot_boxes
+
+    # a dot near the frame's centre, one at its bottom-right corner (the cut is clipped to the
+    # frame, so its origin is not the box centre - 48), and a cross (left as it is)
+    x = _frame_with_bright_pixels((150, 200), [(60, 70), (195, 146)])
+    partner = _BrightestPixelPartner(side=6.0)
+    boxes = np.array([[55.0, 66.0, 63.0, 74.0],     # dot: centre (59, 70), side 8
+                      [190.0, 141.0, 198.0, 149.0],  # dot: centre (194, 145)
+                      [60.0, 70.0, 80.0, 90.0]])     # cross on the first bright pixel
+    fused = fuse_dot_boxes(partner, x, boxes, np.array([True, True, False]))
+    want0 = 0.5 * (boxes[0] + np.array([57.0, 67.0, 63.0, 73.0]))  # the partner's: centre (60, 70), side 6
+    want1 = 0.5 * (boxes[1] + np.array([192.0, 143.0, 198.0, 149.0]))
+    np.testing.assert_allclose(fused[0], want0, atol=1e-9)
+    np.testing.assert_allclose(fused[1], want1, atol=1e-9)
+    np.testing.assert_array_equal(fused[2], boxes[2])
+    assert partner.calls == [(2, 2, 96, 96)]  # one batch of the dots' cuts
+
+
+def test_a_dot_whose_partner_box_is_elsewhere_keeps_its_own():
+    from detector.fast.dots import PARTNER_MIN_IOU, fuse_dot_boxes
+
+    x = _frame_with_bright_pixels((64, 80), [(70, 10)])  # a frame smaller than a cut: zero-padded
+    boxes = np.array([[10.0, 40.0, 18.0, 48.0]])  # the partner's box (67..73, 7..13) does not touch it
+    fused = fuse_dot_boxes(_BrightestPixelPartner(6.0), x, boxes, np.array([True]))
+    np.testing.assert_array_equal(fused, boxes)
+    near = np.array([[64.0, 4.0, 72.0, 12.0]])  # overlapping it: IoU 30/70 >= PARTNER_MIN_IOU
+    assert 30 / 70 >= PARTNER_MIN_IOU
+    np.testing.assert_allclose(fuse_dot_boxes(_BrightestPixelPartner(6.0), x, near, np.array([True]))[0],
+                               0.5 * (near[0] + np.array([67.0, 7.0, 73.0, 13.0])))
+    assert fuse_dot_boxes(_BrightestPixelPartner(6.0), x, np.zeros((0, 4)), np.zeros(0, bool)).shape == (0, 4)
+
+
+def test_the_detector_finds_its_weights_partner_beside_them(tmp_path):
+    pytest.importorskip("torch")
+    from detector.fast.net import build_net, save_fast
+    from detector.fast.pipeline import FastDetector
+    from moldsim.errors import ConfigError
+
+    meta = {"class_names": ["cross", "dot"], "category_ids": [1, 2], "width": 8, "score_threshold": 0.5}
+    save_fast(tmp_path / "partner" / "p.pt", build_net(2, 2, 8, 2), {**meta, "stride": 2})
+    save_fast(tmp_path / "w.pt", build_net(2, 2, 8), {**meta, "dot_box_partner": "partner/p.pt"})
+    save_fast(tmp_path / "alone.pt", build_net(2, 2, 8), meta)
+    det = FastDetector(tmp_path / "w.pt")
+    assert det.partner_path == tmp_path / "partner" / "p.pt" and det.partner.net.stride == 2
+    assert FastDetector(tmp_path / "w.pt", dot_box_partner=False).partner is None
+    assert FastDetector(tmp_path / "alone.pt").partner is None
+    assert FastDetector(tmp_path / "alone.pt", dot_box_partner=tmp_path / "partner" / "p.pt").partner is not None
+    with pytest.raises(ConfigError, match="name none"):
+        FastDetector(tmp_path / "alone.pt", dot_box_partner=True)
+    save_fast(tmp_path / "nodot.pt", build_net(1, 2, 8), {**meta, "class_names": ["cross"], "category_ids": [1]})
+    with pytest.raises(ConfigError, match="no 'dot' class"):
+        FastDetector(tmp_path / "w.pt", dot_box_partner=tmp_path / "nodot.pt")

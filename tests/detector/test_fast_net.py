@@ -129,6 +129,28 @@ def test_class_thresholds_keep_the_dots_poor_boxes_from_setting_the_crosses_thre
     assert operating_point(coco, dets, ids, single)["recall_complete"] == 0.5
 
 
+def test_without_counting_localization_the_dots_misplaced_boxes_do_not_set_their_threshold():
+    # as above: each image's dot found at 0.9 with a misplaced dot box at 0.85 beside it, and
+    # now also a background dot box at 0.3 in one image of ten (0.1 per image: over budget)
+    anns, dets = [], []
+    for i in range(1, 11):
+        anns += [{"image_id": i, "category_id": 2, "bbox": [50, 50, 4, 4]}]
+        dets += [{"image_id": i, "category_id": 2, "bbox": [50, 50, 4, 4], "score": 0.9},
+                 {"image_id": i, "category_id": 2, "bbox": [52, 52, 4, 4], "score": 0.85}]
+    dets.append({"image_id": 3, "category_id": 2, "bbox": [5, 5, 4, 4], "score": 0.3})
+    coco, ids = {"annotations": anns}, list(range(1, 11))
+    counted, _ = choose_class_thresholds(coco, dets, ids, [2])
+    assert 0.85 < counted[2] <= 0.9  # counted, the misplaced boxes must be cut off
+    loose, sweeps = choose_class_thresholds(coco, dets, ids, [2], count_localization=False)
+    # not counted: every threshold above the background box keeps full recall; the middle of 0.31..0.90
+    assert loose[2] == pytest.approx(0.6, abs=0.011)
+    p = operating_point(coco, dets, ids, loose)
+    assert p["recall_complete"] == 1.0 and p["false_positive_kinds"]["localization"] == 10  # still reported
+    assert p["false_positive_kinds"]["background"] == 0
+    single, _ = choose_threshold(coco, dets, ids, count_localization=False)
+    assert single == pytest.approx(loose[2])
+
+
 def test_the_detector_cuts_each_class_at_its_own_threshold(tmp_path):
     from detector.fast.pipeline import FastDetector
 
@@ -214,3 +236,17 @@ def test_the_detector_cuts_a_frame_at_its_grid_factors_thresholds(tmp_path):
     assert det.boxes(x, grid_factor=2)[2].size == 0 and det.boxes(x)[2].size == 0  # the per-class ones
     assert det.thresholds_by_category(4) == {1: 0.65, 2: 0.55} and det.score_threshold == 0.55
     assert FastDetector(tmp_path / "w.pt", score_threshold=0.68).thresholds_by_grid == {}  # one for all
+
+
+def test_the_shipped_weights_are_the_files_their_provenance_names():
+    import hashlib
+    import json
+
+    from detector.fast.pipeline import SHIPPED_WEIGHTS, FastDetector
+
+    det = FastDetector(SHIPPED_WEIGHTS)
+    files = [SHIPPED_WEIGHTS] + ([det.partner_path] if det.partner_path is not None else [])
+    for f in files:
+        prov = json.loads(f.with_name(f.stem + ".provenance.json").read_text())
+        assert prov["file"] == f.name and prov["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest(), f
+    assert det.partner is not None and det.partner_path.parent == SHIPPED_WEIGHTS.parent  # shipped beside them

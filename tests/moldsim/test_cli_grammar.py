@@ -39,7 +39,10 @@ SHARED = {
     "--layout": {"generate"},
     "--set": {"generate", "experiment", "preview", "paper-tables"},
     # every command with a progress bar
-    "--no-progress": {"generate", "experiment", "sweep", "score", "paper-tables", "train", "train-fast", "evaluate"},
+    "--no-progress": {"generate", "experiment", "sweep", "score", "paper-tables", "train", "train-fast", "evaluate",
+                      "fast-thresholds"},
+    "--dot-box-partner": {"detect", "evaluate", "fast-thresholds"},
+    "--no-dot-box-partner": {"detect", "evaluate", "fast-thresholds"},
 }
 DEPRECATED = {"train": {"--repr": "--image", "--model": "--arch"}, "paper-tables": {"--model": "--arch"},
               "refine": {"--margin-px": "--box-margin"}, "score": {"--refine": "--image"}}
