@@ -56,6 +56,14 @@ PARTNER_MIN_IOU = 0.1
 PARTNER_SCORE_FLOOR = 0.01
 
 
+#: grid factors from which a dot's top-face centre is fitted (:func:`detector.refine.dot.refine_dot`,
+#: with the view) instead of reported at its box centre. Chosen on development sets (detect ->
+#: score, docs/fast_detector.md, session 17): at quarter resolution (f = 1, the per-angle image
+#: is the network's grid, dots 2.5-9 px wide) the box centre is the closer (23 of 42 within
+#: 0.5 px against 14 fitted); at half (f = 2) 3 of 26 against 12, at full 1 of 11 against 9
+DOT_FIT_MIN_GRID_FACTOR = 2
+
+
 def fuse_dot_boxes(partner, x: np.ndarray, boxes: np.ndarray, is_dot: np.ndarray) -> np.ndarray:
     """``boxes`` with each dot's moved to the mean of it and the partner network's.
 
@@ -149,5 +157,6 @@ def recentre_dot(s0: np.ndarray, box) -> tuple[float, float]:
     return float(x), float(y)
 
 
-__all__ = ["DOG_SIGMAS", "MIN_GRID_FACTOR", "PARTNER_CROP", "PARTNER_MIN_IOU", "SEARCH_RADIUS",
+__all__ = ["DOG_SIGMAS", "DOT_FIT_MIN_GRID_FACTOR", "MIN_GRID_FACTOR", "PARTNER_CROP", "PARTNER_MIN_IOU",
+           "SEARCH_RADIUS",
            "fuse_dot_boxes", "recentre_dot"]

@@ -9,7 +9,10 @@ moved onto its top face in the full-resolution S0, :func:`detector.fast.dots.rec
 ``refine`` (per cross, ``refine_threads`` at once: the full-resolution DoLP inside its box,
 :func:`detector.fast.prep.crop_image`, then :func:`detector.refine.refine_cross`; or, for
 ``"mosaic"``, the box's raw mosaic, :func:`detector.refine.mosaic.refine_cross_mosaic`).
-Dots keep their (re-centred) box centre.
+Dots: where the view gives their ellipses (a camera and panel pose, or the pose fitted to
+the crosses) and the frame is at least ``DOT_FIT_MIN_GRID_FACTOR`` = 2 times finer than the
+network's grid, their top-face centre fitted on the full-resolution DoLP
+(:func:`detector.refine.dot.refine_dot`; S0 with ``refine_image="s0"``), else their box centre.
 
 Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
 bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined (or dot)
@@ -28,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from detector.fast.dots import MIN_GRID_FACTOR
+from detector.fast.dots import DOT_FIT_MIN_GRID_FACTOR, MIN_GRID_FACTOR
 from detector.fast.prep import crop_image, crop_mosaic, grid_factor, grid_to_per_angle, network_input
 from moldsim.paths import assets_dir
 
@@ -69,6 +72,9 @@ class FastDetector:
         (:func:`detector.fast.dots.fuse_dot_boxes`; its scores decide nothing); False: none;
         None (the default): the weights' own, ``meta["dot_box_partner"]`` (a path relative to
         the weights' folder), if any.
+    fit_dots : fit each dot's top-face centre where refining with a view
+        (:func:`detector.refine.dot.refine_dot`, frames of grid factor >= 2); False: dots keep
+        their box centre.
     refine_threads : crosses refined at once (threads; the refiner's compiled kernels
         release the GIL): 1 = one after the other. The results do not depend on it.
 
@@ -80,7 +86,7 @@ class FastDetector:
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
                  threads: int | None = None, recentre_dots: bool | None = None, refine_threads: int = 1,
-                 dot_box_partner: str | Path | bool | None = None):
+                 dot_box_partner: str | Path | bool | None = None, fit_dots: bool = True):
         import torch
 
         from detector.fast.net import load_fast
@@ -91,6 +97,7 @@ class FastDetector:
         self.refine_threads = int(refine_threads)
         self.net, self.meta = load_fast(self.path)
         self.recentre_dots = bool(self.meta.get("recentre_dots", True) if recentre_dots is None else recentre_dots)
+        self.fit_dots = bool(fit_dots)
         self.partner_path = self._partner_path(dot_box_partner)
         self.partner = None if self.partner_path is None else FastDetector(self.partner_path, dot_box_partner=False)
         if self.partner is not None and "dot" not in self.partner.class_names:
@@ -200,10 +207,13 @@ class FastDetector:
         if refine and method == "model" and view is not None and not hasattr(view, "world_to_camera"):
             view = self._panel_view(mosaic, layout, black_level, view, boxes, names, saturated)
         centres = [(np.array([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2]), True, "") for b in boxes]
-        crosses = [k for k, name in enumerate(names) if refine and name == "cross"]
-        fits = self._refine_all(mosaic, layout, boxes, crosses, black_level, refine_image, method, view, centres,
-                                saturated)
-        for k, fit in zip(crosses, fits):
+        # crosses always; dots where the view gives their ellipses (detector.refine.dot)
+        dots = (self.fit_dots and refine and method == "model" and hasattr(view, "local_frames")
+                and f >= DOT_FIT_MIN_GRID_FACTOR)
+        which = [k for k, name in enumerate(names) if refine and (name == "cross" or (dots and name == "dot"))]
+        fits = self._refine_all(mosaic, layout, boxes, which, names, black_level, refine_image, method, view,
+                                centres, saturated)
+        for k, fit in zip(which, fits):
             centres[k] = fit
         out = []
         for b, s, lab, (c, ok, reason) in zip(boxes, scores, labels, centres):
@@ -218,15 +228,18 @@ class FastDetector:
                 timings[k] = timings.get(k, 0.0) + v
         return out
 
-    def _refine_all(self, mosaic, layout, boxes, which, black_level, image, method, view, centres, saturated):
-        """:meth:`_refine` of ``boxes[k]`` for each k of ``which``, on ``refine_threads``
-        threads (BLAS on one thread for all of them: a limit set and reset by threads
-        that overlap would leave it wrong)."""
+    def _refine_all(self, mosaic, layout, boxes, which, names, black_level, image, method, view, centres,
+                    saturated):
+        """:meth:`_refine` (a cross) or :meth:`_refine_dot` (a dot, ``names[k]``) of ``boxes[k]``
+        for each k of ``which``, on ``refine_threads`` threads (BLAS on one thread for all of
+        them: a limit set and reset by threads that overlap would leave it wrong)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from detector.refine import one_blas_thread
 
         def one(k):
+            if names[k] == "dot":
+                return self._refine_dot(mosaic, layout, boxes[k], black_level, image, view, centres[k][0], saturated)
             return self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0], saturated)
 
         if self.refine_threads == 1 or len(which) < 2:
@@ -289,6 +302,24 @@ class FastDetector:
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
             return np.array([fit.x + ox, fit.y + oy]), True, ""
         return fallback, False, fit.reason or "rejected (the refiner gave no reason)"
+
+    @staticmethod
+    def _refine_dot(mosaic, layout, box, black_level, image, view, fallback, saturated=None):
+        """``(centre (2,), accepted, reason)`` of the dot in ``box``: its top-face centre fitted
+        with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution DoLP (S0
+        where ``image`` is "s0"; the raw mosaic has no dot fit), or ``fallback`` and the reason."""
+        from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
+        from detector.refine.dot import refine_dot
+
+        name = "s0" if image == "s0" else "dolp"
+        sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
+        crop, (ox, oy) = crop_image(mosaic, layout, box, name, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
+        crop = saturated_as_nan(crop, sat)
+        fit = refine_dot(np.asarray(crop, dtype=np.float64), (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy),
+                         _shift_view(view, ox, oy))
+        if fit.accepted:
+            return np.array([fit.x + ox, fit.y + oy]), True, ""
+        return fallback, False, f"dot: {fit.reason or 'rejected'}"
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
                        method: str = "model", view=None, score_threshold: float | None = None) -> list[dict]:

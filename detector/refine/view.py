@@ -41,6 +41,7 @@ class MarkerDims:
     height_mm: float = 1.5
     draft_deg: float = 5.0
     fillet_mm: float = 0.05
+    dot_diameter_mm: float = 3.0  #: a dot marker's top-face diameter
 
     @property
     def draft_extension_mm(self) -> float:
@@ -140,6 +141,18 @@ class MarkerView:
         q = self.project(np.stack([point, point + e1, point - e1, point + e2, point - e2]))
         return q[0], np.stack([(q[1] - q[2]) / 2.0, (q[3] - q[4]) / 2.0], axis=1)
 
+    def local_frames(self, x: float, y: float):
+        """``(p (2,), jac_top (2, 2), jac_base (2, 2))`` for a marker whose top face is seen at
+        ``(x, y)``: the projected height vector (px) and the px per mm along the panel's in-plane
+        axes on the top face and on the base plane; None when the ray misses the panel."""
+        hit = self.top_point(x, y)
+        if hit is None:
+            return None
+        X, n = hit
+        top_px, a_top = self._local_projection(X, n)
+        base_px, a_base = self._local_projection(X - self.dims.height_mm * n, n)
+        return top_px - base_px, a_top, a_base
+
     def perpendicular(self, x: float, y: float, phi: float) -> float | None:
         """Image direction (radians, y down) of the bar perpendicular, on the panel, to the
         bar whose image direction is ``phi``, for a marker seen at ``(x, y)``; None when
@@ -219,7 +232,8 @@ def view_from_sample_meta(meta: dict, source: str = dataset_format.META, pose: b
         geom = scene["markers"]["geometry"]
         dims = MarkerDims(size_mm=float(geom["size_mm"]), bar_width_mm=float(geom["bar_width_mm"]),
                           height_mm=float(geom["height_mm"]), draft_deg=float(geom["draft_deg"]),
-                          fillet_mm=float(geom.get("fillet_mm", 0.0)))
+                          fillet_mm=float(geom.get("fillet_mm", 0.0)),
+                          dot_diameter_mm=float(geom.get("dot_diameter_mm", MarkerDims.dot_diameter_mm)))
         radius = panel.get("curvature_radius_mm")
     except KeyError as exc:
         raise ConfigError(f"{source}: {exc.args[0]}: missing (needed for the marker's view)") from None
@@ -312,6 +326,10 @@ class LocalView:
 
     def perpendicular(self, x: float, y: float, phi: float) -> float:
         return phi + 0.5 * math.pi
+
+    def local_frames(self, x: float, y: float):
+        jac = self.px_per_mm * np.eye(2)
+        return np.asarray(self.p, dtype=np.float64), jac, jac.copy()
 
     def bar_geometry(self, x: float, y: float, phis) -> list[BarGeometry]:
         k = self.px_per_mm

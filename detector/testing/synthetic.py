@@ -544,3 +544,35 @@ def random_relief_case(rng: np.random.Generator, px_per_mm: float, draft_mm: flo
                               noise_sigma=noise_sigma)
     r = 0.9 * half
     return image, centre, p, (centre[0] - r, centre[1] - r, centre[0] + r, centre[1] + r)
+
+
+def draw_relief_dot(shape, centre, jac, height_vector, radius_mm, base_radius_mm, blur_sigma, background,
+                    wall_level, top_level, rng=None, *, noise_sigma: float = 0.0, supersample: int = 8,
+                    steps: int = 41) -> np.ndarray:
+    """Area-sampled image of a molded dot (a frustum) seen through a local affine view.
+
+    The top face is the disc of ``radius_mm`` (mm) mapped by ``jac`` (2, 2: px per mm) round
+    ``centre`` (px); the base the disc of ``base_radius_mm`` round ``centre - height_vector``
+    (``p`` = top minus base, px); the silhouette the union of the frustum's cross-sections
+    (``steps`` of them, radius and centre interpolated from base to top), the wall the
+    silhouette outside the top face. Independent of the refiner's model
+    (:mod:`detector.refine.dot`): point membership on a ``supersample``-times finer grid,
+    blurred there, area-averaged.
+    """
+    xs, ys = _sample_grid(shape, supersample)
+    jinv = np.linalg.inv(np.asarray(jac, dtype=np.float64))
+    p = np.asarray(height_vector, dtype=np.float64)
+    d = np.stack([xs - centre[0], ys - centre[1]], -1)
+
+    def inside(offset, radius):
+        q = (d - offset) @ jinv.T
+        return np.hypot(q[..., 0], q[..., 1]) <= radius
+
+    top = inside(np.zeros(2), radius_mm)
+    sil = np.zeros_like(top)
+    for t in np.linspace(0.0, 1.0, int(steps)):  # t = 0 the top face, 1 the base
+        sil |= inside(-t * p, radius_mm + t * (base_radius_mm - radius_mm))
+    samples = np.where(top, float(top_level), np.where(sil, float(wall_level), float(background)))
+    if blur_sigma > 0:
+        samples = gaussian_filter(samples, blur_sigma * supersample, mode="nearest")
+    return add_noise(_area_mean(samples, supersample), rng, noise_sigma)

@@ -45,6 +45,10 @@ def _split_model(model_path, captures):
                    "(docs/fast_detector.md); the dot's keypoint is that point. Default: the weights' own choice "
                    "(made on their validation data; the shipped weights: off).")
 @options.dot_box_partner()
+@click.option("--fit-dots/--no-fit-dots", default=True, show_default=True,
+              help="Fast detector, with a view and --method model: fit each dot's top-face centre (the projected "
+                   "disc and its visible wall on the full-resolution DoLP, S0 with --image s0; frames at least 2x "
+                   "finer than the network's grid) as its keypoint; --no-fit-dots keeps the box centre.")
 @click.option("--refine-threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Fast detector: crosses refined at once (threads; the same results whatever the number). "
                    "2 on a dedicated 2-core machine roughly halves the refinement's time.")
@@ -52,7 +56,8 @@ def _split_model(model_path, captures):
 @options.view_file()
 @options.tta()
 def command(captures, model_path, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
-            recentre_dots, dot_box_partner, no_dot_box_partner, refine_threads, use_view, view_file, tta):
+            recentre_dots, dot_box_partner, no_dot_box_partner, fit_dots, refine_threads, use_view, view_file,
+            tta):
     """Detect markers in CAPTURE files/folders (raw mosaics, burst folders, sample folders).
 
     Without --model the shipped fast detector runs (docs/fast_detector.md). Coordinates
@@ -89,7 +94,8 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
         if refine and refine_image not in ("auto", "dolp", "s0", "mosaic"):
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots, refine_threads=refine_threads,
-                           dot_box_partner=options.partner_choice(dot_box_partner, no_dot_box_partner))
+                           dot_box_partner=options.partner_choice(dot_box_partner, no_dot_box_partner),
+                           fit_dots=fit_dots)
         meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
         if score_threshold is None and det.thresholds_by_grid:
             threshold = {"default": threshold, "by_grid_factor": {str(f): t for f, t in det.thresholds_by_grid.items()}}
@@ -129,6 +135,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
             "refine_method": refine_method, "recentre_dots": det.recentre_dots if fast else None,
             "dot_box_partner": str(det.partner_path) if fast and det.partner_path is not None else None,
+            "fit_dots": fit_dots if fast else None,
             "refine_threads": refine_threads, "view": use_view, "view_file": view_file, "tta": tta}
     record_run(out, "detect", args, folder=False, fast=fast,
                model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

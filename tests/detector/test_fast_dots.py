@@ -169,3 +169,52 @@ def test_the_detector_finds_its_weights_partner_beside_them(tmp_path):
     save_fast(tmp_path / "nodot.pt", build_net(1, 2, 8), {**meta, "class_names": ["cross"], "category_ids": [1]})
     with pytest.raises(ConfigError, match="no 'dot' class"):
         FastDetector(tmp_path / "w.pt", dot_box_partner=tmp_path / "nodot.pt")
+
+
+@pytest.mark.parametrize("pitch_mm, fitted", [(0.00345, True), (0.0069, True), (0.0138, False)])
+def test_the_detector_fits_a_dots_top_face_where_it_has_the_view_and_the_frame_is_fine_enough(rng, monkeypatch,
+                                                                                           pitch_mm, fitted):
+    """``detect_mosaic`` with the network's output replaced by one dot box 1 px off: with a
+    view, at grid factors 4 and 2 the keypoint is the fitted top-face centre of the drawn
+    (polarized-wall) dot, not the box's; at grid factor 1 (quarter resolution) and without
+    a view, the box centre."""
+    pytest.importorskip("torch")
+    from detector.fast import pipeline
+    from detector.fast.prep import grid_factor
+    from detector.refine.view import LocalView, MarkerDims
+    from detector.testing.synthetic import draw_relief_dot
+
+    dims = MarkerDims()
+    r_top, r_base = 0.5 * dims.dot_diameter_mm, 0.5 * dims.dot_diameter_mm + dims.draft_extension_mm
+    centre, k, p = np.array([45.3, 42.6]), 5.0, np.array([2.0, -1.5])
+    jac = k * np.eye(2)
+    layout = [[90, 45], [135, 0]]
+    mosaic = np.zeros((192, 192), np.uint16)
+    for i in range(2):
+        for j in range(2):  # each polarizer pixel sees the scene at its own place in the superpixel
+            at = centre - np.array([(j - 0.5) / 2, (i - 0.5) / 2])  # mosaic (r, c) is per-angle ((c-.5)/2, (r-.5)/2)
+            s0 = draw_relief_dot((96, 96), at, jac, p, r_top, r_base, 0.8, 1000.0, 1400.0, 700.0, supersample=4)
+            dolp = draw_relief_dot((96, 96), at, jac, p, r_top, r_base, 0.8, 0.02, 0.5, 0.0, supersample=4)
+            a = np.deg2rad(layout[i][j])
+            mosaic[i::2, j::2] = np.round(0.5 * s0 * (1.0 + dolp * np.cos(2 * a))).astype(np.uint16)  # S1 = DoLP S0
+    f = grid_factor(pitch_mm)
+    half = r_base * k
+    lo, hi = np.minimum(centre - r_top * k, centre - p - half), np.maximum(centre + r_top * k, centre - p + half)
+    box = np.array([lo[0], lo[1], hi[0], hi[1]]) + np.array([1.0, -0.5, 1.0, -0.5])
+    det = pipeline.FastDetector(threads=1, recentre_dots=False, dot_box_partner=False)
+    monkeypatch.setattr(det, "boxes", lambda x, thr=None, grid_factor=None:
+                        (((box + 0.5) / f - 0.5)[None], np.array([0.9]), np.array([2])))
+    view = LocalView(p=tuple(p), px_per_mm=k, dims=dims)
+    (found,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=view)
+    box_centre = 0.5 * (box[:2] + box[2:])
+    if fitted:
+        assert found["keypoints"][2] == 2 and "reason" not in found
+        # (wiring: the box centre is 1.7 px off; through the demosaic the fit is within ~0.03 px)
+        assert np.hypot(*(np.array(found["keypoints"][:2]) - centre)) <= 0.15
+    else:
+        np.testing.assert_allclose(found["keypoints"], [*box_centre, 2], atol=1e-9)
+    (plain,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=None)  # no view: the box centre
+    np.testing.assert_allclose(plain["keypoints"], [*box_centre, 2], atol=1e-9)
+    det.fit_dots = False  # asked not to (detect --no-fit-dots): the box centre
+    (kept,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=view)
+    np.testing.assert_allclose(kept["keypoints"], [*box_centre, 2], atol=1e-9)
