@@ -3,8 +3,9 @@
 Boxes come from the ground truth (``annotations.json``: as in the paper's Table 3,
 where the approximate stage found every marker) or from a detections file (e.g.
 ``moldsim detect``'s). For every sample, frame count, image and method the refiner
-(:func:`detector.refine.refine_cross`) is run on each box, and each result becomes one
-detection::
+(:func:`detector.refine.refine_cross`) is run on each box — on a dot's box, with the view and
+the model method, :func:`detector.refine.dot.refine_dot` (on the image given; on DoLP for
+the raw mosaic; no CRLB) — and each result becomes one detection::
 
     {"image_id", "category_id", "bbox": [x, y, w, h], "score",
      "keypoints": [x, y, v],          # refined centre; v = 2 accepted, 0 rejected (x, y = box centre)
@@ -102,7 +103,9 @@ def refine_dataset(dataset: str | Path, image_types=("dolp",), methods=("model",
     root = Path(dataset)
     coco = load_annotations(root)
     images = sorted(coco["images"], key=lambda im: int(im["id"]))
-    options = (tuple(image_types), tuple(methods), tuple(frames), float(box_margin_px), bool(with_crlb), bool(use_view))
+    dot_ids = tuple(int(c["id"]) for c in coco.get("categories", []) if c.get("name") == "dot")
+    options = (tuple(image_types), tuple(methods), tuple(frames), float(box_margin_px), bool(with_crlb), bool(use_view),
+               dot_ids)
     jobs = []
     for k, im in enumerate(images):
         boxes = _boxes_of_image(coco, int(im["id"]), detections)
@@ -135,10 +138,12 @@ def _refine_image(root: str, image_id: int, folder: str, boxes, options):
 
 
 def _fits_of_image(image_id: int, sample_dir: Path, boxes, image_types, methods, frames,
-                   box_margin_px: float, with_crlb: bool, use_view: bool) -> list[dict]:
+                   box_margin_px: float, with_crlb: bool, use_view: bool, dot_ids=()) -> list[dict]:
     """One sample's detection dicts (module docstring): each box refined for every frame
-    count, image and method, in that order."""
+    count, image and method, in that order (a dot's with ``refine_dot`` where it can be:
+    ``dot_ids`` the dot category's ids)."""
     from detector.refine import refine_cross, view_from_sample_meta
+    from detector.refine.dot import refine_dot
     from validation.crlb import crlb_for_marker
 
     out: list[dict] = []
@@ -159,12 +164,17 @@ def _fits_of_image(image_id: int, sample_dir: Path, boxes, image_types, methods,
 
                 def refine_one(box, method, refine_pixels=refine_pixels):
                     return refine_cross(refine_pixels, box, method=method, view=view)
+            dot_pixels = None
             for b, (category_id, (x, y, w, h), score, ann) in enumerate(boxes):
                 xyxy = xyxys[b]
-                fits = {method: refine_one(xyxy, method) for method in methods
+                is_dot = category_id in dot_ids and hasattr(view, "local_frames")
+                if is_dot and dot_pixels is None:  # the raw mosaic has no dot fit: its DoLP
+                    dot_pixels = sample.image("dolp" if image_type == MOSAIC else image_type, saturated_as_nan=True)
+                fits = {method: (refine_dot(dot_pixels, xyxy, view) if is_dot and method == "model"
+                                 else refine_one(xyxy, method)) for method in methods
                         if image_type != MOSAIC or method == "model"}
                 crlb_cov, crlb_inputs = None, None
-                if with_crlb and ann is not None and pixels is not None:
+                if with_crlb and ann is not None and pixels is not None and not is_dot:
                     # One bound per marker and image: it describes the data, not the method; the
                     # model fit's measured conditions are used where that fit was accepted.
                     mid = ann.get("marker_id")

@@ -65,6 +65,7 @@ class DotFit:
     blur: float = math.nan
     intensities: dict = field(default_factory=dict)
     residual_sigma: float = math.nan
+    quality: dict = field(default_factory=dict)  #: as a CrossFit's (none reported yet)
 
 
 def _norm_cdf(z):
