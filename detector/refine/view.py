@@ -175,13 +175,10 @@ class MarkerView:
         (finite differences of :meth:`project` over +-1 mm on the top face and on the
         base plane), so foreshortening and the depth difference of top and base are kept.
         """
-        hit = self.top_point(x, y)
-        if hit is None:
+        frames = self.local_frames(x, y)
+        if frames is None:
             return None
-        X, n = hit
-        top_px, a_top = self._local_projection(X, n)
-        base_px, a_base = self._local_projection(X - self.dims.height_mm * n, n)
-        p = top_px - base_px
+        p, a_top, a_base = frames
         result = []
         half_top = self.dims.bar_width_mm / 2.0
         half_base = half_top + self.dims.draft_extension_mm
