@@ -213,13 +213,22 @@ class FastDetector:
         which = [k for k, name in enumerate(names) if refine and (name == "cross" or (dots and name == "dot"))]
         fits = self._refine_all(mosaic, layout, boxes, which, names, black_level, refine_image, method, view,
                                 centres, saturated)
+        fitted_boxes = {}  # an accepted dot fit's silhouette box replaces the network's
         for k, fit in zip(which, fits):
-            centres[k] = fit
+            centres[k] = fit[:3]
+            if len(fit) > 3 and fit[3] is not None:
+                fitted_boxes[k] = fit[3]
         out = []
-        for b, s, lab, (c, ok, reason) in zip(boxes, scores, labels, centres):
+
+        def xywh(b):
+            return [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])]
+
+        for k, (b, s, lab, (c, ok, reason)) in enumerate(zip(boxes, scores, labels, centres)):
             out.append({"image_id": int(image_id), "category_id": self.category_ids[int(lab) - 1],
-                        "bbox": [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])],
-                        "score": float(s), "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
+                        "bbox": xywh(fitted_boxes.get(k, b)), "score": float(s),
+                        "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
+            if k in fitted_boxes:
+                out[-1]["network_bbox"] = xywh(b)
             if not ok:  # why the refiner rejected it (``moldsim score`` tallies these)
                 out[-1]["reason"] = reason
         t3 = time.perf_counter()
@@ -305,9 +314,10 @@ class FastDetector:
 
     @staticmethod
     def _refine_dot(mosaic, layout, box, black_level, image, view, fallback, saturated=None):
-        """``(centre (2,), accepted, reason)`` of the dot in ``box``: its top-face centre fitted
-        with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution DoLP (S0
-        where ``image`` is "s0"; the raw mosaic has no dot fit), or ``fallback`` and the reason."""
+        """``(centre (2,), accepted, reason, box)`` of the dot in ``box``: its top-face centre
+        fitted with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution
+        DoLP (S0 where ``image`` is "s0"; the raw mosaic has no dot fit) and the fitted
+        silhouette's box (per-angle xyxy), or ``fallback``, the reason and None."""
         from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
         from detector.refine.dot import refine_dot
 
@@ -318,8 +328,9 @@ class FastDetector:
         fit = refine_dot(np.asarray(crop, dtype=np.float64), (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy),
                          _shift_view(view, ox, oy))
         if fit.accepted:
-            return np.array([fit.x + ox, fit.y + oy]), True, ""
-        return fallback, False, f"dot: {fit.reason or 'rejected'}"
+            sb = fit.silhouette_box
+            return np.array([fit.x + ox, fit.y + oy]), True, "", np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])
+        return fallback, False, f"dot: {fit.reason or 'rejected'}", None
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
                        method: str = "model", view=None, score_threshold: float | None = None) -> list[dict]:

@@ -45,6 +45,9 @@ MAX_CENTRE_SIGMA_PX = 0.1
 MIN_CONTRAST_SIGMA = 5.0
 #: the starts' grid round the box's top-face estimate, x the top face's radius in px
 START_GRID = (-0.5, -0.25, 0.0, 0.25, 0.5)
+#: margin (px) of the silhouette box on every side: the annotations' boxes reach half a sensor
+#: pixel (a quarter of a per-angle one) beyond the projected outline (simgen.groundtruth)
+BOX_MARGIN_PX = 0.25
 #: blur (px) of the starts; bounds of the fitted blur
 START_BLUR_PX, BLUR_BOUNDS_PX = 0.8, (0.2, 6.0)
 
@@ -53,7 +56,9 @@ START_BLUR_PX, BLUR_BOUNDS_PX = 0.8, (0.2, 6.0)
 class DotFit:
     """Result of :func:`refine_dot`. ``x, y``: the top-face centre (crop px; NaN where no fit
     was made); ``accepted`` and, where not, ``reason``; ``cov`` (2, 2) px^2 of the centre;
-    ``base_centre`` (2,) = centre - p; ``blur`` px; ``intensities`` {background, top, wall}."""
+    ``base_centre`` (2,) = centre - p; ``blur`` px; ``intensities`` {background, top, wall,
+    mirror, halo}; ``silhouette_box`` ``(x0, y0, x1, y1)`` crop px, the fitted top face's and
+    base's extents (+ :data:`BOX_MARGIN_PX`), NaN where no fit was made."""
 
     x: float = math.nan
     y: float = math.nan
@@ -66,6 +71,7 @@ class DotFit:
     intensities: dict = field(default_factory=dict)
     residual_sigma: float = math.nan
     quality: dict = field(default_factory=dict)  #: as a CrossFit's (none reported yet)
+    silhouette_box: tuple = (math.nan,) * 4
 
 
 def _norm_cdf(z):
@@ -229,6 +235,11 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
                  base_centre=sol.x[:2] - p, residual_sigma=math.sqrt(s2),
                  intensities={"background": float(coef[0]), "top": float(coef[3]), "wall": float(coef[4]),
                               "mirror": float(coef[7]), "halo": float(coef[10])})
+    half_top = radius * np.hypot(jac_top[:, 0], jac_top[:, 1])  # an ellipse's half-extents in x and y
+    half_base = base_radius * np.hypot(jac_base[:, 0], jac_base[:, 1])
+    lo = np.minimum(sol.x[:2] - half_top, fit.base_centre - half_base) - BOX_MARGIN_PX
+    hi = np.maximum(sol.x[:2] + half_top, fit.base_centre + half_base) + BOX_MARGIN_PX
+    fit.silhouette_box = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
     jac = sol.jac
     try:
         cov = s2 * np.linalg.inv(jac.T @ jac)

@@ -211,8 +211,14 @@ def test_the_detector_fits_a_dots_top_face_where_it_has_the_view_and_the_frame_i
         assert found["keypoints"][2] == 2 and "reason" not in found
         # (wiring: the box centre is 1.7 px off; through the demosaic the fit is within ~0.03 px)
         assert np.hypot(*(np.array(found["keypoints"][:2]) - centre)) <= 0.15
+        # the box: the fitted outline's (1 px closer than the network's), the network's beside it
+        np.testing.assert_allclose(found["network_bbox"], [box[0], box[1], box[2] - box[0], box[3] - box[1]])
+        fitted = np.array(found["bbox"])
+        np.testing.assert_allclose(fitted[:2] + 0.25, lo, atol=0.15)
+        np.testing.assert_allclose(fitted[:2] + fitted[2:] - 0.25, hi, atol=0.15)
     else:
         np.testing.assert_allclose(found["keypoints"], [*box_centre, 2], atol=1e-9)
+        assert "network_bbox" not in found
     (plain,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=None)  # no view: the box centre
     np.testing.assert_allclose(plain["keypoints"], [*box_centre, 2], atol=1e-9)
     det.fit_dots = False  # asked not to (detect --no-fit-dots): the box centre

@@ -57,6 +57,13 @@ def test_a_drawn_dot_is_centred_to_a_hundredth_of_a_pixel(rng, px_per_mm, turn, 
     assert fit.accepted, fit.reason
     assert math.hypot(fit.x - centre[0], fit.y - centre[1]) <= 0.01
     np.testing.assert_allclose(fit.base_centre, [fit.x - p[0], fit.y - p[1]])
+    # its box: the outline's extents (top and base ellipses traced point by point) + 0.25 px,
+    # as simgen's annotation boxes; within the centre's 0.01 px
+    t = np.linspace(0.0, 2 * np.pi, 3601)
+    ring = np.stack([np.cos(t), np.sin(t)], 1)
+    outline = np.concatenate([centre + R_TOP * ring @ jac.T, centre - p + R_BASE * ring @ (0.995 * jac).T])
+    want = np.concatenate([outline.min(axis=0) - 0.25, outline.max(axis=0) + 0.25])
+    np.testing.assert_allclose(fit.silhouette_box, want, atol=0.011)
 
 
 def test_the_reported_covariance_is_the_scatter_of_repeated_noisy_fits(rng):
