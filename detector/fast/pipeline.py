@@ -15,8 +15,10 @@ network's grid, their top-face centre fitted on the full-resolution DoLP
 (:func:`detector.refine.dot.refine_dot`; S0 with ``refine_image="s0"``), else their box centre.
 
 Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
-bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined (or dot)
-centre and ``v = 0`` (box centre) where the refiner rejected the cross.
+bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined centre (or
+an unfitted dot's box centre) and ``v = 0`` (box centre) where the refiner rejected the
+marker, with its ``reason``; an accepted dot fit's ``bbox`` is its fitted outline's, the
+network's box beside it as ``network_bbox``.
 
 Convention: pixels
     Boxes and keypoints in the per-angle frame of :mod:`moldsim.conventions` (integer =

@@ -63,7 +63,9 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     Without --model the shipped fast detector runs (docs/fast_detector.md). Coordinates
     are per-angle pixels, integer = pixel centre. The keypoint is the refined centre
     (v = 2), or the box centre with v = 0 where the refiner rejected the marker (or with
-    --no-refine, v = 2); the fast detector says why it rejected one ("reason"). Pixels at the
+    --no-refine, v = 2); the fast detector says why it rejected one ("reason"). With a view
+    the fast detector fits dots too (top-face centre; the box becomes the fitted outline's,
+    the network's kept as "network_bbox"; --no-fit-dots: box centres). Pixels at the
     camera's maximum DN (in any frame of a burst) are left out of the refinement, as
     `moldsim score` leaves them: a mostly clipped box is rejected, saying so. The old form
     `moldsim detect MODEL.pt CAPTURE...` still works.
