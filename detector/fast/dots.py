@@ -15,9 +15,10 @@ lists and averages their scores; here one box per dot is moved and the scores ar
 **Re-centred on its top face** (:func:`recentre_dot`, weights that ask for it, not the
 shipped ones). The network places boxes on its coarse grid (:mod:`detector.fast.prep`: 8
 sensor pixels a cell); at a full-resolution capture (grid factor ``f = 4``) the earlier
-weights' dot box centres were off by ~1 grid px, a third of a dot's width. The per-angle image is ``f`` times finer than the
-grid, so the dot's top face (a disc, darker in S0 than the wall crescent and, on most
-panels, than the panel round it) can be found there: the minimum of a band-pass
+weights' dot box centres were off by ~1 grid px, a third of a dot's width. The per-angle
+image is ``f`` times finer than the grid, so the dot's top face (a disc, darker in S0 than
+the wall crescent and, on most panels, than the panel round it) can be found there: the
+minimum of a band-pass
 (difference of Gaussians at the disc's scale) of S0 near the network's centre. The box
 keeps the network's size and moves to that point, and the point is the dot's keypoint.
 

@@ -331,7 +331,8 @@ class FastDetector:
                          _shift_view(view, ox, oy))
         if fit.accepted:
             sb = fit.silhouette_box
-            return np.array([fit.x + ox, fit.y + oy]), True, "", np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])
+            outline = np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])
+            return np.array([fit.x + ox, fit.y + oy]), True, "", outline
         return fallback, False, f"dot: {fit.reason or 'rejected'}", None
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",

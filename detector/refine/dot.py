@@ -8,12 +8,16 @@ top face. With the view (:class:`detector.refine.view.MarkerView`, or a
 :class:`~detector.refine.view.LocalView`) the ellipses' shapes and ``p`` are known at the
 dot, so only the centre and the blur are fitted; the image is modelled as
 
-    I(x) = b0 + bx x + by y + a_top T(x) + a_wall W(x),
+    I(x) = b0 + bx x + by y + a_top T(x) + (a_w + b_w cos t + c_w sin t) W(x)
+           + (a_m + b_m cos t + c_m sin t) M(x) + a_h H(x),
 
 ``T`` the blurred top-face ellipse (the normal CDF of its signed distance in px over the
-blur), ``W`` the blurred silhouette minus ``T``; the five intensities are linear and solved
-at every evaluation (variable projection), the centre and the blur by scipy's
-``least_squares``, from the best of a small grid of starts round the box.
+blur), ``W`` the blurred silhouette minus ``T`` (the visible wall), ``M`` the wall's mirror
+image in the glossy panel (the hull of the base and the top face mirrored below it, outside
+the silhouette), ``H`` the halo (the panel round the base, which sees less diffuse light),
+``t`` the angle round the dot (the light's direction brightens one side); the eleven
+amplitudes are linear and solved at every evaluation (variable projection), the centre and
+the blur by scipy's ``least_squares``, from the best of a 5 x 5 grid of starts round the box.
 
 Why by hand: no library fits a projected frustum's two-region image; OpenCV's ellipse fits
 need a segmented contour, which the walls' highlight and the panel's texture break up.
@@ -237,9 +241,9 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
                               "mirror": float(coef[7]), "halo": float(coef[10])})
     half_top = radius * np.hypot(jac_top[:, 0], jac_top[:, 1])  # an ellipse's half-extents in x and y
     half_base = base_radius * np.hypot(jac_base[:, 0], jac_base[:, 1])
-    lo = np.minimum(sol.x[:2] - half_top, fit.base_centre - half_base) - BOX_MARGIN_PX
-    hi = np.maximum(sol.x[:2] + half_top, fit.base_centre + half_base) + BOX_MARGIN_PX
-    fit.silhouette_box = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    box_lo = np.minimum(sol.x[:2] - half_top, fit.base_centre - half_base) - BOX_MARGIN_PX
+    box_hi = np.maximum(sol.x[:2] + half_top, fit.base_centre + half_base) + BOX_MARGIN_PX
+    fit.silhouette_box = (float(box_lo[0]), float(box_lo[1]), float(box_hi[0]), float(box_hi[1]))
     jac = sol.jac
     try:
         cov = s2 * np.linalg.inv(jac.T @ jac)
@@ -248,12 +252,13 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
         return fit
     fit.cov = cov[:2, :2]
     sigma = math.sqrt(max(cov[0, 0], cov[1, 1], 0.0))
+    peak = float(np.max(np.abs(a[:, 3:] @ coef[3:])))  # the dot's signal above the background plane
     if not sol.success:
         fit.reason = f"no convergence ({sol.message})"
     elif not (x0 - 0.5 <= fit.x <= x1 + 0.5 and y0 - 0.5 <= fit.y <= y1 + 0.5):
         fit.reason = "centre outside the box"
-    elif not (peak := float(np.max(np.abs(a[:, 3:] @ coef[3:])))) > MIN_CONTRAST_SIGMA * fit.residual_sigma \
-            or peak <= 1e-9 * (abs(float(coef[0])) + 1.0):  # (a flat crop: no signal, and no residual)
+    elif not peak > MIN_CONTRAST_SIGMA * fit.residual_sigma or peak <= 1e-9 * (abs(float(coef[0])) + 1.0):
+        # (the second: a flat crop, no signal and no residual)
         fit.reason = "no contrast"
     elif not sigma <= MAX_CENTRE_SIGMA_PX:
         fit.reason = f"centre sigma {sigma:.2f} px > {MAX_CENTRE_SIGMA_PX}"
