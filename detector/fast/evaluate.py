@@ -17,7 +17,8 @@ from pathlib import Path
 SWEEP = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 
-def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False) -> dict:
+def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: bool = False,
+                  fit_dots: bool = False) -> dict:
     """``{map50, ap50_per_class, n_images, n_gt, n_detections, at_threshold: {...}, sweep: [...],
     detections}``: ``at_threshold`` the operating point at the detector's thresholds (one per
     class where it has them, for each image's grid factor; its ``threshold`` ``{str(f):
@@ -30,12 +31,18 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
     dataset : dataset folder.
     image_ids : the images scored (default: every finished sample).
     refine : also refine the centres (slower; the box metrics do not use them).
+    fit_dots : refine, as ``moldsim detect`` does with a view, the detections at or above the
+        detector's lowest recommended threshold, with each sample's view (its ``meta.json``):
+        an accepted dot fit's outline is then the dot's box, so the operating point is that of
+        the boxes ``detect`` reports (mAP50 mixes them with the network's boxes below that
+        threshold, which are not refined).
     """
     from detector.capture import read_capture
     from detector.dataset import load_dataset_index
     from detector.evaluate import coco_map50
     from detector.fast.metrics import operating_point_per_grid, sweep_thresholds
     from detector.fast.prep import grid_factor
+    from detector.refine import view_for_capture
     from moldsim import dataset_format
 
     root = Path(dataset)
@@ -48,10 +55,14 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
 
         images = tqdm(images, desc="evaluate", unit="img")
     dets, grid_of = [], {}
+    floor = min([*det.thresholds.values(), *(t for cut in det.thresholds_by_grid.values() for t in cut.values())])
     for im in images:
-        cap = read_capture((root / im["file_name"]).parent)
+        folder = (root / im["file_name"]).parent
+        cap = read_capture(folder)
         grid_of[int(im["id"])] = grid_factor(cap.camera.pixel_pitch_mm)
-        dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine, score_threshold=0.01))
+        view = view_for_capture(folder) if fit_dots else None
+        dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine or fit_dots, view=view, score_threshold=0.01,
+                                       refine_min_score=floor if fit_dots else 0.0))
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
     # each image at the thresholds of its grid factor (the same for every class without them)

@@ -165,7 +165,7 @@ class FastDetector:
     def detect_mosaic(self, mosaic: np.ndarray, layout, pixel_pitch_mm: float, black_level: float = 0.0,
                       refine: bool = True, refine_image: str = "dolp", method: str = "model", view=None,
                       image_id: int = 1, score_threshold: float | None = None, timings: dict | None = None,
-                      saturated: np.ndarray | None = None):
+                      saturated: np.ndarray | None = None, refine_min_score: float = 0.0):
         """Markers of one raw mosaic.
 
         Parameters
@@ -183,6 +183,9 @@ class FastDetector:
         saturated : (H, W) bool, the mosaic's pixels at the camera's maximum DN (in any frame
             of a burst), or None: the refiners leave them out (the mosaic fit its raw pixels,
             the per-angle images their superpixels, as ``moldsim score`` does).
+        refine_min_score : detections scored below this are not refined (their box and its
+            centre, ``v = 2``): with a low ``score_threshold`` for mAP, only those an
+            operating point keeps cost a fit (``moldsim evaluate --fit-dots``).
 
         Returns
         -------
@@ -212,7 +215,8 @@ class FastDetector:
         # crosses always; dots where the view gives their ellipses (detector.refine.dot)
         dots = (self.fit_dots and refine and method == "model" and hasattr(view, "local_frames")
                 and f >= DOT_FIT_MIN_GRID_FACTOR)
-        which = [k for k, name in enumerate(names) if refine and (name == "cross" or (dots and name == "dot"))]
+        which = [k for k, name in enumerate(names) if refine and scores[k] >= refine_min_score
+                 and (name == "cross" or (dots and name == "dot"))]
         fits = self._refine_all(mosaic, layout, boxes, which, names, black_level, refine_image, method, view,
                                 centres, saturated)
         fitted_boxes = {}  # an accepted dot fit's silhouette box replaces the network's
@@ -336,9 +340,11 @@ class FastDetector:
         return fallback, False, f"dot: {fit.reason or 'rejected'}", None
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
-                       method: str = "model", view=None, score_threshold: float | None = None) -> list[dict]:
+                       method: str = "model", view=None, score_threshold: float | None = None,
+                       refine_min_score: float = 0.0) -> list[dict]:
         """:meth:`detect_mosaic` on a :class:`detector.capture.Capture` (its black level is
         already subtracted; a crop's detections stay in the crop's frame)."""
         cam = capture.camera
         return self.detect_mosaic(capture.mosaic, cam.mosaic_layout, cam.pixel_pitch_mm, 0.0, refine,
-                                  refine_image, method, view, image_id, score_threshold, saturated=capture.saturated)
+                                  refine_image, method, view, image_id, score_threshold, saturated=capture.saturated,
+                                  refine_min_score=refine_min_score)

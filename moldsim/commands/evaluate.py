@@ -28,10 +28,15 @@ from moldsim.commands import options
                    "scoring, or score the network's boxes as they are (docs/fast_detector.md). Default: the "
                    "weights' own choice (the shipped weights: off).")
 @options.dot_box_partner()
+@click.option("--fit-dots", is_flag=True,
+              help="Fast detector: refine as `moldsim detect` does with each sample's view (meta.json) the "
+                   "detections at or above the model's lowest recommended threshold, so that an accepted dot fit's "
+                   "outline is the dot's box: the operating point is then that of the boxes detect reports with a "
+                   "view (mAP50 mixes them with the network's boxes below that threshold). Slower.")
 @options.tta()
 @options.no_progress()
 def command(model_path, dataset, split, out_path, batch_size, score_threshold, recentre_dots, dot_box_partner,
-            no_dot_box_partner, tta, no_progress):
+            no_dot_box_partner, fit_dots, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -46,10 +51,11 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
         return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold,
-                              recentre_dots, options.partner_choice(dot_box_partner, no_dot_box_partner))
+                              recentre_dots, options.partner_choice(dot_box_partner, no_dot_box_partner), fit_dots)
     for flag, given in (("--score-threshold", score_threshold is not None),
                         ("--recentre-dots/--no-recentre-dots", recentre_dots is not None),
-                        ("--dot-box-partner/--no-dot-box-partner", dot_box_partner is not None or no_dot_box_partner)):
+                        ("--dot-box-partner/--no-dot-box-partner", dot_box_partner is not None or no_dot_box_partner),
+                        ("--fit-dots", fit_dots)):
         if given:
             from moldsim.errors import ConfigError
 
@@ -83,7 +89,7 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
 
 
 def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=None,
-                   dot_box_partner=None):
+                   dot_box_partner=None, fit_dots=False):
     import json
     from pathlib import Path
 
@@ -107,7 +113,7 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
             ids = split_image_ids([im["id"] for im in coco["images"]],
                                   tuple(targs.get("split_fractions", (0.85, 0.15, 0))),
                                   int(targs.get("split_seed", 0)))[split]
-    result = evaluate_fast(det, dataset, ids, progress=progress)
+    result = evaluate_fast(det, dataset, ids, progress=progress, fit_dots=fit_dots)
     result.pop("detections")
     op = result["at_threshold"]
     name_of = {str(c): n for n, c in zip(det.class_names, det.category_ids)}
@@ -128,12 +134,13 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "recentre_dots": det.recentre_dots, "dot_box_partner": partner,
+                               "fit_dots": fit_dots,
                                "moldsim_version": __version__,
                                **result}, indent=2))
     # the re-centring in effect (the flag's, or the weights' own where none was given), as detect records it
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
                                  "score_threshold": score_threshold, "recentre_dots": det.recentre_dots,
-                                 "dot_box_partner": partner},
+                                 "dot_box_partner": partner, "fit_dots": fit_dots},
                 folder=False, fast=True)
 
 

@@ -166,6 +166,10 @@ def test_fast_thresholds_chooses_again_on_the_validation_images_through_the_part
                                     "--out", str(dets), "--no-refine", "--no-dot-box-partner"])
     assert res.exit_code == 0 and json.loads(dets.with_suffix(".run_args.json").read_text())[-1]["args"][
         "dot_box_partner"] is None, res.output
+    ev = tmp_path / "ev.json"  # evaluate as detect reports with a view (the tiny samples carry none: no fit)
+    res = CliRunner().invoke(main, ["evaluate", str(out), str(tiny_dataset), "--fit-dots", "--out", str(ev),
+                                    "--no-progress"])
+    assert res.exit_code == 0 and json.loads(ev.read_text())["fit_dots"] is True, res.output
     other = make_tiny("other", 4)  # not a dataset the model was trained on
     res = CliRunner().invoke(main, ["fast-thresholds", str(model), str(other), "--out", str(tmp_path / "x.pt"),
                                     "--no-progress"])

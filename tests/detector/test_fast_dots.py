@@ -221,6 +221,8 @@ def test_the_detector_fits_a_dots_top_face_where_it_has_the_view_and_the_frame_i
         assert "network_bbox" not in found
     (plain,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=None)  # no view: the box centre
     np.testing.assert_allclose(plain["keypoints"], [*box_centre, 2], atol=1e-9)
+    (low,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=view, refine_min_score=0.95)
+    np.testing.assert_allclose(low["keypoints"], [*box_centre, 2], atol=1e-9)  # scored 0.9 < 0.95: not refined
     det.fit_dots = False  # asked not to (detect --no-fit-dots): the box centre
     (kept,) = det.detect_mosaic(mosaic, layout, pitch_mm, refine=True, view=view)
     np.testing.assert_allclose(kept["keypoints"], [*box_centre, 2], atol=1e-9)
