@@ -209,9 +209,10 @@ def _time_refine(det, mosaic, cam, boxes, view, a, image="dolp"):
     which, no_centres = range(len(boxes)), [(np.array([np.nan, np.nan]), False, "")] * len(boxes)
     saturated = mosaic >= cam.max_dn
 
-    def run():
-        return det._refine_all(mosaic, cam.mosaic_layout, boxes, which, cam.black_level_dn, image, "model", view,
-                               no_centres, saturated)
+    def run():  # the ground-truth boxes are the frame's crosses; (centre, accepted, reason) of each
+        fits = det._refine_all(mosaic, cam.mosaic_layout, boxes, which, ["cross"] * len(boxes), cam.black_level_dn,
+                               image, "model", view, no_centres, saturated)
+        return [fit[:3] for fit in fits]
 
     run()
     times1, times_n, fits = [], [], []

@@ -55,14 +55,13 @@ def evaluate_fast(det, dataset, image_ids=None, refine: bool = False, progress: 
 
         images = tqdm(images, desc="evaluate", unit="img")
     dets, grid_of = [], {}
-    floor = min([*det.thresholds.values(), *(t for cut in det.thresholds_by_grid.values() for t in cut.values())])
     for im in images:
         folder = (root / im["file_name"]).parent
         cap = read_capture(folder)
         grid_of[int(im["id"])] = grid_factor(cap.camera.pixel_pitch_mm)
         view = view_for_capture(folder) if fit_dots else None
         dets.extend(det.detect_capture(cap, int(im["id"]), refine=refine or fit_dots, view=view, score_threshold=0.01,
-                                       refine_min_score=floor if fit_dots else 0.0))
+                                       refine_min_score=det.score_threshold if fit_dots else 0.0))
     ids = [int(im["id"]) for im in images]
     result = coco_map50(coco, dets, ids)
     # each image at the thresholds of its grid factor (the same for every class without them)

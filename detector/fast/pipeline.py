@@ -43,6 +43,17 @@ SHIPPED_WEIGHTS = assets_dir() / "detector" / "fast_centrenet.pt"
 REFINE_MARGIN_PX = 4.0
 
 
+def _per_angle_crop(mosaic, layout, box, image: str, black_level: float, saturated_crop):
+    """``(crop, (ox, oy), local box)``: ``image`` (a per-angle image name) round ``box`` with
+    :data:`REFINE_MARGIN_PX`, NaN where ``saturated_crop`` (the box's crop of the mosaic's
+    clipped pixels, or None) marks a superpixel (missing, as ``moldsim score``'s), and the box
+    in the crop's coordinates."""
+    from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
+
+    crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
+    return saturated_as_nan(crop, saturated_crop), (ox, oy), (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+
+
 def _shift_view(view, ox: int, oy: int):
     """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
     if view is None or (ox == 0 and oy == 0) or not hasattr(view, "K"):
@@ -220,10 +231,10 @@ class FastDetector:
         fits = self._refine_all(mosaic, layout, boxes, which, names, black_level, refine_image, method, view,
                                 centres, saturated)
         fitted_boxes = {}  # an accepted dot fit's silhouette box replaces the network's
-        for k, fit in zip(which, fits):
-            centres[k] = fit[:3]
-            if len(fit) > 3 and fit[3] is not None:
-                fitted_boxes[k] = fit[3]
+        for k, (centre, ok, reason, outline) in zip(which, fits):
+            centres[k] = (centre, ok, reason)
+            if outline is not None:
+                fitted_boxes[k] = outline
         out = []
 
         def xywh(b):
@@ -245,9 +256,10 @@ class FastDetector:
 
     def _refine_all(self, mosaic, layout, boxes, which, names, black_level, image, method, view, centres,
                     saturated):
-        """:meth:`_refine` (a cross) or :meth:`_refine_dot` (a dot, ``names[k]``) of ``boxes[k]``
-        for each k of ``which``, on ``refine_threads`` threads (BLAS on one thread for all of
-        them: a limit set and reset by threads that overlap would leave it wrong)."""
+        """``(centre, accepted, reason, outline)`` of :meth:`_refine` (a cross: outline None)
+        or :meth:`_refine_dot` (a dot, ``names[k]``) of ``boxes[k]`` for each k of ``which``, on
+        ``refine_threads`` threads (BLAS on one thread for all of them: a limit set and reset
+        by threads that overlap would leave it wrong)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from detector.refine import one_blas_thread
@@ -255,7 +267,8 @@ class FastDetector:
         def one(k):
             if names[k] == "dot":
                 return self._refine_dot(mosaic, layout, boxes[k], black_level, image, view, centres[k][0], saturated)
-            return self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0], saturated)
+            return (*self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0],
+                                  saturated), None)
 
         if self.refine_threads == 1 or len(which) < 2:
             return [one(k) for k in which]
@@ -299,8 +312,6 @@ class FastDetector:
         ``saturated`` (the mosaic's shape, or None) left out."""
         from detector.refine import refine_cross
 
-        from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
-
         sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
         if image == "mosaic":  # the relief fit on the raw pixels of the box (detector.refine.mosaic)
             from detector.refine.mosaic import refine_cross_mosaic
@@ -310,9 +321,7 @@ class FastDetector:
             fit = refine_cross_mosaic(np.asarray(sub, dtype=np.float64) - black_level, layout, local,
                                       _shift_view(view, ox, oy), saturated=sat)
         else:
-            crop, (ox, oy) = crop_image(mosaic, layout, box, image, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
-            crop = saturated_as_nan(crop, sat)  # a clipped pixel is missing (as moldsim score's saturated superpixels)
-            local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+            crop, (ox, oy), local = _per_angle_crop(mosaic, layout, box, image, black_level, sat)
             fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
             return np.array([fit.x + ox, fit.y + oy]), True, ""
@@ -324,15 +333,12 @@ class FastDetector:
         fitted with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution
         DoLP (S0 where ``image`` is "s0"; the raw mosaic has no dot fit) and the fitted
         silhouette's box (per-angle xyxy), or ``fallback``, the reason and None."""
-        from detector.demosaic import REFINE_DEMOSAIC, saturated_as_nan
         from detector.refine.dot import refine_dot
 
-        name = "s0" if image == "s0" else "dolp"
         sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
-        crop, (ox, oy) = crop_image(mosaic, layout, box, name, black_level, REFINE_MARGIN_PX, REFINE_DEMOSAIC)
-        crop = saturated_as_nan(crop, sat)
-        fit = refine_dot(np.asarray(crop, dtype=np.float64), (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy),
-                         _shift_view(view, ox, oy))
+        crop, (ox, oy), local = _per_angle_crop(mosaic, layout, box, "s0" if image == "s0" else "dolp", black_level,
+                                                sat)
+        fit = refine_dot(np.asarray(crop, dtype=np.float64), local, _shift_view(view, ox, oy))
         if fit.accepted:
             sb = fit.silhouette_box
             outline = np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])

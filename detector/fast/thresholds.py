@@ -60,7 +60,7 @@ def rethreshold(model, datasets, out, dot_box_partner=None, count_localization: 
     False for none, None for the model's own) and the rule (``count_localization``:
     :func:`detector.fast.metrics.choose_threshold`'s). Returns ``{"meta": the new entries,
     "sweeps", "point": the validation operating point at them}``."""
-    from detector.fast.net import load_fast, save_fast
+    from detector.fast.net import save_fast
     from detector.fast.pipeline import FastDetector
     from detector.fast.train import choose_operating_point
 
@@ -70,16 +70,15 @@ def rethreshold(model, datasets, out, dot_box_partner=None, count_localization: 
         raise ConfigError(f"{', '.join(map(str, datasets))}: no finished validation images of {model}")
     entries, sweeps, point = choose_operating_point(coco, dets, ids, det.class_names, det.category_ids,
                                                     count_localization=count_localization)
-    net, meta = load_fast(model)
     out = Path(out)
     partner = None if det.partner_path is None else os.path.relpath(det.partner_path.resolve(), out.parent.resolve())
-    meta = {k: v for k, v in meta.items() if k not in ("class_score_thresholds_by_grid", "dot_box_partner")}
+    meta = {k: v for k, v in det.meta.items() if k not in ("class_score_thresholds_by_grid", "dot_box_partner")}
     meta.update(entries)
     meta["threshold_rule"] = {"split": "val", "datasets": [str(d) for d in datasets], "max_fp_per_image": 0.05,
                               "count_localization": bool(count_localization), "through": "FastDetector.detect_capture"}
     if partner is not None:
         meta["dot_box_partner"] = partner
-    save_fast(out, net, meta)
+    save_fast(out, det.net, meta)  # the network as loaded, unchanged
     return {"meta": entries, "sweeps": sweeps, "point": point, "dot_box_partner": partner}
 
 
