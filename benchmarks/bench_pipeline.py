@@ -19,7 +19,8 @@ measured side by side mean anything):
     (``--set render.marker_spp=null``: frame only), with the time the windows add;
     ``--boxes-only`` takes the frame's box pixels from windows rendered at ``render.spp``
     (the same rays and statistics; see tests/simgen/test_render_crops.py) and renders the
-    whole frame only to time it.
+    whole frame only to time it. ``--direct-too`` renders the windows again with direct
+    light only (``max_depth`` 2) to say where the noise that is left comes from.
 
 Usage: ``python benchmarks/bench_pipeline.py [SCENARIO] [--samples N] [--set KEY=VALUE ...]``
 """
@@ -45,6 +46,9 @@ def main():
     ap.add_argument("--boxes-only", action="store_true", help="(b) in the markers' boxes only: the frame's box pixels "
                     "from windows rendered at render.spp (cheap), the whole frame rendered only --frame-timings times")
     ap.add_argument("--frame-timings", type=int, default=2, help="whole frames timed with --boxes-only")
+    ap.add_argument("--direct-too", action="store_true", help="(b) also renders the windows with direct light only "
+                    "(max_depth 2, the same seeds) and reports, in the noisiest tenth of the box pixels, the share of "
+                    "their light that is indirect and how far their noise is one render's outlier")
     args = ap.parse_args()
 
     import mitsuba as mi
@@ -114,7 +118,12 @@ def main():
     ours = window_integrator(d, scene.render)  # the windows' integrator (None: the frame's)
     render_stokes_windows(ms, d["sensor"], windows, 1, [0] * len(windows), variant)
     render_stokes_windows(ms, d["sensor"], windows, 1, [0] * len(windows), variant, ours)
-    before, after, t_frame, t_windows = [], [], [], []
+    before, after, direct, t_frame, t_windows = [], [], [], [], []
+    direct_only = None
+    if args.direct_too and marker_spp is not None and windows:
+        if ours is None:
+            raise SystemExit("--direct-too needs the windows' own integrator (render.marker_light_sampling: all)")
+        direct_only = {**ours, "inner": {**ours["inner"], "max_depth": 2, "all_lights_depth": 1}}
     zero = np.zeros((4, cam.height, cam.width), np.float32)
     n_renders = max(args.noise_renders, 2)
     # with --boxes-only, the frames timed are spread over the run (load drift hits both alike)
@@ -137,6 +146,10 @@ def main():
                                           variant, ours)
             t_windows.append(time.perf_counter() - t0)
             after.append(mosaic(merge_windows(zero if args.boxes_only else st, windows, crops)))
+            if direct_only is not None:
+                crops = render_stokes_windows(ms, d["sensor"], windows, marker_spp,
+                                              [1000 * s + j for j in range(len(windows))], variant, direct_only)
+                direct.append(mosaic(merge_windows(zero, windows, crops)))
     # Marker regions: the mosaic pixels inside the markers' boxes (per-angle boxes x 2).
     on_marker = np.zeros(before[0].shape, dtype=bool)
     for t in truths:
@@ -159,6 +172,8 @@ def main():
         _noise_report(f"with {len(windows)} marker windows ({area:.2%} of the frame, margin "
                       f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp, {how}", np.stack(after), on_marker,
                       scene.sensor.full_well_e, whole=not args.boxes_only)
+        if direct:
+            _indirect_report(np.stack(after), np.stack(direct), on_marker, scene.sensor.full_well_e)
         tf, tw = np.mean(t_frame), np.mean(t_windows)
         print(f"    time: frame + windows / frame alone = {(tf + tw) / tf:.3f} (frame {tf:.1f} s, windows {tw:.1f} s, "
               f"means over {len(t_frame)} and {len(t_windows)} renders)")
@@ -187,6 +202,35 @@ def _noise_report(label, stack, on_marker, full_well_e, pair=False, whole=True):
         if pair:
             rp = np.sqrt(pair_var[m] / shot_var[m])
             print(f"    (one pair, (a - b)^2 / 2, same boxes: median {np.median(rp):.3f}, p90 {np.percentile(rp, 90):.3f})")
+
+
+def _indirect_report(full, direct, on_marker, full_well_e):
+    """Where the windows' render noise is (``full``, ``direct``: (N, H, W) expected electrons
+    of the same windows and seeds with every bounce and with direct light only): in the
+    noisiest tenth of the exposed box pixels, the share of their light that is indirect, the
+    noise ratio there with direct light only, and the share of each pixel's summed squared
+    deviation that its single largest render holds (beside the same share in the noisiest
+    tenth of simulated Gaussian pixels; near 1 where one rare sample -- a firefly -- makes
+    the noise)."""
+    mean, mean_d = full.mean(axis=0, dtype=np.float64), direct.mean(axis=0, dtype=np.float64)
+    ratio = np.sqrt(full.var(axis=0, ddof=1, dtype=np.float64) / np.maximum(mean, 1e-9))
+    ratio_d = np.sqrt(direct.var(axis=0, ddof=1, dtype=np.float64) / np.maximum(mean_d, 1e-9))
+    ok = on_marker & (mean > 10) & (mean < full_well_e) & (mean_d > 10)
+    hot = ok & (ratio >= np.percentile(ratio[ok], 90))
+    dev = (full[:, hot] - mean[hot]) ** 2
+    largest = dev.max(axis=0) / np.maximum(dev.sum(axis=0), 1e-30)
+    gauss = np.random.default_rng(0).normal(size=(full.shape[0], 100000))
+    gauss_dev = (gauss - gauss.mean(axis=0)) ** 2
+    gauss_noisy = gauss_dev.sum(axis=0) >= np.percentile(gauss_dev.sum(axis=0), 90)  # chosen the same way
+    gauss_largest = np.median(gauss_dev.max(axis=0)[gauss_noisy] / gauss_dev.sum(axis=0)[gauss_noisy])
+    print(f"  where the noise is: the noisiest tenth of the box pixels ({hot.sum()} px, ratio >= "
+          f"{ratio[hot].min():.3f}): indirect light {1 - mean_d[hot].sum() / mean[hot].sum():.1%} of their light "
+          f"(all box pixels: {1 - mean_d[ok].sum() / mean[ok].sum():.1%}); their noise ratio median "
+          f"{np.median(ratio[hot]):.3f}, with direct light only {np.median(ratio_d[hot]):.3f}; the largest of "
+          f"{full.shape[0]} renders holds a median {np.median(largest):.0%} of a pixel's squared deviations "
+          f"({gauss_largest:.0%} in the noisiest tenth of Gaussian pixels)")
+    print(f"    direct light only (max_depth 2) in all box pixels: median {np.median(ratio_d[ok]):.3f}, "
+          f"p90 {np.percentile(ratio_d[ok], 90):.3f}")
 
 
 if __name__ == "__main__":
