@@ -55,13 +55,6 @@ def register_path(mi, dr) -> None:
             self.rr_depth = int(props.get("rr_depth", 5))
             self.all_lights_depth = int(props.get("all_lights_depth", 1))
             self.first_vertex_splits = int(props.get("first_vertex_splits", 1))
-            # the panel-glint strategy (off unless mirror_kappa > 0): the plane n . p = c
-            self.mirror_kappa = float(props.get("mirror_kappa", 0.0))
-            self.mirror_normal = [float(props.get(f"mirror_n{a}", 0.0 if a != "z" else 1.0)) for a in "xyz"]
-            self.mirror_offset = float(props.get("mirror_offset", 0.0))
-            if self.max_depth < 3 or self.rr_depth <= 1:
-                # no second vertex's next event to share, or roulette before it (its pdf unknown here)
-                self.mirror_kappa = 0.0
             if not 1 <= self.max_depth <= MAX_UNROLLED_DEPTH:
                 raise ValueError(f"moldsim_path: max_depth must be in [1, {MAX_UNROLLED_DEPTH}], got {self.max_depth}")
 
@@ -97,24 +90,11 @@ def register_path(mi, dr) -> None:
                     break
                 bsdf = si.bsdf(ray)
                 active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                # the panel-glint strategy shares the second vertex's next events to point lights
-                glint = None
-                if depth == 1 and self.mirror_kappa > 0:
-                    glint = (prev_si.p, ray.d, prev_pdf * self.first_vertex_splits, prev_delta)
                 if depth < self.all_lights_depth:
-                    result = self._every_light(scene, sampler, si, bsdf, ctx, beta, result, active_em, glint)
-                elif glint is not None:  # one light, picked here so that its selection pdf is known
-                    index, sel_weight, _ = scene.sample_emitter(sampler.next_1d(), active_em)
-                    emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), index, active_em)
-                    ds_em, em_weight = emitter.sample_direction(si, sampler.next_2d(), active_em)
-                    result = self._next_event(scene, si, bsdf, ctx, beta, result, active_em, ds_em,
-                                              em_weight * sel_weight, test_visibility=True,
-                                              glint=(*glint, scene.pdf_emitter(index, active_em), emitter))
+                    result = self._every_light(scene, sampler, si, bsdf, ctx, beta, result, active_em)
                 else:
                     ds_em, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), True, active_em)
                     result = self._next_event(scene, si, bsdf, ctx, beta, result, active_em, ds_em, em_weight)
-                if depth == 0 and self.mirror_kappa > 0:
-                    result = self._panel_glints(scene, sampler, si, bsdf, ctx, beta, result, active_em)
 
                 splits = self.first_vertex_splits if depth == 0 else 1
                 branches = []
@@ -142,20 +122,19 @@ def register_path(mi, dr) -> None:
                 prev_si, prev_pdf, prev_delta = b["prev_si"], b["prev_pdf"], b["prev_delta"]
             return result
 
-        def _every_light(self, scene, sampler, si, bsdf, ctx, beta, result, active, glint=None):
+        def _every_light(self, scene, sampler, si, bsdf, ctx, beta, result, active):
             """Next-event estimation from every emitter of the scene, one sample each. A
             symbolic loop over the emitters (not a Python loop): the kernel then holds one
             emitter call and one BSDF evaluation, not one per light (unrolled, the kernel
-            took ~1 min to compile for every new scene). ``glint``: see :meth:`_next_event`."""
+            took ~1 min to compile for every new scene)."""
             emitters = scene.emitters_dr()
             count = dr.width(emitters)
 
             def body(k, sampler, result):
                 emitter = dr.gather(mi.EmitterPtr, emitters, k, active)
                 ds, em_weight = emitter.sample_direction(si, sampler.next_2d(), active)
-                shared = None if glint is None else (*glint, mi.Float(1.0), emitter)
                 return k + 1, sampler, self._next_event(scene, si, bsdf, ctx, beta, result, active, ds, em_weight,
-                                                        test_visibility=True, glint=shared)
+                                                        test_visibility=True)
 
             k0 = dr.opaque(mi.UInt32, 0, dr.width(active))
             result = mi.Spectrum(result)
@@ -165,16 +144,11 @@ def register_path(mi, dr) -> None:
                                          label="moldsim_path: every light")
             return result
 
-        def _next_event(self, scene, si, bsdf, ctx, beta, result, active, ds, em_weight, test_visibility=False,
-                        glint=None):
+        @staticmethod
+        def _next_event(scene, si, bsdf, ctx, beta, result, active, ds, em_weight, test_visibility=False):
             """Add one emitter sample's contribution (``em_weight`` = radiance / pdf; with
             ``test_visibility``, a sample from one emitter's own ``sample_direction``, whose
-            shadow ray is tested here). ``glint``: at the second vertex of a path whose first
-            BSDF sample the panel-glint strategy could also have made, ``(x, omega, pdf, delta,
-            selection, emitter)`` -- the first vertex, the direction sampled there, its BSDF
-            pdf times the number of BSDF samples, whether it came from a delta lobe (which the
-            other strategy cannot make), this emitter's selection probability -- and a point
-            light's contribution is weighted against that strategy (:meth:`_panel_glints`)."""
+            shadow ray is tested here)."""
             active = active & (ds.pdf != 0.0)
             if test_visibility:
                 active &= ~scene.ray_test(si.spawn_ray_to(ds.p), active)
@@ -182,67 +156,7 @@ def register_path(mi, dr) -> None:
             bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active)
             bsdf_val = si.to_world_mueller(bsdf_val, -wo, si.wi)
             mis = dr.select(ds.delta, 1.0, _mis_weight(dr, ds.pdf, bsdf_pdf))
-            if glint is not None:
-                x, omega, pdf_bsdf, delta, selection, emitter = glint
-                point = mi.has_flag(emitter.flags(), mi.EmitterFlags.DeltaPosition) & ~delta
-                pdf_glint = self._glint_pdf(x, ds.p, omega)
-                mis = dr.select(point, _mis_weight(dr, pdf_bsdf * selection, pdf_glint), mis)
             return dr.select(active, result + beta * bsdf_val * em_weight * mis, result)
-
-        def _glint_axis(self, x, light):
-            """The direction from ``x`` to the mirror image of the point ``light`` in the
-            plane ``n . p = c``: where a light's glint on the panel is seen from ``x``."""
-            n = mi.Vector3f(*self.mirror_normal)
-            image = light - 2.0 * (dr.dot(n, light) - self.mirror_offset) * n
-            return dr.normalize(image - x)
-
-        def _glint_pdf(self, x, light, omega):
-            """The panel-glint strategy's solid-angle pdf of ``omega`` from ``x`` for ``light``."""
-            local = mi.Frame3f(self._glint_axis(x, light)).to_local(omega)
-            return mi.warp.square_to_von_mises_fisher_pdf(local, self.mirror_kappa)
-
-        def _panel_glints(self, scene, sampler, si, bsdf, ctx, beta, result, active):
-            """The panel-glint strategy at the first vertex ``x``: for every point light, a
-            direction drawn about the direction of that light's mirror image in the panel's
-            plane (von Mises-Fisher, concentration ``mirror_kappa``), traced to the surface
-            ``y`` it meets, and the light's next event at ``y``: the light the glossy panel
-            reflects towards ``x`` (seen in a marker's glossy wall), which the BSDF sample from
-            ``x`` finds only by chance (docs/rendering.md). Its contributions and those of the
-            BSDF sample's next event at ``y`` are weighted against each other (power
-            heuristic), so the sum has the same expectation as without it."""
-            emitters = scene.emitters_dr()
-            count = dr.width(emitters)
-            ctx = mi.BSDFContext()
-
-            def body(k, sampler, result):
-                emitter = dr.gather(mi.EmitterPtr, emitters, k, active)
-                on = active & mi.has_flag(emitter.flags(), mi.EmitterFlags.DeltaPosition)
-                light = emitter.sample_direction(si, sampler.next_2d(), on)[0].p  # a point light's position
-                local = mi.warp.square_to_von_mises_fisher(sampler.next_2d(), self.mirror_kappa)
-                omega = mi.Frame3f(self._glint_axis(si.p, light)).to_world(local)
-                pdf_glint = mi.warp.square_to_von_mises_fisher_pdf(local, self.mirror_kappa)
-                wo = si.to_local(omega)
-                f_x, pdf_bsdf = bsdf.eval_pdf(ctx, si, wo, on)
-                f_x = si.to_world_mueller(f_x, -wo, si.wi)
-                ray_y = si.spawn_ray(omega)
-                si_y = scene.ray_intersect(ray_y, ray_flags=mi.RayFlags.All, coherent=False, active=on)
-                on &= si_y.is_valid()
-                bsdf_y = si_y.bsdf(ray_y)
-                on &= mi.has_flag(bsdf_y.flags(), mi.BSDFFlags.Smooth)
-                ds, em_weight = emitter.sample_direction(si_y, sampler.next_2d(), on)
-                selection = mi.Float(1.0) if self.all_lights_depth >= 2 else scene.pdf_emitter(k, on)
-                mis = _mis_weight(dr, pdf_glint, pdf_bsdf * self.first_vertex_splits * selection)
-                beta_y = beta * f_x * dr.select(on & (pdf_glint > 0.0), mis / pdf_glint, 0.0)
-                return k + 1, sampler, self._next_event(scene, si_y, bsdf_y, ctx, beta_y, result, on, ds, em_weight,
-                                                        test_visibility=True)
-
-            k0 = dr.opaque(mi.UInt32, 0, dr.width(active))
-            result = mi.Spectrum(result)
-            dr.make_opaque(result)
-            _, _, result = dr.while_loop(state=(k0, sampler, result), cond=lambda k, *_: k < count,
-                                         body=body, labels=("k", "sampler", "result"),
-                                         label="moldsim_path: panel glints")
-            return result
 
         def aov_names(self):
             return []

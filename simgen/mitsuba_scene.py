@@ -176,7 +176,4 @@ def window_integrator(scene_dict: dict, render) -> dict | None:
     inner = {"type": "moldsim_path", "max_depth": render.max_depth,
              "all_lights_depth": min(render.all_lights_depth, render.max_depth),
              "first_vertex_splits": render.first_vertex_splits}
-    import os
-    if os.environ.get("GLINT_KAPPA"):
-        inner["mirror_kappa"] = float(os.environ["GLINT_KAPPA"])
     return {**integrator, "inner": inner}
