@@ -173,7 +173,8 @@ def main():
                       f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp, {how}", np.stack(after), on_marker,
                       scene.sensor.full_well_e, whole=not args.boxes_only)
         if direct:
-            _indirect_report(np.stack(after), np.stack(direct), on_marker, scene.sensor.full_well_e)
+            surface = _seen_surface(inst, RayCaster(ms), on_marker)
+            _indirect_report(np.stack(after), np.stack(direct), on_marker, scene.sensor.full_well_e, surface)
         tf, tw = np.mean(t_frame), np.mean(t_windows)
         print(f"    time: frame + windows / frame alone = {(tf + tw) / tf:.3f} (frame {tf:.1f} s, windows {tw:.1f} s, "
               f"means over {len(t_frame)} and {len(t_windows)} renders)")
@@ -204,7 +205,25 @@ def _noise_report(label, stack, on_marker, full_well_e, pair=False, whole=True):
             print(f"    (one pair, (a - b)^2 / 2, same boxes: median {np.median(rp):.3f}, p90 {np.percentile(rp, 90):.3f})")
 
 
-def _indirect_report(full, direct, on_marker, full_well_e):
+def _seen_surface(inst, caster, on_marker):
+    """(H, W) what each box pixel's central ray meets: 1 a marker's top face (within 0.05 mm
+    of its height, in the marker's own frame), 2 the rest of a marker (its walls, the
+    fillet's foot), 0 anything else (the panel), -1 outside the boxes."""
+    ys, xs = np.nonzero(on_marker)
+    origins, directions = inst.camera.pixel_rays(np.stack([xs, ys], axis=1).astype(np.float64))
+    t, ids = caster.cast(origins, directions)
+    hits = origins + directions * np.where(np.isfinite(t), t, 0.0)[:, None]
+    kind = np.zeros(len(ys), dtype=np.int8)
+    for m in inst.markers:
+        mine = ids == m.marker_id
+        local = (hits[mine] - m.to_world[:3, 3]) @ m.to_world[:3, :3]  # rows: world -> marker local (rotation)
+        kind[mine] = np.where(local[:, 2] >= m.height_mm - 0.05, 1, 2)
+    out = np.full(on_marker.shape, -1, dtype=np.int8)
+    out[ys, xs] = kind
+    return out
+
+
+def _indirect_report(full, direct, on_marker, full_well_e, surface):
     """Where the windows' render noise is (``full``, ``direct``: (N, H, W) expected electrons
     of the same windows and seeds with every bounce and with direct light only): in the
     noisiest tenth of the exposed box pixels, the share of their light that is indirect, the
@@ -231,6 +250,13 @@ def _indirect_report(full, direct, on_marker, full_well_e):
           f"({gauss_largest:.0%} in the noisiest tenth of Gaussian pixels)")
     print(f"    direct light only (max_depth 2) in all box pixels: median {np.median(ratio_d[ok]):.3f}, "
           f"p90 {np.percentile(ratio_d[ok], 90):.3f}")
+    for code, name in ((1, "markers' top faces"), (2, "markers' walls"), (0, "the panel")):
+        k = ok & (surface == code)
+        if k.any():
+            print(f"    {name}: {k.sum()} px, {np.mean(hot[k]):.0%} of them in the noisiest tenth; indirect light "
+                  f"{1 - mean_d[k].sum() / mean[k].sum():.1%}; noise ratio median {np.median(ratio[k]):.2f}, p90 "
+                  f"{np.percentile(ratio[k], 90):.2f} (direct light only: {np.median(ratio_d[k]):.2f}, "
+                  f"{np.percentile(ratio_d[k], 90):.2f})")
 
 
 if __name__ == "__main__":
