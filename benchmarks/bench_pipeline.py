@@ -234,7 +234,8 @@ def _indirect_report(full, direct, on_marker, full_well_e, surface):
     mean, mean_d = full.mean(axis=0, dtype=np.float64), direct.mean(axis=0, dtype=np.float64)
     ratio = np.sqrt(full.var(axis=0, ddof=1, dtype=np.float64) / np.maximum(mean, 1e-9))
     ratio_d = np.sqrt(direct.var(axis=0, ddof=1, dtype=np.float64) / np.maximum(mean_d, 1e-9))
-    ok = on_marker & (mean > 10) & (mean < full_well_e) & (mean_d > 10)
+    ok = on_marker & (mean > 10) & (mean < full_well_e)
+    ok_d = ok & (mean_d > 10)  # the noise ratio of direct light only where it lights the pixel
     hot = ok & (ratio >= np.percentile(ratio[ok], 90))
     dev = (full[:, hot] - mean[hot]) ** 2
     largest = dev.max(axis=0) / np.maximum(dev.sum(axis=0), 1e-30)
@@ -245,18 +246,19 @@ def _indirect_report(full, direct, on_marker, full_well_e, surface):
     print(f"  where the noise is: the noisiest tenth of the box pixels ({hot.sum()} px, ratio >= "
           f"{ratio[hot].min():.3f}): indirect light {1 - mean_d[hot].sum() / mean[hot].sum():.1%} of their light "
           f"(all box pixels: {1 - mean_d[ok].sum() / mean[ok].sum():.1%}); their noise ratio median "
-          f"{np.median(ratio[hot]):.3f}, with direct light only {np.median(ratio_d[hot]):.3f}; the largest of "
+          f"{np.median(ratio[hot]):.3f}, with direct light only {np.median(ratio_d[hot & ok_d]):.3f}; the largest of "
           f"{full.shape[0]} renders holds a median {np.median(largest):.0%} of a pixel's squared deviations "
           f"({gauss_largest:.0%} in the noisiest tenth of Gaussian pixels)")
-    print(f"    direct light only (max_depth 2) in all box pixels: median {np.median(ratio_d[ok]):.3f}, "
-          f"p90 {np.percentile(ratio_d[ok], 90):.3f}")
+    print(f"    direct light only (max_depth 2) in the box pixels it lights (> 10 e-): median "
+          f"{np.median(ratio_d[ok_d]):.3f}, p90 {np.percentile(ratio_d[ok_d], 90):.3f}")
     for code, name in ((1, "markers' top faces"), (2, "markers' walls"), (0, "the panel")):
         k = ok & (surface == code)
         if k.any():
+            kd = k & ok_d
             print(f"    {name}: {k.sum()} px, {np.mean(hot[k]):.0%} of them in the noisiest tenth; indirect light "
                   f"{1 - mean_d[k].sum() / mean[k].sum():.1%}; noise ratio median {np.median(ratio[k]):.2f}, p90 "
-                  f"{np.percentile(ratio[k], 90):.2f} (direct light only: {np.median(ratio_d[k]):.2f}, "
-                  f"{np.percentile(ratio_d[k], 90):.2f})")
+                  f"{np.percentile(ratio[k], 90):.2f} (direct light only, {kd.sum()} px it lights: "
+                  f"{np.median(ratio_d[kd]):.2f}, {np.percentile(ratio_d[kd], 90):.2f})")
 
 
 if __name__ == "__main__":
