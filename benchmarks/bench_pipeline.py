@@ -106,7 +106,8 @@ def main():
     d = scene_to_mitsuba(inst, variant == JIT_VARIANT)
     ms = load_scene(d)
     cam = inst.camera
-    truths = marker_truths(inst, RayCaster(ms))
+    caster = RayCaster(ms)  # the markers' truths, and with --direct-too what each box pixel sees
+    truths = marker_truths(inst, caster)
     marker_spp = scene.render.marker_spp
     windows = marker_windows([t.bbox for t in truths], cam.width, cam.height, scene.render.marker_margin_px)
 
@@ -173,7 +174,7 @@ def main():
                       f"{scene.render.marker_margin_px:g} per-angle px) at {marker_spp} spp, {how}", np.stack(after), on_marker,
                       scene.sensor.full_well_e, whole=not args.boxes_only)
         if direct:
-            surface = _seen_surface(inst, RayCaster(ms), on_marker)
+            surface = _seen_surface(inst, caster, on_marker)
             _indirect_report(np.stack(after), np.stack(direct), on_marker, scene.sensor.full_well_e, surface)
         tf, tw = np.mean(t_frame), np.mean(t_windows)
         print(f"    time: frame + windows / frame alone = {(tf + tw) / tf:.3f} (frame {tf:.1f} s, windows {tw:.1f} s, "
