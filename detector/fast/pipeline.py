@@ -13,16 +13,12 @@ Dots: where the view gives their ellipses (a camera and panel pose, or the pose 
 the crosses) and the frame is at least ``DOT_FIT_MIN_GRID_FACTOR`` = 2 times finer than the
 network's grid, their top-face centre fitted on the full-resolution DoLP
 (:func:`detector.refine.dot.refine_dot`; S0 with ``refine_image="s0"``), else their box centre.
-Opt-in (``dot_rescue_score``, off by default: it failed its blind check), a dot the network
-scores below its threshold but at least ``dot_rescue_score`` is fitted there too and kept where
-the fit finds a dot (``DotFit.detected``), at the threshold's score with its fitted outline.
 
 Results are COCO results dicts, as :mod:`detector.infer`'s: ``image_id, category_id,
 bbox [x, y, w, h], score, keypoints [x, y, v]`` with ``v = 2`` for a refined centre (or
 an unfitted dot's box centre) and ``v = 0`` (box centre) where the refiner rejected the
 marker, with its ``reason``; an accepted dot fit's ``bbox`` is its fitted outline's, the
-network's box beside it as ``network_bbox``; a rescued dot also carries ``rescued: true`` and
-the network's own score as ``network_score``.
+network's box beside it as ``network_bbox``.
 
 Convention: pixels
     Boxes and keypoints in the per-angle frame of :mod:`moldsim.conventions` (integer =
@@ -45,11 +41,6 @@ from moldsim.paths import assets_dir
 SHIPPED_WEIGHTS = assets_dir() / "detector" / "fast_centrenet.pt"
 #: Per-angle pixels added round a box before refining (the refiner wants some background).
 REFINE_MARGIN_PX = 4.0
-#: The dot rescue's score as chosen on development sets (``FastDetector(dot_rescue_score=...)``,
-#: ``--dot-rescue-score``): at half resolution dots of 4-6 px boxes are missed for their scores
-#: (0.22-0.46 against a threshold of 0.51) more than for their boxes. Off by default: on the
-#: blind set it found one more dot and added one false positive (docs/fast_detector.md).
-DOT_RESCUE_MIN_SCORE = 0.2
 
 
 def _per_angle_crop(mosaic, layout, box, image: str, black_level: float, saturated_crop):
@@ -99,10 +90,6 @@ class FastDetector:
         their box centre.
     refine_threads : crosses refined at once (threads; the refiner's compiled kernels
         release the GIL): 1 = one after the other. The results do not depend on it.
-    dot_rescue_score : where dots are fitted, a dot scored in ``[dot_rescue_score, its
-        threshold)`` is fitted too and kept where the fit finds a dot, at the threshold's
-        score (module docstring; :data:`DOT_RESCUE_MIN_SCORE` the development choice); None:
-        off [None].
 
     Attributes: ``thresholds`` ``{class name: threshold}`` in use (where no grid factor has
     its own); ``thresholds_by_grid`` ``{grid factor: {class name: threshold}}`` (empty with
@@ -112,8 +99,7 @@ class FastDetector:
 
     def __init__(self, path: str | Path | None = None, score_threshold: float | None = None,
                  threads: int | None = None, recentre_dots: bool | None = None, refine_threads: int = 1,
-                 dot_box_partner: str | Path | bool | None = None, fit_dots: bool = True,
-                 dot_rescue_score: float | None = None):
+                 dot_box_partner: str | Path | bool | None = None, fit_dots: bool = True):
         import torch
 
         from detector.fast.net import load_fast
@@ -125,7 +111,6 @@ class FastDetector:
         self.net, self.meta = load_fast(self.path)
         self.recentre_dots = bool(self.meta.get("recentre_dots", True) if recentre_dots is None else recentre_dots)
         self.fit_dots = bool(fit_dots)
-        self.dot_rescue_score = None if dot_rescue_score is None else float(dot_rescue_score)
         self.partner_path = self._partner_path(dot_box_partner)
         self.partner = None if self.partner_path is None else FastDetector(self.partner_path, dot_box_partner=False)
         if self.partner is not None and "dot" not in self.partner.class_names:
@@ -224,18 +209,7 @@ class FastDetector:
         f = grid_factor(pixel_pitch_mm)
         x = network_input(mosaic, layout, f, black_level)
         t1 = time.perf_counter()
-        # dots below their threshold but above the rescue score are decoded too, while it is not
-        # yet known whether they can be fitted (the view may be a pose fitted to the crosses)
-        rescue = self.dot_rescue_score if refine and method == "model" and self.fit_dots else None
-        own_cut = self.thresholds_at(f)
-        if rescue is not None and score_threshold is None:
-            boxes, scores, labels = self.boxes(x, min(rescue, self.score_threshold), f)
-            own = np.array([own_cut[n] for n in self.class_names])[labels - 1]
-            is_dot = np.array([self.class_names[int(lab) - 1] == "dot" for lab in labels], dtype=bool)
-            keep = (scores >= own) | (is_dot & (scores >= rescue))
-            boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
-        else:
-            boxes, scores, labels = self.boxes(x, score_threshold, f)
+        boxes, scores, labels = self.boxes(x, score_threshold, f)
         names = [self.class_names[int(lab) - 1] for lab in labels]
         t2 = time.perf_counter()
         if self.partner is not None:
@@ -252,38 +226,26 @@ class FastDetector:
         # crosses always; dots where the view gives their ellipses (detector.refine.dot)
         dots = (self.fit_dots and refine and method == "model" and hasattr(view, "local_frames")
                 and f >= DOT_FIT_MIN_GRID_FACTOR)
-        candidates = {k for k, name in enumerate(names) if rescue is not None and name == "dot"
-                      and rescue <= scores[k] < own_cut[name]}  # the dots a fit may rescue
-        which = [k for k, name in enumerate(names) if refine and (scores[k] >= refine_min_score or k in candidates)
+        which = [k for k, name in enumerate(names) if refine and scores[k] >= refine_min_score
                  and (name == "cross" or (dots and name == "dot"))]
         fits = self._refine_all(mosaic, layout, boxes, which, names, black_level, refine_image, method, view,
                                 centres, saturated)
-        fitted_boxes, rescued = {}, set()  # an accepted dot fit's silhouette box replaces the network's
-        for k, (centre, ok, reason, outline, found) in zip(which, fits):
+        fitted_boxes = {}  # an accepted dot fit's silhouette box replaces the network's
+        for k, (centre, ok, reason, outline) in zip(which, fits):
             centres[k] = (centre, ok, reason)
-            if k in candidates:
-                if found:
-                    rescued.add(k)
-                    fitted_boxes[k] = outline
-            elif ok and outline is not None:
+            if outline is not None:
                 fitted_boxes[k] = outline
-        # without a score threshold of the caller's, a candidate no fit rescued is cut as before
-        dropped = candidates - rescued if score_threshold is None else set()
         out = []
 
         def xywh(b):
             return [float(b[0]), float(b[1]), float(b[2] - b[0]), float(b[3] - b[1])]
 
         for k, (b, s, lab, (c, ok, reason)) in enumerate(zip(boxes, scores, labels, centres)):
-            if k in dropped:
-                continue
             out.append({"image_id": int(image_id), "category_id": self.category_ids[int(lab) - 1],
-                        "bbox": xywh(fitted_boxes.get(k, b)), "score": float(own_cut[names[k]] if k in rescued else s),
+                        "bbox": xywh(fitted_boxes.get(k, b)), "score": float(s),
                         "keypoints": [float(c[0]), float(c[1]), 2 if ok else 0]})
             if k in fitted_boxes:
                 out[-1]["network_bbox"] = xywh(b)
-            if k in rescued:
-                out[-1].update(rescued=True, network_score=float(s))
             if not ok:  # why the refiner rejected it (``moldsim score`` tallies these)
                 out[-1]["reason"] = reason
         t3 = time.perf_counter()
@@ -294,8 +256,8 @@ class FastDetector:
 
     def _refine_all(self, mosaic, layout, boxes, which, names, black_level, image, method, view, centres,
                     saturated):
-        """``(centre, accepted, reason, outline, found)`` of :meth:`_refine` (a cross: outline
-        None, found False) or :meth:`_refine_dot` (a dot, ``names[k]``) of ``boxes[k]`` for each k of ``which``, on
+        """``(centre, accepted, reason, outline)`` of :meth:`_refine` (a cross: outline None)
+        or :meth:`_refine_dot` (a dot, ``names[k]``) of ``boxes[k]`` for each k of ``which``, on
         ``refine_threads`` threads (BLAS on one thread for all of them: a limit set and reset
         by threads that overlap would leave it wrong)."""
         from concurrent.futures import ThreadPoolExecutor
@@ -306,7 +268,7 @@ class FastDetector:
             if names[k] == "dot":
                 return self._refine_dot(mosaic, layout, boxes[k], black_level, image, view, centres[k][0], saturated)
             return (*self._refine(mosaic, layout, boxes[k], black_level, image, method, view, centres[k][0],
-                                  saturated), None, False)
+                                  saturated), None)
 
         if self.refine_threads == 1 or len(which) < 2:
             return [one(k) for k in which]
@@ -367,25 +329,21 @@ class FastDetector:
 
     @staticmethod
     def _refine_dot(mosaic, layout, box, black_level, image, view, fallback, saturated=None):
-        """``(centre (2,), accepted, reason, box, found)`` of the dot in ``box``: its top-face
-        centre fitted with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution
-        DoLP (S0 where ``image`` is "s0"; the raw mosaic has no dot fit), or ``fallback`` and the
-        reason; the fitted silhouette's box (per-angle xyxy) where the fit found a dot
-        (``DotFit.detected``: accepted, or only its centre too uncertain for a keypoint), else
-        None; and whether it did."""
+        """``(centre (2,), accepted, reason, box)`` of the dot in ``box``: its top-face centre
+        fitted with the view (:func:`detector.refine.dot.refine_dot`) on the full-resolution
+        DoLP (S0 where ``image`` is "s0"; the raw mosaic has no dot fit) and the fitted
+        silhouette's box (per-angle xyxy), or ``fallback``, the reason and None."""
         from detector.refine.dot import refine_dot
 
         sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
         crop, (ox, oy), local = _per_angle_crop(mosaic, layout, box, "s0" if image == "s0" else "dolp", black_level,
                                                 sat)
         fit = refine_dot(np.asarray(crop, dtype=np.float64), local, _shift_view(view, ox, oy))
-        outline = None
-        if fit.detected:
+        if fit.accepted:
             sb = fit.silhouette_box
             outline = np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])
-        if fit.accepted:
-            return np.array([fit.x + ox, fit.y + oy]), True, "", outline, True
-        return fallback, False, f"dot: {fit.reason or 'rejected'}", outline, fit.detected
+            return np.array([fit.x + ox, fit.y + oy]), True, "", outline
+        return fallback, False, f"dot: {fit.reason or 'rejected'}", None
 
     def detect_capture(self, capture, image_id: int = 1, refine: bool = True, refine_image: str = "dolp",
                        method: str = "model", view=None, score_threshold: float | None = None,

@@ -45,10 +45,6 @@ import numpy as np
 MARGIN_PX = 3.0
 #: the largest standard deviation of the fitted centre (px, either axis) that is accepted
 MAX_CENTRE_SIGMA_PX = 0.1
-#: the largest centre sigma (px) at which a fit still counts as finding a dot (``DotFit.detected``:
-#: a detection's verification, not a keypoint's precision; 2x MAX_CENTRE_SIGMA_PX; the fast
-#: detector's dot rescue, detector.fast.pipeline, chosen on development sets, docs/fast_detector.md)
-DETECT_MAX_CENTRE_SIGMA_PX = 0.2
 #: least peak |signal| of the dot (the model less its background plane), in residual sigmas
 MIN_CONTRAST_SIGMA = 5.0
 #: the starts' grid round the box's top-face estimate, x the top face's radius in px
@@ -66,11 +62,7 @@ class DotFit:
     was made); ``accepted`` and, where not, ``reason``; ``cov`` (2, 2) px^2 of the centre;
     ``base_centre`` (2,) = centre - p; ``blur`` px; ``intensities`` {background, top, wall,
     mirror, halo}; ``silhouette_box`` ``(x0, y0, x1, y1)`` crop px, the fitted top face's and
-    base's extents (+ :data:`BOX_MARGIN_PX`), NaN where no fit was made; ``centre_sigma``
-    the larger of the centre's two standard deviations (px); ``detected``: the model finds a
-    dot here -- accepted, or rejected only for a centre sigma of at most
-    :data:`DETECT_MAX_CENTRE_SIGMA_PX` with the blur below its upper bound (a fit pinned
-    there is no dot): a detection's verification, looser than a keypoint's acceptance."""
+    base's extents (+ :data:`BOX_MARGIN_PX`), NaN where no fit was made."""
 
     x: float = math.nan
     y: float = math.nan
@@ -84,8 +76,6 @@ class DotFit:
     residual_sigma: float = math.nan
     quality: dict = field(default_factory=dict)  #: as a CrossFit's (none reported yet)
     silhouette_box: tuple = (math.nan,) * 4
-    centre_sigma: float = math.nan
-    detected: bool = False
 
 
 def _norm_cdf(z):
@@ -262,7 +252,6 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
         return fit
     fit.cov = cov[:2, :2]
     sigma = math.sqrt(max(cov[0, 0], cov[1, 1], 0.0))
-    fit.centre_sigma = sigma
     peak = float(np.max(np.abs(a[:, 3:] @ coef[3:])))  # the dot's signal above the background plane
     if not sol.success:
         fit.reason = f"no convergence ({sol.message})"
@@ -275,10 +264,7 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
         fit.reason = f"centre sigma {sigma:.2f} px > {MAX_CENTRE_SIGMA_PX}"
     else:
         fit.accepted = True
-    fit.detected = fit.accepted or (sol.success and fit.reason.startswith("centre sigma")
-                                    and sigma <= DETECT_MAX_CENTRE_SIGMA_PX
-                                    and fit.blur < BLUR_BOUNDS_PX[1] - 1e-3)
     return fit
 
 
-__all__ = ["DETECT_MAX_CENTRE_SIGMA_PX", "DotFit", "MAX_CENTRE_SIGMA_PX", "MIN_CONTRAST_SIGMA", "refine_dot"]
+__all__ = ["DotFit", "MAX_CENTRE_SIGMA_PX", "MIN_CONTRAST_SIGMA", "refine_dot"]

@@ -49,7 +49,6 @@ def _split_model(model_path, captures):
               help="Fast detector, with a view and --method model: fit each dot's top-face centre (the projected "
                    "disc and its visible wall on the full-resolution DoLP, S0 with --image s0; frames at least 2x "
                    "finer than the network's grid) as its keypoint; --no-fit-dots keeps the box centre.")
-@options.dot_rescue()
 @click.option("--refine-threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Fast detector: crosses refined at once (threads; the same results whatever the number). "
                    "2 on a dedicated 2-core machine roughly halves the refinement's time.")
@@ -57,8 +56,8 @@ def _split_model(model_path, captures):
 @options.view_file()
 @options.tta()
 def command(captures, model_path, camera_path, out_path, score_threshold, refine, refine_image, refine_method,
-            recentre_dots, dot_box_partner, no_dot_box_partner, fit_dots, dot_rescue_score, refine_threads,
-            use_view, view_file, tta):
+            recentre_dots, dot_box_partner, no_dot_box_partner, fit_dots, refine_threads, use_view, view_file,
+            tta):
     """Detect markers in CAPTURE files/folders (raw mosaics, burst folders, sample folders).
 
     Without --model the shipped fast detector runs (docs/fast_detector.md). Coordinates
@@ -66,10 +65,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     (v = 2), or the box centre with v = 0 where the refiner rejected the marker (or with
     --no-refine, v = 2); the fast detector says why it rejected one ("reason"). With a view
     the fast detector fits dots too (top-face centre; the box becomes the fitted outline's,
-    the network's kept as "network_bbox"; --no-fit-dots: box centres); with
-    --dot-rescue-score it also keeps a dot scored below its threshold (but at least that)
-    where the fit finds a dot ("rescued", at the threshold's score, the network's as
-    "network_score"). Pixels at the
+    the network's kept as "network_bbox"; --no-fit-dots: box centres). Pixels at the
     camera's maximum DN (in any frame of a burst) are left out of the refinement, as
     `moldsim score` leaves them: a mostly clipped box is rejected, saying so. The old form
     `moldsim detect MODEL.pt CAPTURE...` still works.
@@ -101,7 +97,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             raise ConfigError(f"--image: the fast detector refines on dolp, s0 or mosaic, got {refine_image!r}")
         det = FastDetector(model_file, score_threshold, recentre_dots=recentre_dots, refine_threads=refine_threads,
                            dot_box_partner=options.partner_choice(dot_box_partner, no_dot_box_partner),
-                           fit_dots=fit_dots, dot_rescue_score=dot_rescue_score)
+                           fit_dots=fit_dots)
         meta, threshold = det.meta, (dict(det.thresholds) if score_threshold is None else score_threshold)
         if score_threshold is None and det.thresholds_by_grid:
             threshold = {"default": threshold, "by_grid_factor": {str(f): t for f, t in det.thresholds_by_grid.items()}}
@@ -111,8 +107,6 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
 
         if dot_box_partner is not None or no_dot_box_partner:
             raise ConfigError("--dot-box-partner/--no-dot-box-partner: only for a fast detector")
-        if dot_rescue_score is not None:
-            raise ConfigError("--dot-rescue-score: only for a fast detector")
 
         model, meta = load_checkpoint(model_file)
         threshold = 0.05 if score_threshold is None else score_threshold
@@ -143,7 +137,7 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
             "score_threshold": threshold, "out": str(out), "refine": refine, "refine_image": refine_image,
             "refine_method": refine_method, "recentre_dots": det.recentre_dots if fast else None,
             "dot_box_partner": str(det.partner_path) if fast and det.partner_path is not None else None,
-            "fit_dots": fit_dots if fast else None, "dot_rescue_score": det.dot_rescue_score if fast else None,
+            "fit_dots": fit_dots if fast else None,
             "refine_threads": refine_threads, "view": use_view, "view_file": view_file, "tta": tta}
     record_run(out, "detect", args, folder=False, fast=fast,
                model_meta={k: v for k, v in meta.items() if k != "train_args"}, per_capture=per_capture)

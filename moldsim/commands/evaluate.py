@@ -28,7 +28,6 @@ from moldsim.commands import options
                    "scoring, or score the network's boxes as they are (docs/fast_detector.md). Default: the "
                    "weights' own choice (the shipped weights: off).")
 @options.dot_box_partner()
-@options.dot_rescue()
 @click.option("--fit-dots", is_flag=True,
               help="Fast detector: refine as `moldsim detect` does with each sample's view (meta.json) the "
                    "detections at or above the model's lowest recommended threshold, so that an accepted dot fit's "
@@ -37,7 +36,7 @@ from moldsim.commands import options
 @options.tta()
 @options.no_progress()
 def command(model_path, dataset, split, out_path, batch_size, score_threshold, recentre_dots, dot_box_partner,
-            no_dot_box_partner, dot_rescue_score, fit_dots, tta, no_progress):
+            no_dot_box_partner, fit_dots, tta, no_progress):
     """Print the mAP at IoU 0.5 of MODEL on DATASET's SPLIT (COCOeval, iouThrs = [0.5]); for a
     fast detector also recall of complete markers and false positives per image at its
     recommended score threshold."""
@@ -52,12 +51,10 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
 
             raise ConfigError("--tta: only for a Faster R-CNN model (the fast detector has no TTA)")
         return _evaluate_fast(model_path, dataset, split or "all", out_path, not no_progress, score_threshold,
-                              recentre_dots, options.partner_choice(dot_box_partner, no_dot_box_partner), fit_dots,
-                              dot_rescue_score)
+                              recentre_dots, options.partner_choice(dot_box_partner, no_dot_box_partner), fit_dots)
     for flag, given in (("--score-threshold", score_threshold is not None),
                         ("--recentre-dots/--no-recentre-dots", recentre_dots is not None),
                         ("--dot-box-partner/--no-dot-box-partner", dot_box_partner is not None or no_dot_box_partner),
-                        ("--dot-rescue-score", dot_rescue_score is not None),
                         ("--fit-dots", fit_dots)):
         if given:
             from moldsim.errors import ConfigError
@@ -92,7 +89,7 @@ def command(model_path, dataset, split, out_path, batch_size, score_threshold, r
 
 
 def _evaluate_fast(model_path, dataset, split, out_path, progress, score_threshold=None, recentre_dots=None,
-                   dot_box_partner=None, fit_dots=False, dot_rescue_score=None):
+                   dot_box_partner=None, fit_dots=False):
     import json
     from pathlib import Path
 
@@ -103,8 +100,7 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     from moldsim import __version__
     from moldsim.provenance import record_run
 
-    det = FastDetector(model_path, score_threshold, recentre_dots=recentre_dots, dot_box_partner=dot_box_partner,
-                       dot_rescue_score=dot_rescue_score)
+    det = FastDetector(model_path, score_threshold, recentre_dots=recentre_dots, dot_box_partner=dot_box_partner)
     partner = None if det.partner_path is None else str(det.partner_path)
     ids = None
     if split != "all":
@@ -138,14 +134,13 @@ def _evaluate_fast(model_path, dataset, split, out_path, progress, score_thresho
     out = Path(out_path) if out_path else default_out(model_path, dataset, split)
     out.write_text(json.dumps({"command": "evaluate", "model": str(model_path), "dataset": str(dataset), "split": split,
                                "fast": True, "recentre_dots": det.recentre_dots, "dot_box_partner": partner,
-                               "fit_dots": fit_dots, "dot_rescue_score": det.dot_rescue_score,
+                               "fit_dots": fit_dots,
                                "moldsim_version": __version__,
                                **result}, indent=2))
     # the re-centring in effect (the flag's, or the weights' own where none was given), as detect records it
     record_run(out, "evaluate", {"model": str(model_path), "dataset": str(dataset), "split": split, "out": str(out),
                                  "score_threshold": score_threshold, "recentre_dots": det.recentre_dots,
-                                 "dot_box_partner": partner, "fit_dots": fit_dots,
-                                 "dot_rescue_score": det.dot_rescue_score},
+                                 "dot_box_partner": partner, "fit_dots": fit_dots},
                 folder=False, fast=True)
 
 

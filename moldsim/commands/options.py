@@ -61,10 +61,6 @@ HELP = {
                          "docs/fast_detector.md). Default: the weights' own partner (the shipped weights: "
                          "assets/detector/fast_centrenet_s2.pt).",
     "--no-dot-box-partner": "Fast detector: no dot-box partner (the network's own dot boxes).",
-    "--dot-rescue-score": "Fast detector, where dots are fitted with a view: a dot scored at least this (0-1) but "
-                          "below its threshold is fitted too and kept, at the threshold's score and with its fitted "
-                          "outline, where the fit finds a dot. Off by default (it failed its blind check; 0.2 was "
-                          "the development choice; docs/fast_detector.md).",
 }
 
 
@@ -171,12 +167,6 @@ def dot_box_partner():
         return click.option("--dot-box-partner", type=click.Path(exists=True, dir_okay=False), default=None,
                             help=HELP["--dot-box-partner"])(f)
     return decorate
-
-
-def dot_rescue():
-    """``--dot-rescue-score S`` (parameter ``dot_rescue_score``, None when not given: off)."""
-    return click.option("--dot-rescue-score", type=click.FloatRange(0, 1), default=None,
-                        help=HELP["--dot-rescue-score"])
 
 
 def partner_choice(path, off: bool):
