@@ -198,6 +198,40 @@ def marker_windows(boxes, width: int, height: int, margin_px: float) -> list[tup
     return out
 
 
+#: the most samples (pixels x spp) one Mitsuba pass over a marker's window holds. The windows'
+#: every-light integrator keeps ~250 bytes a sample in flight on the LLVM variant: a 4096-spp
+#: window of ~24 000 mosaic pixels (~1e8 samples) was killed for memory at 23.8 GB on a 24 GiB
+#: machine, 1024 spp (2.5e7) rendered. A window beyond it is rendered in passes (pass_plan).
+MAX_PASS_SAMPLES = 2 ** 25
+
+
+def _is_power_of_4(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
+
+
+def pass_plan(n_pixels: int, spp: int, max_samples: int | None = None) -> tuple[int, int]:
+    """``(passes, spp per pass)`` for rendering ``n_pixels`` at ``spp``: one pass where
+    ``n_pixels * spp <= max_samples`` (:data:`MAX_PASS_SAMPLES`), else the fewest passes
+    that fit, each of ``spp / passes`` samples (a divisor of ``spp``; a power of 4 where
+    ``spp`` is one, as the multijitter sampler wants); one sample a pass at the least."""
+    limit = MAX_PASS_SAMPLES if max_samples is None else int(max_samples)
+    spp, power4 = int(spp), _is_power_of_4(int(spp))
+    for passes in range(1, spp + 1):
+        per = spp // passes
+        if spp % passes or (power4 and not _is_power_of_4(per)):
+            continue
+        if n_pixels * per <= limit:
+            return passes, per
+    return spp, 1
+
+
+def pass_seed(seed: int, k: int) -> int:
+    """The render seed of pass ``k`` of a render seeded ``seed``: ``seed`` itself for the
+    first (a one-pass render is the same bytes as before passes existed), then seeds
+    scattered by a large odd multiplier (independent sample sequences)."""
+    return int(seed) if k == 0 else (int(seed) + k * 0x9E3779B1) & 0x7FFFFFFF
+
+
 def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, variant: str,
                           integrator_dict: dict | None = None) -> list[np.ndarray]:
     """Render windows of the sensor with Mitsuba's film crop, on the loaded ``scene``.
@@ -218,7 +252,9 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
     list of (4, h, w) float32 Stokes images, each an independent estimate of the full
     render's pixels ``[y0:y0+h, x0:x0+w]`` (the camera maps a crop's pixels to the full
     sensor's rays; the box filter keeps every sample in its own pixel, so the crop's
-    edge pixels have the same expectation as the full frame's).
+    edge pixels have the same expectation as the full frame's). A window of more than
+    :data:`MAX_PASS_SAMPLES` samples is the mean of :func:`pass_plan`'s passes, seeded
+    :func:`pass_seed` (the same expectation; without passes 4096 spp ran out of memory).
     """
     import mitsuba as mi
 
@@ -228,7 +264,16 @@ def render_stokes_windows(scene, sensor_dict: dict, windows, spp: int, seeds, va
         d = dict(sensor_dict)
         d["film"] = {**sensor_dict["film"], "crop_offset_x": int(x0), "crop_offset_y": int(y0),
                      "crop_width": int(w), "crop_height": int(h)}
-        out.append(render_stokes(scene, spp, seed, variant, sensor=mi.load_dict(d), integrator=integrator).stokes)
+        sensor = mi.load_dict(d)
+        passes, per = pass_plan(int(w) * int(h), spp)
+        crop = render_stokes(scene, per, pass_seed(seed, 0), variant, sensor=sensor, integrator=integrator).stokes
+        if passes > 1:
+            total = crop.astype(np.float64)
+            for k in range(1, passes):
+                total += render_stokes(scene, per, pass_seed(seed, k), variant, sensor=sensor,
+                                       integrator=integrator).stokes
+            crop = (total / passes).astype(np.float32)
+        out.append(crop)
     return out
 
 

@@ -287,9 +287,9 @@ class Render(_Model):
     marker_spp: int | None = Field(64, ge=1, le=65536, description=(
         "samples per pixel of a second render of the markers' neighbourhoods (each marker's box grown by "
         "marker_margin_px, rendered with the film's crop window and pasted into the spp frame; the same "
-        "rays per pixel, so no seam, see docs/rendering.md); it brings the render noise there below the "
-        "sensor's shot noise at a fraction of the cost of a whole frame at that spp; a power of 4 with the "
-        "multijitter sampler; null = off"))
+        "rays per pixel, so no seam, see docs/rendering.md); it lowers the render noise there at a fraction "
+        "of the cost of a whole frame at that spp; a power of 4 with the multijitter sampler; a window of "
+        "more than 2^25 samples (pixels x spp) is rendered in passes whose mean it takes (memory); null = off"))
     marker_margin_px: float = Field(4.0, ge=0, le=1000, description=(
         "per-angle pixels added on every side of each marker's ground-truth box for the marker_spp render"))
     marker_light_sampling: Literal["all", "one"] = Field("all", description=(

@@ -264,3 +264,55 @@ def test_repaired_pixels_have_the_renders_expectation(small_scene, renderer):
     # are independent renders of the same pixels
     assert abs(_z((a - b) ** 2 - (b - c) ** 2)) < 4
     assert not np.any(a == b)  # rendered again, not copied back
+
+
+def test_pass_plan_known_answers():
+    from simgen.render import MAX_PASS_SAMPLES, pass_plan, pass_seed
+
+    assert pass_plan(1000, 64, 10 ** 6) == (1, 64)  # within the budget: one pass
+    # the OOM case: ~24 000 window pixels at 4096 spp = 9.8e7 samples; 2048 is no power of 4
+    assert MAX_PASS_SAMPLES == 2 ** 25 and pass_plan(24_000, 4096) == (4, 1024)
+    assert pass_plan(100, 36, 1000) == (4, 9)  # not a power of 4 (independent sampler): any divisor
+    assert pass_plan(10 ** 9, 16, 10) == (16, 1)  # never below one sample a pass
+    seeds = [pass_seed(5, k) for k in range(8)]
+    assert seeds[0] == 5 and len(set(seeds)) == 8 and all(0 <= s < 2 ** 31 for s in seeds)
+
+
+def test_a_window_over_the_budget_is_the_mean_of_its_passes(small_scene, renderer, monkeypatch):
+    """Each window 16 spp with the budget set so that it takes 4 passes of 4 spp: against two
+    one-pass 16-spp renders, the cross difference has the mean square of two independent
+    renders (the seam test's z-test: the same expectation), where a 5 % bias fails it (z 11
+    when written); the passes are independent: their variance is 2.4x the one stratified
+    pass's (multijitter's strata do not span passes; measured when written), against 10x with
+    one seed for every pass, so the test's bound is the two's geometric mean, 5. Within the
+    budget the window is the one-pass render's bytes."""
+    from simgen import render as rd
+
+    scene, d, ms, boxes = small_scene
+    h, w = d["sensor"]["film"]["height"], d["sensor"]["film"]["width"]
+    windows = rd.marker_windows(boxes, w, h, 0.0)
+    sizes = [ww * hh for _, _, ww, hh in windows]
+    budget = 4 * max(sizes)
+    assert 16 * min(sizes) > budget  # every window takes exactly 4 passes
+    assert all(rd.pass_plan(n, 16, budget) == (4, 4) for n in sizes)
+
+    def stack(seed):
+        crops = rd.render_stokes_windows(ms, d["sensor"], windows, 16, [seed + j for j in range(len(windows))],
+                                         renderer)
+        return np.concatenate([c[0].ravel() for c in crops]).astype(np.float64)
+
+    s1, s2 = stack(101), stack(202)
+    one = rd.render_stokes_windows(ms, d["sensor"], windows[:1], 16, [101], renderer)[0]
+    monkeypatch.setattr(rd, "MAX_PASS_SAMPLES", budget)
+    p1, p2 = stack(303), stack(404)
+    noise = ((p1 - p2) ** 2 + (s1 - s2) ** 2) / 2
+    assert abs(_z((p1 - s1) ** 2 - noise)) < 4, _z((p1 - s1) ** 2 - noise)
+    assert _z((1.05 * p1 - s1) ** 2 - noise) > 4  # a 5 % bias: caught
+    assert np.mean((p1 - p2) ** 2) / np.mean((s1 - s2) ** 2) < 5.0
+    # within the budget (the default's): one pass, the bytes of the window's own seed
+    monkeypatch.setattr(rd, "MAX_PASS_SAMPLES", 2 ** 25)
+    x0, y0, ww, hh = windows[0]
+    import mitsuba as mi
+    crop_sensor = mi.load_dict({**d["sensor"], "film": {**d["sensor"]["film"], "crop_offset_x": x0,
+                                                        "crop_offset_y": y0, "crop_width": ww, "crop_height": hh}})
+    assert one.tobytes() == rd.render_stokes(ms, 16, 101, renderer, sensor=crop_sensor).stokes.tobytes()
