@@ -205,20 +205,19 @@ def marker_windows(boxes, width: int, height: int, margin_px: float) -> list[tup
 MAX_PASS_SAMPLES = 2 ** 25
 
 
-def _is_power_of_4(n: int) -> bool:
-    return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
-
-
 def pass_plan(n_pixels: int, spp: int, max_samples: int | None = None) -> tuple[int, int]:
     """``(passes, spp per pass)`` for rendering ``n_pixels`` at ``spp``: one pass where
     ``n_pixels * spp <= max_samples`` (:data:`MAX_PASS_SAMPLES`), else the fewest passes
     that fit, each of ``spp / passes`` samples (a divisor of ``spp``; a power of 4 where
     ``spp`` is one, as the multijitter sampler wants); one sample a pass at the least."""
+    from simgen.schema import is_power_of_4
+
     limit = MAX_PASS_SAMPLES if max_samples is None else int(max_samples)
-    spp, power4 = int(spp), _is_power_of_4(int(spp))
+    spp = int(spp)
+    power4 = is_power_of_4(spp)
     for passes in range(1, spp + 1):
         per = spp // passes
-        if spp % passes or (power4 and not _is_power_of_4(per)):
+        if spp % passes or (power4 and not is_power_of_4(per)):
             continue
         if n_pixels * per <= limit:
             return passes, per

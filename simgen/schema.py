@@ -310,10 +310,15 @@ class Render(_Model):
         # Mitsuba's multijitter sampler rounds a count that is not a square up (32 -> 35), and
         # measured here windows at 36 spp were noisier than at 16 (64 and 256 behave): powers of 4.
         m = self.marker_spp
-        if m is not None and self.sampler == "multijitter" and (m & (m - 1) or m.bit_length() % 2 == 0):
+        if m is not None and self.sampler == "multijitter" and not is_power_of_4(m):
             raise ValueError(f"render.marker_spp: {m} with the multijitter sampler must be a power of 4 "
                              "(4, 16, 64, 256, 1024, 4096, ...)")
         return self
+
+
+def is_power_of_4(n: int) -> bool:
+    """Whether ``n`` is 1, 4, 16, 64, ... (the sample counts the multijitter sampler keeps)."""
+    return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
 
 
 class Scene(_Model):

@@ -286,6 +286,8 @@ def test_a_window_over_the_budget_is_the_mean_of_its_passes(small_scene, rendere
     pass's (multijitter's strata do not span passes; measured when written), against 10x with
     one seed for every pass, so the test's bound is the two's geometric mean, 5. Within the
     budget the window is the one-pass render's bytes."""
+    import mitsuba as mi
+
     from simgen import render as rd
 
     scene, d, ms, boxes = small_scene
@@ -309,10 +311,8 @@ def test_a_window_over_the_budget_is_the_mean_of_its_passes(small_scene, rendere
     assert abs(_z((p1 - s1) ** 2 - noise)) < 4, _z((p1 - s1) ** 2 - noise)
     assert _z((1.05 * p1 - s1) ** 2 - noise) > 4  # a 5 % bias: caught
     assert np.mean((p1 - p2) ** 2) / np.mean((s1 - s2) ** 2) < 5.0
-    # within the budget (the default's): one pass, the bytes of the window's own seed
-    monkeypatch.setattr(rd, "MAX_PASS_SAMPLES", 2 ** 25)
+    # within the budget (the default's, as `one` was rendered): one pass, the bytes of the window's own seed
     x0, y0, ww, hh = windows[0]
-    import mitsuba as mi
     crop_sensor = mi.load_dict({**d["sensor"], "film": {**d["sensor"]["film"], "crop_offset_x": x0,
                                                         "crop_offset_y": y0, "crop_width": ww, "crop_height": hh}})
     assert one.tobytes() == rd.render_stokes(ms, 16, 101, renderer, sensor=crop_sensor).stokes.tobytes()
