@@ -3,6 +3,7 @@ datasets compared byte for byte."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -36,10 +37,18 @@ def one_error_line(r: subprocess.CompletedProcess, *needles: str) -> str:
     return lines[0]
 
 
-def dataset_bytes(out: Path) -> dict[str, bytes]:
-    """Every file of a dataset (relative path -> bytes), but the invocation log and the lock."""
-    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
-            if p.is_file() and p.name not in NOT_DATA}
+def dataset_digests(out: Path) -> dict[str, str]:
+    """Every file of a dataset (relative path -> ``"SIZE sha256:HEX"``), but the invocation
+    log and the lock: two datasets are the same bytes where these are equal, and a failed
+    ``==`` names the files that differ (a dict of the bytes themselves printed a whole
+    dataset into CI's log, and the names were lost in it)."""
+    return tree_digests(out, skip=NOT_DATA)
+
+
+def tree_digests(root: Path, skip=()) -> dict[str, str]:
+    """Every file under ``root`` but those named in ``skip``: relative path -> size and SHA-256."""
+    return {str(p.relative_to(root)): f"{p.stat().st_size} sha256:{hashlib.sha256(p.read_bytes()).hexdigest()}"
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name not in skip}
 
 
 def generate(scene_file, out, *extra, seed=SEED, count=COUNT):

@@ -13,7 +13,7 @@ import sys
 import time
 
 import pytest
-from reliability_helpers import COUNT, REPO, SEED, dataset_bytes, generate, one_error_line, run_cli
+from reliability_helpers import COUNT, REPO, SEED, dataset_digests, generate, one_error_line, run_cli
 
 pytestmark = pytest.mark.render
 
@@ -45,7 +45,7 @@ def test_reference_is_reproducible_and_verified(reference, scene_file, tmp_path)
     """Two uninterrupted runs give the same bytes; verify accepts it (exit 0)."""
     again = tmp_path / "again"
     assert generate(scene_file, again).returncode == 0
-    assert dataset_bytes(again) == dataset_bytes(reference)
+    assert dataset_digests(again) == dataset_digests(reference)
     r = run_cli("verify", reference)
     assert r.returncode == 0 and "every sample verified" in r.stdout, r.stdout + r.stderr
 
@@ -65,7 +65,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(reference, scene_file, 
     assert run_cli("verify", out).returncode == 1  # incomplete: pending samples are reported
     r = generate(scene_file, out, "--resume")  # the killed process's lock is gone with it
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
     assert run_cli("verify", out).returncode == 0
 
 
@@ -81,7 +81,7 @@ def test_damaged_sample_is_reported_then_redone(case, copy_of, reference, scene_
     r = generate(scene_file, out, "--resume")
     assert r.returncode == 0, r.stderr
     assert "samples/000001" in r.stderr and "redoing it" in r.stderr and "Traceback" not in r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
 
 
 def test_pending_sample_with_a_corrupt_file_is_redone(copy_of, reference, scene_file):
@@ -94,37 +94,37 @@ def test_pending_sample_with_a_corrupt_file_is_redone(copy_of, reference, scene_
     _truncate(out / "samples" / "000002" / "raw.png")
     r = generate(scene_file, out, "--resume")
     assert r.returncode == 0 and "samples/000002" in r.stderr, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
 
 
 def test_deleted_manifest_resumes_only_the_same_dataset(copy_of, reference, scene_file):
     out = copy_of()
     (out / "manifest.json").unlink()
-    before = dataset_bytes(out)
+    before = dataset_digests(out)
     one_error_line(generate(scene_file, out, "--resume", seed=SEED + 1), "samples/000000", "meta.json", "seed")
     one_error_line(generate(scene_file, out, "--resume", "--set", "render.spp=3"), "meta.json", "scenario")
-    assert dataset_bytes(out) == before  # untouched
+    assert dataset_digests(out) == before  # untouched
     r = generate(scene_file, out, "--resume")  # the same seed and scenario: the samples are checked and kept
     assert r.returncode == 0 and "redoing" not in r.stderr, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
 
 
 @pytest.mark.parametrize("content", ["{garbage", "", "[1, 2]", "{}"])
 def test_corrupt_manifest_is_one_line_and_touches_nothing(content, copy_of, scene_file):
     out = copy_of()
     (out / "manifest.json").write_text(content)
-    before = dataset_bytes(out)
+    before = dataset_digests(out)
     for r in (run_cli("verify", out), generate(scene_file, out, "--resume")):
         one_error_line(r, "manifest.json", "--resume", "afresh")
-    assert dataset_bytes(out) == before
+    assert dataset_digests(out) == before
 
 
 def test_resume_with_another_seed_or_scenario_is_refused(copy_of, scene_file):
     out = copy_of()
-    before = dataset_bytes(out)
+    before = dataset_digests(out)
     one_error_line(generate(scene_file, out, "--resume", seed=SEED + 1), "manifest.json", "seed")
     one_error_line(generate(scene_file, out, "--resume", "--set", "render.spp=3"), "manifest.json", "scenario")
-    assert dataset_bytes(out) == before
+    assert dataset_digests(out) == before
 
 
 def test_a_second_writer_is_refused_while_the_first_holds_the_lock(copy_of, reference, scene_file):
@@ -138,18 +138,18 @@ def test_a_second_writer_is_refused_while_the_first_holds_the_lock(copy_of, refe
         m = json.loads((out / "manifest.json").read_text())
         m["samples"][2] = {"index": 2, "status": "pending", "dir": "samples/000002"}  # work for the 2nd writer
         (out / "manifest.json").write_text(json.dumps(m))
-        before = dataset_bytes(out)
+        before = dataset_digests(out)
         one_error_line(generate(scene_file, out, "--resume", "--set", "render.spp=3"), str(out),
                        f"pid {holder.pid}")
         one_error_line(generate(scene_file, out, "--resume"), f"pid {holder.pid}")
         one_error_line(run_cli("verify", out), f"pid {holder.pid}")
-        assert dataset_bytes(out) == before
+        assert dataset_digests(out) == before
     finally:
         holder.send_signal(signal.SIGKILL)
         holder.wait()
     r = generate(scene_file, out, "--resume")  # SIGKILL released the lock
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
 
 
 def test_full_disk_leaves_a_consistent_dataset_that_resumes(reference, scene_file, tmp_path, monkeypatch):
@@ -181,7 +181,7 @@ def test_full_disk_leaves_a_consistent_dataset_that_resumes(reference, scene_fil
     monkeypatch.setattr(simgen.io, "write_png16", real)
     r = CliRunner().invoke(main, [*args, "--resume"])
     assert r.exit_code == 0, r.output
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
 
 
 @pytest.mark.parametrize("content", ["{not json", "{}"])
@@ -191,6 +191,6 @@ def test_unreadable_meta_without_a_manifest_is_refused_not_deleted(content, copy
     out = copy_of()
     (out / "manifest.json").unlink()
     (out / "samples" / "000001" / "meta.json").write_text(content)
-    before = dataset_bytes(out)
+    before = dataset_digests(out)
     one_error_line(generate(scene_file, out, "--resume"), "samples/000001", "meta.json", "remove the sample folder")
-    assert dataset_bytes(out) == before
+    assert dataset_digests(out) == before

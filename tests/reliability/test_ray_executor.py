@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from reliability_helpers import COUNT, REPO, SEED, TINY, dataset_bytes, generate, one_error_line
+from reliability_helpers import COUNT, REPO, SEED, TINY, dataset_digests, generate, one_error_line
 
 pytestmark = pytest.mark.render
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
@@ -69,17 +69,17 @@ def test_ray_equals_serial_and_resumes_across_executors(reference, copy_of, scen
     out = tmp_path / "ray"
     r = generate(scene_file, out, *RAY)
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
     _pending(out, 1)  # started on Ray, finished locally
     r = generate(scene_file, out, "--resume")
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)
     local = copy_of("local")  # started locally, finished on Ray
     _pending(local, 0)
     _pending(local, 2)
     r = generate(scene_file, local, "--resume", *RAY)
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(local) == dataset_bytes(reference)
+    assert dataset_digests(local) == dataset_digests(reference)
     runs = json.loads((local / "run_args.json").read_text())
     assert runs[-1]["args"]["executor"] == "ray" and sorted(runs[-1]["timings_s"]) == ["000000", "000002"]
 
@@ -98,7 +98,7 @@ def test_sigkilled_ray_worker_is_retried_and_the_dataset_equals_a_serial_run(ref
     _, err = proc.communicate(timeout=300)
     assert killed is not None, "no Ray worker was seen running a sample"
     assert proc.returncode == 0, err
-    assert dataset_bytes(out) == dataset_bytes(reference)  # no leftover of the killed worker either
+    assert dataset_digests(out) == dataset_digests(reference)  # no leftover of the killed worker either
     m = json.loads((out / "manifest.json").read_text())
     assert [s["status"] for s in m["samples"]] == ["done"] * COUNT
 
@@ -139,4 +139,4 @@ def test_ctrl_c_stops_cleanly_and_resume_continues(executor, reference, scene_fi
     assert done <= {p.name for p in (out / "samples").glob("[0-9]*")}  # the manifest never runs ahead
     r = generate(scene_file, out, "--resume", *executor)
     assert r.returncode == 0, r.stderr
-    assert dataset_bytes(out) == dataset_bytes(reference)
+    assert dataset_digests(out) == dataset_digests(reference)

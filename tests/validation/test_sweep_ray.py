@@ -1,5 +1,6 @@
 """``moldsim sweep --executor ray``: the same datasets and rows as the local executor."""
 
+import hashlib
 import json
 
 import pytest
@@ -12,7 +13,8 @@ pytestmark = [pytest.mark.render, pytest.mark.slow]
 
 
 def _files(root):
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+    """Relative path -> SHA-256 of every data file: a failed == names the files that differ."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))
             if p.is_file() and p.name not in ("run_args.json", ".moldsim.lock")}
 
 
