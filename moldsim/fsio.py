@@ -87,6 +87,19 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def atomic_leftovers(folder: str | Path, names) -> list[Path]:
+    """The temporary files that :func:`atomic_path` (for ``folder / NAME``, each of
+    ``names``) and :func:`check_out_folder`'s write probe leave behind when their process
+    is SIGKILLed mid-write (the kill skips their clean-up). A writer holding the folder's
+    :class:`FolderLock` may delete them: no other writer can be at work."""
+    folder = Path(folder)
+    found = set(folder.glob(".write-test-*"))
+    for name in names:
+        stem, suffix = Path(name).stem, Path(name).suffix
+        found.update(folder.glob(f".{stem}.*.tmp{suffix}"))
+    return sorted(p for p in found if p.is_file())
+
+
 @contextlib.contextmanager
 def published_folder(final: str | Path):
     """Yield a hidden temporary folder beside ``final`` (``.NAME.tmp-PID``, which a resume

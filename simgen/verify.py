@@ -16,6 +16,8 @@ from pathlib import Path
 from moldsim import dataset_format as fmt
 from moldsim.dataset_format import DATASET_FORMAT
 from moldsim.errors import MoldsimError
+from moldsim.fsio import atomic_leftovers
+from moldsim.provenance import RUN_ARGS
 from simgen.io import sha256_file
 
 RECOVER = ("delete manifest.json and rerun generate --resume (each sample's meta.json is then checked "
@@ -113,6 +115,9 @@ def verify_dataset(out: str | Path) -> list[str]:
     for d in sorted((out / fmt.SAMPLES_DIR).glob("*")):
         if d.name not in names:
             problems.append(f"{d}: not a sample of the manifest (a leftover?); remove it")
+    for leftover in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):
+        problems.append(f"{leftover}: the temporary file of a run killed while it wrote "
+                        f"{leftover.name.split('.')[1]}; generate --resume removes it")
     if not problems:
         ann = out / fmt.ANNOTATIONS
         try:

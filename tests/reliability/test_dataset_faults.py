@@ -5,6 +5,7 @@ writers, a full disk. After each, the dataset on disk is either complete and ver
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 import signal
@@ -67,6 +68,27 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(reference, scene_file, 
     assert r.returncode == 0, r.stderr
     assert dataset_digests(out) == dataset_digests(reference)
     assert run_cli("verify", out).returncode == 0
+
+
+@pytest.mark.parametrize("name", ["manifest.json", "annotations.json", "run_args.json"])
+def test_a_json_half_written_when_killed_is_swept_by_the_resume(name, copy_of, reference, scene_file):
+    """SIGKILL while the run rewrote one of the dataset's JSON files leaves its temporary
+    file (``.manifest.XXXXXXXX.tmp.json``: the kill skips the clean-up). The SIGKILL test
+    above kills the run right after sample 0 appears, when the manifest is being updated: most
+    likely what failed CI once at d1f9083 (the log kept only the tail of a dataset diff). The
+    resume removes it, and nothing else of the folder."""
+    out = copy_of()
+    stem, suffix = name.rsplit(".", 1)
+    (out / f".{stem}.k1ll3d_x.tmp.{suffix}").write_text('{"half": ')
+    (out / ".not-ours.tmp.json").write_text("a user's file")
+    r = run_cli("verify", out)
+    assert r.returncode == 1 and r.stdout.splitlines() == [
+        f"{out / f'.{stem}.k1ll3d_x.tmp.{suffix}'}: the temporary file of a run killed while it wrote {stem}; "
+        "generate --resume removes it"], r.stdout
+    r = generate(scene_file, out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert dataset_digests(out) == {**dataset_digests(reference), ".not-ours.tmp.json": "13 sha256:"
+                                    + hashlib.sha256(b"a user's file").hexdigest()}
 
 
 @pytest.mark.parametrize("case", list(DAMAGE))
