@@ -127,3 +127,48 @@ def test_detector_boxes_run_end_to_end_and_are_recorded(tiny_run, tmp_path):
     assert d["sha256"][:12] in page and all(html.escape(m["reason"]) in page for m in d["missed"])
     assert json.loads((out / "run_args.json").read_text())[-1]["args"]["boxes"] == "detector"
     assert (res.exit_code == 3) == bool(s["failures"])
+
+
+@pytest.mark.parametrize("damage", ["a flipped byte", "truncated"])
+def test_a_damaged_render_is_rendered_again_not_measured(damage, tiny_run, tmp_path):
+    """A cached view whose mean_e.npy no longer matches the sha256 its view.json recorded
+    is rendered again (one warning naming it), never measured: the same seed renders the
+    same bytes, so the summary is the undamaged run's, byte for byte."""
+    out = tmp_path / "again"
+    out.mkdir()
+    shutil.copytree(tiny_run[0] / "views", out / "views")
+    f = out / "views" / "0002" / "mean_e.npy"
+    good = f.read_bytes()
+    data = bytearray(good)
+    if damage == "truncated":
+        del data[len(data) // 2:]
+    else:
+        data[len(data) // 2] ^= 0x10  # a pixel's value: np.load reads it without complaint
+    f.write_bytes(bytes(data))
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress"])
+    assert res.exit_code in (0, 3), res.output
+    assert f"{f}: does not match the sha256 in view.json (truncated or altered); rendering the view again" \
+        in res.output, res.output
+    assert f.read_bytes() == good
+    assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()
+
+
+def test_a_view_cached_before_its_hash_was_kept_is_adopted(tiny_run, tmp_path):
+    """A view.json without mean_e_sha256 (views rendered before it was recorded): the render
+    is kept, not redone, and its hash is recorded from then on."""
+    import hashlib
+
+    out = tmp_path / "again"
+    out.mkdir()
+    shutil.copytree(tiny_run[0] / "views", out / "views")
+    view = out / "views" / "0003" / "view.json"
+    meta = json.loads(view.read_text())
+    recorded = meta.pop("mean_e_sha256")
+    view.write_text(json.dumps(meta))
+    f = out / "views" / "0003" / "mean_e.npy"
+    stamp = f.stat().st_mtime_ns
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress"])
+    assert res.exit_code in (0, 3), res.output
+    assert f.stat().st_mtime_ns == stamp and "rendering the view again" not in res.output
+    assert json.loads(view.read_text())["mean_e_sha256"] == recorded == hashlib.sha256(f.read_bytes()).hexdigest()
+    assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()

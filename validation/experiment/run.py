@@ -115,11 +115,13 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
     key = m.model_dump(exclude_none=True)
     path = out / "measure" / name
     sensor = load_view(folders[0])[0].get("sensor") if folders else None  # the noise model (one for all views)
+    # the renders measured (their mean_e.npy's sha256): a view rendered again is measured again
+    renders = [json.loads((f / "view.json").read_text()).get("mean_e_sha256") for f in folders]
     if path.is_file():
         try:
             cached = json.loads(path.read_text())
             if (cached.get("measurement") == key and cached.get("sensor") == sensor
-                    and len(cached.get("views", [])) == len(folders)):
+                    and cached.get("renders") == renders and len(cached.get("views", [])) == len(folders)):
                 return cached["views"]
         except (OSError, ValueError):
             pass
@@ -133,7 +135,7 @@ def measure_all(exp, out: Path, folders: list[Path], repeat: int, progress: bool
         meta, mean_e = load_view(folder)
         rows.append(measure_view(meta, mean_e, m, sample_rng(exp.seed, int(meta["index"]), f"noise-{repeat}"),
                                  detector))
-    write_json_atomic(path, {"measurement": key, "sensor": sensor, "views": rows})
+    write_json_atomic(path, {"measurement": key, "sensor": sensor, "renders": renders, "views": rows})
     return rows
 
 

@@ -12,8 +12,10 @@ then e / scale px of the full sensor).
 
 Cache: ``OUT/views/NNNN/`` holds ``mean_e.npy`` (the noise-free expected electrons behind
 each polarizer, mosaic frame, float32) and ``view.json`` (camera, scene, ground truth,
-the configuration's key); a folder appears only complete (written under a temporary name
-and renamed), so a killed run resumes by rendering only the views that are missing.
+the configuration's key, ``mean_e.npy``'s sha256); a folder appears only complete (written
+under a temporary name and renamed), so a killed run resumes by rendering only the views
+that are missing; a cached ``mean_e.npy`` that no longer matches its sha256 is rendered
+again, never measured.
 Sensor noise is drawn at measurement time from its own stream per (repeat, view), so
 repeats get new noise from the same renders. A folder is reused when its ``render_key``
 (the scene without the sensor's noise-only fields and null options) matches: a change of
@@ -30,6 +32,7 @@ import hashlib
 import json
 import math
 import shutil
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +42,7 @@ from moldsim import conventions  # noqa: F401  (the pixel convention cited above
 from moldsim.errors import ConfigError, MoldsimError
 from moldsim.fsio import published_folder
 from moldsim.provenance import write_json_atomic
+from simgen.io import sha256_file
 from simgen.scenario import _validate, sample_rng
 
 VIEW_FORMAT = "moldsim-experiment-view/1"
@@ -224,21 +228,26 @@ def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None
             old = meta.get("key")
         except (OSError, ValueError):
             meta, old = None, None
-        if old == key:
-            _tally(counts, "cached")
-            return final
-        if old is not None:
-            scene_json = json.loads(scene.model_dump_json())
-            if (isinstance(meta.get("scene"), dict)
-                    and render_key(meta["scene"], exp.seed, plan.index) == render_key(scene_json, exp.seed, plan.index)):
-                # the same render; only the sensor's noise model (or a null option) differs:
-                # the measurement takes the noise model from view.json, so bring it up to date
-                meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
-                write_json_atomic(final / "view.json", meta)
-                _tally(counts, "updated")
-                return final
+        scene_json = json.loads(scene.model_dump_json())
+        # the same render where only the sensor's noise model (or a null option) differs:
+        # the measurement takes the noise model from view.json, which is brought up to date
+        same_render = (old is not None and old != key and isinstance(meta.get("scene"), dict)
+                       and render_key(meta["scene"], exp.seed, plan.index) == render_key(scene_json, exp.seed,
+                                                                                          plan.index))
+        if old is not None and old != key and not same_render:
             raise MoldsimError(f"{final}: rendered from another configuration; use another --out (or delete it)")
-        shutil.rmtree(final)  # an unreadable view.json: render it again
+        problem = _mean_e_problem(final, meta) if old is not None else None
+        if old is not None and problem is None:
+            if same_render:
+                meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
+            if same_render or "mean_e_sha256" not in meta:  # a view cached before its hash was kept: adopted
+                meta["mean_e_sha256"] = sha256_file(final / "mean_e.npy")
+                write_json_atomic(final / "view.json", meta)
+            _tally(counts, "updated" if same_render else "cached")
+            return final
+        if problem is not None:  # never measure a damaged render: the same seed renders the same bytes again
+            warnings.warn(f"{final / 'mean_e.npy'}: {problem}; rendering the view again", stacklevel=2)
+        shutil.rmtree(final)  # an unreadable view.json or a damaged render: render it again
     from simgen import groundtruth, sensor as sensor_model
     from simgen.instance import build_instance
     from simgen.mitsuba_scene import scene_to_mitsuba
@@ -270,9 +279,19 @@ def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None
     }
     with published_folder(final) as tmp:
         np.save(tmp / "mean_e.npy", mean_e.astype(np.float32))
+        meta["mean_e_sha256"] = sha256_file(tmp / "mean_e.npy")  # checked whenever the view is reused
         write_json_atomic(tmp / "view.json", meta)
     _tally(counts, "rendered")
     return final
+
+
+def _mean_e_problem(folder: Path, meta: dict) -> str | None:
+    """Why a cached view's ``mean_e.npy`` must not be used (None: it is the render that
+    ``view.json`` recorded, or a view cached before the hash was kept)."""
+    want = meta.get("mean_e_sha256")
+    if want is not None and sha256_file(folder / "mean_e.npy") != want:
+        return "does not match the sha256 in view.json (truncated or altered)"
+    return None
 
 
 def _tally(counts: dict | None, what: str) -> None:
