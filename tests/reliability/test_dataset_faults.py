@@ -74,8 +74,9 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(reference, scene_file, 
 def test_a_json_half_written_when_killed_is_swept_by_the_resume(name, copy_of, reference, scene_file):
     """SIGKILL while the run rewrote one of the dataset's JSON files leaves its temporary
     file (``.manifest.XXXXXXXX.tmp.json``: the kill skips the clean-up). The SIGKILL test
-    above kills the run right after sample 0 appears, when the manifest is being updated: most
-    likely what failed CI once at d1f9083 (the log kept only the tail of a dataset diff). The
+    above kills the run right after sample 0 appears, as the manifest is updated: what most
+    likely failed CI once at d1f9083 (its log kept only a dataset diff's tail; 2 of 15 runs
+    SIGKILLed 0-3 ms after sample 0's meta.json appeared left one, a one-off loop). The
     resume removes it, and nothing else of the folder."""
     out = copy_of()
     stem, suffix = name.rsplit(".", 1)
