@@ -24,7 +24,9 @@ A parameter key ``analysis.<name>`` varies an analysis setting instead of the sc
 (e.g. ``analysis.image: [s0, dolp]``); points that differ only there share a dataset.
 
 Output (resumable: a point whose ``summary.json`` exists for the same settings is not
-redone, and each dataset is completed with the writer's resume)::
+redone, and each dataset is completed with the writer's resume; a point's files are
+written atomically, ``summary.json`` last, and a point redone for other settings drops
+its old ``summary.json`` first)::
 
     OUT/datasets/<scene hash>/        one moldsim dataset per distinct scene
     OUT/points/NNN/                   point.json, detections.json, summary.json, breakdowns.json
@@ -46,6 +48,7 @@ from pathlib import Path
 
 from moldsim import dataset_format
 from moldsim.errors import ConfigError
+from moldsim.provenance import write_json_atomic
 from moldsim.yamlio import read_yaml
 
 ANALYSIS_DEFAULTS = {"image": "dolp", "method": "model", "frames": "all", "tolerance_px": 0.5, "box_margin_px": 0.0,
@@ -192,8 +195,12 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
                 "analysis": analysis}
     folder = out / "points" / f"{index:03d}"
     done = folder / "summary.json"
-    if done.is_file() and json.loads((folder / "point.json").read_text()).get("settings") == jsonable(settings):
-        return _row(point, json.loads(done.read_text()), analysis)
+    finished = _finished_summary(folder, jsonable(settings))
+    if finished is not None:
+        return _row(point, finished, analysis)
+    # redone: first drop the old summary, so that a run killed below never leaves this point's
+    # point.json beside a summary of other settings (which the next run would take as done)
+    done.unlink(missing_ok=True)
     dataset = out / "datasets" / _digest({k: settings[k] for k in ("base", "overrides", "samples", "seed")})
     scenario = load_scenario(sweep.base, overrides)
     generate_dataset(scenario, count=sweep.samples, seed=sweep.seed, out=dataset, workers=workers, resume=True,
@@ -211,13 +218,29 @@ def run_point(sweep: Sweep, point: dict, out: Path, index: int, workers: int = 1
                                            score_rejected=bool(analysis["score_rejected"])),
                    fields=("radial_position_mm", "incidence_deg"))
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "detections.json").write_text(json.dumps(dets))
-    (folder / "breakdowns.json").write_text(json.dumps(jsonable(result.breakdowns)))
-    (folder / "point.json").write_text(json.dumps(jsonable({"point": point, "settings": settings,
-                                                            "dataset": str(dataset)}), indent=1))
+    write_json_atomic(folder / "detections.json", dets, indent=None)
+    write_json_atomic(folder / "breakdowns.json", jsonable(result.breakdowns), indent=None)
+    write_json_atomic(folder / "point.json",
+                      jsonable({"point": point, "settings": settings, "dataset": str(dataset)}))
     summary = jsonable(result.summary)
-    done.write_text(json.dumps(summary, indent=1))  # last: its presence marks the point as finished
+    write_json_atomic(done, summary)  # last: its presence marks the point as finished
     return _row(point, summary, analysis)
+
+
+def _finished_summary(folder: Path, settings: dict) -> dict | None:
+    """The point's ``summary.json`` where it was finished with these ``settings``; None where
+    it must be (re)done: never run, other settings, or a file that cannot be read (a warning)."""
+    import warnings
+
+    done, record = folder / "summary.json", folder / "point.json"
+    if not done.is_file():
+        return None
+    try:
+        same = json.loads(record.read_text()).get("settings") == settings
+        return json.loads(done.read_text()) if same else None
+    except (OSError, ValueError, AttributeError) as exc:
+        warnings.warn(f"{folder}: cannot read its point.json / summary.json ({exc}); redoing the point", stacklevel=2)
+        return None
 
 
 def _row(point: dict, summary: dict, analysis: dict) -> dict:

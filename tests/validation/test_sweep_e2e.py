@@ -122,3 +122,61 @@ def test_sweep_rates_on_a_dataset_whose_answer_is_known(tmp_path, monkeypatch):
         assert r["n_markers"] == ad.N_MARKERS and r["accepted_rate"] == 1.0, r
         assert r["detection_rate"] == rate and r["detection_rate_ci"] == pytest.approx([low, high]), r
         assert r["image"] == r["analysis.image"] and r["method"] == "model"
+
+
+#: two points (S0, DoLP) on one dataset: the resume tests' sweep
+TWO_POINTS = TINY.replace("  - key: pose.distance_mm\n    values: [500, 600]\n", "")
+
+
+def _sweep(spec, out):
+    return CliRunner().invoke(main, ["sweep", str(spec), "--out", str(out), "--no-progress"])
+
+
+@pytest.mark.render
+def test_an_unreadable_point_is_redone_with_a_warning(tmp_path, renderer):
+    """A point whose summary.json was half written (or whose point.json is garbage) is redone,
+    with one warning naming its folder, not a traceback; the rows are the first run's."""
+    spec = tmp_path / "two.yaml"
+    spec.write_text(TWO_POINTS)
+    out = tmp_path / "sweep"
+    assert _sweep(spec, out).exit_code == 0
+    rows = json.loads((out / "sweep.json").read_text())["points"]
+    s0 = out / "points" / "000" / "summary.json"
+    s0.write_text(s0.read_text()[:40])
+    (out / "points" / "001" / "point.json").write_text("[1, 2")
+    res = _sweep(spec, out)
+    assert res.exit_code == 0, res.output
+    for k in ("000", "001"):
+        assert f"{out / 'points' / k}: cannot read its point.json / summary.json" in res.output, res.output
+    assert "Traceback" not in res.output
+    assert json.loads((out / "sweep.json").read_text())["points"] == rows
+
+
+@pytest.mark.render
+def test_a_point_redone_for_new_settings_never_keeps_the_old_summary(tmp_path, renderer, monkeypatch):
+    """The sweep file changed (a tolerance), and the run that redoes its points dies as it writes
+    a point's summary.json: the point's old summary is gone, so the next run redoes the point
+    instead of taking the old settings' summary beside the new point.json."""
+    import validation.sweep as sweep_mod
+
+    spec = tmp_path / "two.yaml"
+    spec.write_text(TWO_POINTS)
+    out = tmp_path / "sweep"
+    assert _sweep(spec, out).exit_code == 0
+    spec.write_text(TWO_POINTS.replace("frames: all}", "frames: all, tolerance_px: 0.25}"))
+    real = sweep_mod.write_json_atomic
+
+    def dies_on_the_summary(path, obj, indent=1):
+        if path.name == "summary.json":
+            raise KeyboardInterrupt  # as a Ctrl-C (or a SIGKILL) there would
+        real(path, obj, indent)
+
+    monkeypatch.setattr(sweep_mod, "write_json_atomic", dies_on_the_summary)
+    assert _sweep(spec, out).exit_code == 130
+    point = out / "points" / "000"
+    assert json.loads((point / "point.json").read_text())["settings"]["analysis"]["tolerance_px"] == 0.25
+    assert not (point / "summary.json").exists()  # the 0.5-px summary was dropped before the redo began
+    monkeypatch.setattr(sweep_mod, "write_json_atomic", real)
+    assert _sweep(spec, out).exit_code == 0
+    assert all(json.loads((out / "points" / k / "summary.json").read_text())["tolerance_px"] == 0.25
+               for k in ("000", "001"))
