@@ -354,7 +354,8 @@ class Table2Budget:
 def table2(dataset: str | Path, out: str | Path, budget: Table2Budget = Table2Budget(),
            representations=TABLE2_REPRESENTATIONS, augmentations=TABLE2_AUGMENTATIONS, progress: bool = True) -> dict:
     """Train and score every (representation, augmentation) cell; resumable (a cell whose
-    ``out/table2/<repr>-<aug>/result.json`` exists is read back, not retrained). Each
+    ``out/table2/<repr>-<aug>/result.json`` exists for the same dataset, whose
+    ``annotations.json`` it hashes, and budget is read back, not retrained). Each
     cell keeps its ``model.pt`` (best validation mAP50), ``args.json`` and
     ``history.json``; the trainer's ``last.pt`` is removed to save disk."""
     from tqdm import tqdm
@@ -364,14 +365,22 @@ def table2(dataset: str | Path, out: str | Path, budget: Table2Budget = Table2Bu
     from detector.model import load_checkpoint
     from detector.train import TrainConfig, proposal_kwargs, train
 
+    from moldsim.dataset_format import ANNOTATIONS
+    from moldsim.provenance import write_json_atomic
+    from simgen.io import sha256_file
+
     out = Path(out) / "table2"
     cells = [(r, a) for a in augmentations for r in representations]
+    # what a cell's result depends on: a result.json of another dataset or budget is retrained
+    settings = {"dataset": str(Path(dataset).resolve()), "annotations_sha256": sha256_file(Path(dataset) / ANNOTATIONS),
+                "budget": dict(budget.__dict__)}
     results = {}
     for rep, aug in tqdm(cells, desc="table 2", unit="model", disable=not progress):
         folder = out / f"{rep}-{aug}"
         done = folder / "result.json"
-        if done.is_file():
-            results[(rep, aug)] = json.loads(done.read_text())
+        finished = _finished_cell(done, settings)
+        if finished is not None:
+            results[(rep, aug)] = finished
             continue
         t0 = time.perf_counter()
         cfg = TrainConfig(dataset=str(dataset), out=str(folder), representation=rep, augment=aug, model=budget.model,
@@ -387,12 +396,33 @@ def table2(dataset: str | Path, out: str | Path, budget: Table2Budget = Table2Bu
         scored = evaluate_dataset(model, meta, test)
         res = {"representation": rep, "augment": aug, "map50": scored["map50"], "n_test_images": scored["n_images"],
                "n_test_markers": scored["n_gt"], "best_val_map50": trained["best_val_map50"],
-               "seconds": time.perf_counter() - t0, "paper_map50": PAPER_TABLE2[aug][rep]}
+               "seconds": time.perf_counter() - t0, "paper_map50": PAPER_TABLE2[aug][rep], "settings": settings}
         (folder / "last.pt").unlink(missing_ok=True)  # 76 MB each for MobileNet; model.pt is the one scored
-        done.write_text(json.dumps(res, indent=1))
+        write_json_atomic(done, res)
         results[(rep, aug)] = res
     return {"cells": [results[c] for c in cells], "budget": budget.__dict__,
             "representations": list(representations), "augmentations": list(augmentations)}
+
+
+def _finished_cell(done: Path, settings: dict) -> dict | None:
+    """A Table 2 cell's ``result.json`` where it was made with these ``settings`` (None: train
+    it). One made before the settings were recorded is kept with a warning (delete it to
+    retrain); an unreadable one is retrained with a warning."""
+    import warnings
+
+    if not done.is_file():
+        return None
+    try:
+        res = json.loads(done.read_text())
+        recorded = res.get("settings", "unrecorded")
+    except (OSError, ValueError, AttributeError) as exc:
+        warnings.warn(f"{done}: cannot be read ({exc}); training the cell again", stacklevel=2)
+        return None
+    if recorded == "unrecorded":
+        warnings.warn(f"{done}: made before its dataset and budget were recorded; kept (delete it to train the "
+                      "cell again)", stacklevel=2)
+        return res
+    return res if recorded == json.loads(json.dumps(settings)) else None
 
 
 def table2_markdown(t2: dict) -> str:
