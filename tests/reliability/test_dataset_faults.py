@@ -84,7 +84,7 @@ def test_a_json_half_written_when_killed_is_swept_by_the_resume(name, copy_of, r
     (out / ".not-ours.tmp.json").write_text("a user's file")
     r = run_cli("verify", out)
     assert r.returncode == 1 and r.stdout.splitlines() == [
-        f"{out / f'.{stem}.k1ll3d_x.tmp.{suffix}'}: the temporary file of a run killed while it wrote {stem}; "
+        f"{out / f'.{stem}.k1ll3d_x.tmp.{suffix}'}: the temporary file of a run killed while it wrote {name}; "
         "generate --resume removes it"], r.stdout
     r = generate(scene_file, out, "--resume")
     assert r.returncode == 0, r.stderr
