@@ -100,6 +100,32 @@ def atomic_leftovers(folder: str | Path, names) -> list[Path]:
     return sorted(p for p in found if p.is_file())
 
 
+def remove_dead_writers_folders(parent: str | Path) -> list[Path]:
+    """Remove the hidden folders that :func:`published_folder` left in ``parent`` for
+    processes that are gone (``.NAME.tmp-PID`` with no process PID on this machine: killed
+    mid-write); a live PID's folder may be another run at work and is kept. Returns the
+    folders removed. For folders no lock protects (an experiment's views); a writer holding
+    a :class:`FolderLock` may remove every such folder."""
+    removed = []
+    for d in sorted(Path(parent).glob(".*.tmp-*")):
+        pid = d.name.rsplit("-", 1)[-1]
+        if not (d.is_dir() and pid.isdigit()) or _alive(int(pid)):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def published_folder(final: str | Path):
     """Yield a hidden temporary folder beside ``final`` (``.NAME.tmp-PID``, which a resume

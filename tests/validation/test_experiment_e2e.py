@@ -172,3 +172,26 @@ def test_a_view_cached_before_its_hash_was_kept_is_adopted(tiny_run, tmp_path):
     assert f.stat().st_mtime_ns == stamp and "rendering the view again" not in res.output
     assert json.loads(view.read_text())["mean_e_sha256"] == recorded == hashlib.sha256(f.read_bytes()).hexdigest()
     assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()
+
+
+def test_a_killed_runs_half_written_view_is_removed_and_a_live_ones_kept(tiny_run, tmp_path):
+    """The hidden folder a view is written in (``.NNNN.tmp-PID``) stays when its run is
+    killed: the next run removes it where no process PID exists, and keeps it where one
+    does (another run may be writing it: no lock guards an experiment's folder)."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "again"
+    out.mkdir()
+    shutil.copytree(tiny_run[0] / "views", out / "views")
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = out / "views" / f".0002.tmp-{int(gone.stdout)}"  # a process that has ended
+    live = out / "views" / f".0003.tmp-{os.getpid()}"
+    for d in (dead, live):
+        d.mkdir()
+        (d / "mean_e.npy").write_bytes(b"half a render")
+    res = CliRunner().invoke(main, ["experiment", str(TINY), "--out", str(out), "--no-progress"])
+    assert res.exit_code in (0, 3), res.output
+    assert not dead.exists() and (live / "mean_e.npy").read_bytes() == b"half a render"
+    assert (out / "summary.json").read_bytes() == (tiny_run[0] / "summary.json").read_bytes()

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from moldsim.fsio import remove_dead_writers_folders
 from moldsim.provenance import write_json_atomic
 from simgen.scenario import sample_rng
 from validation.experiment import poses
@@ -95,6 +96,7 @@ def render_all(exp, out: Path, progress: bool = True) -> list[Path]:
 
     plans = plan_views(exp)
     counts: dict = {}
+    remove_dead_writers_folders(out / "views")  # the half-written views of killed runs (mean_e.npy: up to 49 MB)
     folders = [render_view(exp, p, out / "views", counts)
                for p in tqdm(plans, desc="render", unit="view", disable=not progress, file=sys.stderr)]
     if progress:
