@@ -17,7 +17,8 @@ numba, compiling them or loading them from numba's cache) is measured before and
 reported apart; it is not in the per-marker times.
 ``--relief``: the relief fit (with a view, and from the image alone) on drawn relief
 crosses, by the analytic Jacobian with the numba kernel (the default), the same with the
-relief fit's own Levenberg-Marquardt instead of scipy's least_squares "trf" (``solver="lm"``),
+relief fit's own Levenberg-Marquardt instead of scipy's least_squares "trf" (``solver="lm"``;
+with its secant term, and without it),
 the same without the centre-settled stop (scipy's tolerances alone),
 the numpy path, and 2-point finite differences (the first implementation).
 Goal: model <= 2 ms per marker (the paper's implementation took ~40 ms per marker).
@@ -198,12 +199,35 @@ def _forced(function, forced: dict):
     return lambda *args, **kwargs: function(*args, **{**kwargs, **forced})
 
 
+#: the relief rows whose own Levenberg-Marquardt runs without its secant term
+PLAIN_LM = {"own LM, no secant"}
+
+
+def _relief_fit_of(name: str, forced: dict):
+    """``fit_relief`` as row ``name`` runs it: ``forced`` keywords, and for :data:`PLAIN_LM`
+    rows the own LM's secant term off."""
+    from functools import partial
+    from unittest import mock
+
+    import detector.refine.relief as relief_module
+    from detector.refine.relief_solver import levenberg_marquardt
+
+    fit = _forced(relief_module.fit_relief, forced)
+    if name not in PLAIN_LM:
+        return fit
+
+    def plain(*args, **kwargs):
+        with mock.patch.object(relief_module, "levenberg_marquardt", partial(levenberg_marquardt, secant=False)):
+            return fit(*args, **kwargs)
+    return plain
+
+
 def relief(args) -> None:
     """Milliseconds per marker of the relief fit, three implementations (see module docstring)."""
     from unittest import mock
 
     from detector.refine import ModelParams, model, refine_cross
-    from detector.refine.relief import fit_relief, relief_kernel
+    from detector.refine.relief import relief_kernel
     from detector.refine.view import LocalView, MarkerDims
     from detector.testing.synthetic import draw_relief_cross
 
@@ -222,15 +246,17 @@ def relief(args) -> None:
     # "scipy tolerances": without the centre-settled stop (fit_relief's centre_tol None)
     implementations = {"analytic+numba": dict(backend="auto"),
                        "numba, own LM": dict(backend="auto", solver="lm"),
+                       "own LM, no secant": dict(backend="auto", solver="lm"),
                        "numba, scipy tol": dict(backend="auto", centre_tol=None),
                        "analytic/numpy": dict(backend="numpy"),
                        "2-point/numpy": dict(backend="numpy", jacobian="2-point")}
     if relief_kernel("auto") is None:
-        del implementations["analytic+numba"], implementations["numba, own LM"], implementations["numba, scipy tol"]
+        for name in ("analytic+numba", "numba, own LM", "own LM, no secant", "numba, scipy tol"):
+            del implementations[name]
     modes = {"view": lambda c: dict(view=c[2]), "image": lambda c: dict(params=ModelParams(relief="image"))}
     for how in modes.values():  # warm-up: the relief kernel compiled or loaded from numba's cache
-        for kwargs in implementations.values():
-            with mock.patch.object(model, "fit_relief", _forced(fit_relief, kwargs)):
+        for name, kwargs in implementations.items():
+            with mock.patch.object(model, "fit_relief", _relief_fit_of(name, kwargs)):
                 refine_cross(cases[0][0], cases[0][1], **how(cases[0]))
     times = {(m, i): np.zeros((len(cases), args.repeats)) for m in modes for i in implementations}
     centres = {(m, i): np.full((len(cases), 2), np.nan) for m in modes for i in implementations}
@@ -239,7 +265,7 @@ def relief(args) -> None:
         for r in range(args.repeats):
             for mode, how in modes.items():
                 for name, kwargs in implementations.items():
-                    with mock.patch.object(model, "fit_relief", _forced(fit_relief, kwargs)):
+                    with mock.patch.object(model, "fit_relief", _relief_fit_of(name, kwargs)):
                         t0 = time.perf_counter()
                         fit = refine_cross(case[0], case[1], **how(case))
                         times[mode, name][k, r] = time.perf_counter() - t0

@@ -149,9 +149,9 @@ class ModelParams:
         so in pixels it grows with the magnification (full resolution, 6.6 px/mm: 2-D fits
         4.2-4.6 px from the relief fit's centre, which the 4 px rejected).
     relief_solver : the relief fit's least squares: ``"trf"`` (scipy's) or ``"lm"`` (its own
-        Levenberg-Marquardt, :mod:`detector.refine.relief_solver`: 1.1-1.2x faster with a view,
-        the same centres where the cost has one minimum, other minima on textured crops;
-        docs/refiner.md) ["trf"].
+        Levenberg-Marquardt with NL2SOL's secant term, :mod:`detector.refine.relief_solver`:
+        1.2-1.3x faster with a view, the same centres where the cost has one minimum, other
+        minima on textured crops; docs/refiner.md) ["trf"].
     relief_rescue : when the 2-D fit is rejected but finite, its centre in the box and its
         axes apart, still fit the relief from it and judge that fit on its own (the 2-D
         cross fails the chi^2 and arm tests on a relief seen obliquely) [True].

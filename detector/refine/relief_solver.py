@@ -20,6 +20,18 @@ step; as scipy's ``x_scale="jac"``) and Nielsen's update of ``lam`` (H. B. Niels
 gain ratio ``rho``, ``lam *= max(1/3, 1 - (2 rho - 1)^3)``; after a rejected one ``lam *=
 nu``, ``nu *= 2``. Stopping: ``ftol``, ``xtol`` and ``gtol`` as scipy defines them, the
 evaluation budget ``max_nfev``, or the callback raising StopIteration (status -2).
+
+With ``secant`` (the default) the step's Hessian is ``J^T J + S``, ``S`` a structured secant
+estimate of the residuals' own curvature ``sum_i r_i H_i``, as in NL2SOL (Dennis, Gay &
+Welsch, "An adaptive nonlinear least-squares algorithm", ACM TOMS 7, 1981): after each
+accepted step ``s``, with ``y`` the gradient's change and ``y# = (J_new - J_old)^T r_new``,
+``S`` is sized by ``min(1, |s.y#| / |s.S.s|)`` and given their symmetric rank-two update;
+it is used where ``J^T J + S`` is positive definite (else the Gauss-Newton matrix). Why:
+Gauss-Newton converges only linearly where the residuals stay large at the minimum, which
+the relief fit's do on rendered crops (model mismatch: ~20 iterations a fit); the secant
+term makes the convergence superlinear (tested on Dennis & Schnabel's large-residual
+example). Measured on ``benchmarks/bench_fast_detect.py``'s frame (docs/refiner.md): the
+DoLP relief fits 29 / 13 / 30 evaluations against 50 / 22 / 43 without it, same minima.
 """
 
 from __future__ import annotations
@@ -57,7 +69,7 @@ class LMResult:
 
 
 def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60, xtol: float = 1e-8,
-                        ftol: float = 1e-10, gtol: float = 1e-8, callback=None) -> LMResult:
+                        ftol: float = 1e-10, gtol: float = 1e-8, callback=None, secant: bool = True) -> LMResult:
     """Minimise ``|residual(x)|^2 / 2`` within ``lower <= x <= upper``.
 
     Parameters
@@ -70,6 +82,8 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
         ``fun`` (the residual there) and ``damped`` (whether the step was shorter than
         :data:`DAMPED` of the Gauss-Newton step: a step the damping shortened says nothing of
         how far the minimum is); raising StopIteration ends the fit (status -2).
+    secant : add the structured secant term ``S`` to the Gauss-Newton Hessian (the module's
+        docstring); False: plain Levenberg-Marquardt.
 
     Returns
     -------
@@ -82,6 +96,7 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
     nfev, njev = 1, 1
     cost = 0.5 * float(r @ r)
     lam, nu, status = _LAMBDA0, 2.0, BUDGET
+    curvature = np.zeros((x.size, x.size))  # S: the residuals' curvature, by secant updates
     while nfev < max_nfev:
         grad = jac.T @ r
         gram = jac.T @ jac
@@ -90,14 +105,21 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
         if float(np.max(np.abs(grad) / np.sqrt(scale), initial=0.0)) < gtol * max(np.sqrt(2.0 * cost), 1e-300):
             status = GTOL
             break
+        hessian = gram
+        if secant and np.any(curvature):
+            try:
+                np.linalg.cholesky(gram + curvature)
+                hessian = gram + curvature
+            except np.linalg.LinAlgError:  # not positive definite: the Gauss-Newton step
+                pass
         # active set: on a bound with the gradient pushing outwards, held for this step
         held = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
         free = ~held
         step = np.zeros_like(x)
         try:
-            step[free] = -np.linalg.solve(gram[np.ix_(free, free)] + lam * np.diag(scale[free]), grad[free])
-            # the undamped (Gauss-Newton) step's length: a step much shorter was set by the damping
-            full = float(np.linalg.norm(np.linalg.lstsq(gram[np.ix_(free, free)], grad[free], rcond=1e-12)[0]))
+            step[free] = -np.linalg.solve(hessian[np.ix_(free, free)] + lam * np.diag(scale[free]), grad[free])
+            # the undamped step's length: a step much shorter was set by the damping
+            full = float(np.linalg.norm(np.linalg.lstsq(hessian[np.ix_(free, free)], grad[free], rcond=1e-12)[0]))
         except np.linalg.LinAlgError:
             lam *= nu
             nu *= 2.0
@@ -106,7 +128,7 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
             continue
         x_new = np.clip(x + step, lower, upper)
         step = x_new - x
-        predicted = -(float(grad @ step) + 0.5 * float(step @ gram @ step))
+        predicted = -(float(grad @ step) + 0.5 * float(step @ hessian @ step))
         r_new = residual(x_new)
         nfev += 1
         cost_new = 0.5 * float(r_new @ r_new)
@@ -118,9 +140,11 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
                 break
             continue
         gain = cost - cost_new
-        x, r, cost = x_new, r_new, cost_new
-        jac = jacobian(x)
+        jac_new = jacobian(x_new)
         njev += 1
+        if secant:
+            curvature = _secant_update(curvature, step, jac_new.T @ r_new - grad, (jac_new - jac).T @ r_new)
+        x, r, cost, jac = x_new, r_new, cost_new, jac_new
         lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
         nu = 2.0
         if callback is not None:
@@ -136,3 +160,17 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
             status = XTOL
             break
     return LMResult(x=x, cost=cost, fun=r, jac=jac, nfev=nfev, njev=njev, status=status)
+
+
+def _secant_update(curvature: np.ndarray, s: np.ndarray, y: np.ndarray, y_sharp: np.ndarray) -> np.ndarray:
+    """NL2SOL's update of ``S`` after the step ``s`` (Dennis, Gay & Welsch 1981, eq. 3.1 with
+    their sizing): ``y`` the gradient's change, ``y_sharp = (J_new - J_old)^T r_new``; kept
+    as it is where ``y.s <= 0`` (no curvature information along ``s``)."""
+    ys = float(y @ s)
+    if not ys > 0:
+        return curvature
+    sSs = float(s @ curvature @ s)
+    if sSs != 0.0:
+        curvature = curvature * min(1.0, abs(float(s @ y_sharp)) / abs(sSs))
+    v = y_sharp - curvature @ s
+    return curvature + (np.outer(v, y) + np.outer(y, v)) / ys - float(v @ s) * np.outer(y, y) / ys ** 2

@@ -69,6 +69,33 @@ def test_rosenbrock_as_residuals_reaches_its_minimum():
     assert res.nfev < 200
 
 
+def _dennis_schnabel(lam):
+    """Dennis & Schnabel's large-residual example (Numerical Methods for Unconstrained
+    Optimization, example 10.2.4): ``r(x) = (x + 1, lam x^2 + x - 1)``, minimum x = 0 with
+    residuals (1, -1) for |lam| < 1, where Gauss-Newton converges linearly at the rate |lam|
+    (the residuals' curvature -2 lam against J^T J = 2)."""
+    def residual(x):
+        return np.array([x[0] + 1.0, lam * x[0] ** 2 + x[0] - 1.0])
+
+    def jacobian(x):
+        return np.array([[1.0], [2.0 * lam * x[0] + 1.0]])
+
+    return residual, jacobian
+
+
+def test_the_secant_term_makes_a_large_residual_problem_converge_superlinearly():
+    """lam = 0.9, from x = 1: plain Levenberg-Marquardt converges linearly (the error shrinks
+    by ~0.9 an evaluation near the minimum: 3.7e-3 after 30 when written), so it stays more
+    than 1e-3 away; the secant term's fit is superlinear (8.8e-14 after 10 when written),
+    within 1e-10. The test fails if either loses its kind of convergence."""
+    residual, jacobian = _dennis_schnabel(0.9)
+    run = partial(levenberg_marquardt, residual, jacobian, np.array([1.0]), np.array([-np.inf]), np.array([np.inf]),
+                  max_nfev=30, xtol=0.0, ftol=0.0, gtol=0.0)
+    plain, secant = run(secant=False), run(secant=True)
+    assert abs(plain.x[0]) > 1e-3
+    assert abs(secant.x[0]) < 1e-10
+
+
 def test_a_callback_that_stops_ends_the_fit_there(rng):
     a, b = rng.normal(size=(30, 3)), rng.normal(size=30)
     residual, jacobian = _linear(a, b)
