@@ -45,7 +45,7 @@ import numpy as np
 BUDGET, GTOL, FTOL, XTOL, STOPPED = 0, 1, 2, 3, -2
 _LAMBDA0 = 1e-3  # the first step is Gauss-Newton's, barely damped (the start is the 2-D fit's, close)
 _LAMBDA_MAX = 1e16  # damping beyond this: no step lowers the cost any more
-#: an accepted step shorter than this fraction of the Gauss-Newton step was set by the
+#: an accepted step shorter than this fraction of the undamped step was set by the
 #: damping (after rejected steps), not by the distance left: the callback is told so
 DAMPED = 0.9
 
@@ -80,7 +80,7 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
     max_nfev : budget of residual evaluations; xtol, ftol, gtol : scipy's tolerances.
     callback : None, or called after every accepted step with an object with ``x``,
         ``fun`` (the residual there) and ``damped`` (whether the step was shorter than
-        :data:`DAMPED` of the Gauss-Newton step: a step the damping shortened says nothing of
+        :data:`DAMPED` of the undamped step: a step the damping shortened says nothing of
         how far the minimum is); raising StopIteration ends the fit (status -2).
     secant : add the structured secant term ``S`` to the Gauss-Newton Hessian (the module's
         docstring); False: plain Levenberg-Marquardt.
@@ -163,8 +163,8 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
 
 
 def _secant_update(curvature: np.ndarray, s: np.ndarray, y: np.ndarray, y_sharp: np.ndarray) -> np.ndarray:
-    """NL2SOL's update of ``S`` after the step ``s`` (Dennis, Gay & Welsch 1981, eq. 3.1 with
-    their sizing): ``y`` the gradient's change, ``y_sharp = (J_new - J_old)^T r_new``; kept
+    """NL2SOL's update of ``S`` after the step ``s`` (Dennis, Gay & Welsch 1981, with their
+    sizing): ``y`` the gradient's change, ``y_sharp = (J_new - J_old)^T r_new``; kept
     as it is where ``y.s <= 0`` (no curvature information along ``s``)."""
     ys = float(y @ s)
     if not ys > 0:
