@@ -54,9 +54,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from detector.refine.accept import max_relief_shift, relief_shared_reason
-from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected, robust_noise_sigma
+from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected
 from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import ModelParams, refine_model
+from detector.refine.mosaic_images import START_IMAGES, mosaic_noise_sigma, per_angle_images, stokes_factors
 from detector.refine.relief import ReliefStart, fit_relief, relief_residuals
 from detector.refine.view import MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
@@ -64,8 +65,6 @@ from moldsim import conventions  # noqa: F401  (the pixel convention cited above
 __all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "per_angle_images", "refine_cross_mosaic",
            "refine_crosses_mosaic", "stokes_factors"]
 
-#: the per-angle images whose relief fits start the mosaic's, in this order
-START_IMAGES = ("s0", "dolp")
 #: the largest accepted robust (1.4826 MAD) sigma of the fit's residuals over the raw
 #: pixels' noise sigma: set on development data (``benchmarks/bench_mosaic_fit.py`` on
 #: ``scenes/checks/relief_clean.yaml`` straight and tilted, windows at 1024 spp and at the
@@ -111,22 +110,6 @@ _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark'
 #: residual test 0.2-0.8 px off where the tolerant fit lands within 0.1 px
 MOSAIC_PLAIN_FIRST = False
 _PIXEL_AREA_MOSAIC = PIXEL_AREA_VARIANCE / 4.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
-
-
-def stokes_factors(layout, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """(n, 3) ``(1, cos 2t, sin 2t) / 2`` of mosaic pixels ``(rows, cols)`` behind ideal
-    polarizers at ``t = layout[row % 2][col % 2]`` (a finite extinction ratio scales the S1
-    and S2 factors alike, which the free amplitudes absorb)."""
-    angles = np.deg2rad(np.asarray(layout, dtype=np.float64))[rows % 2, cols % 2]
-    return 0.5 * np.stack([np.ones_like(angles), np.cos(2 * angles), np.sin(2 * angles)], axis=1)
-
-
-def mosaic_noise_sigma(mosaic_crop: np.ndarray) -> float:
-    """The raw pixels' noise sigma: the median over the four polarizer sub-lattices of each
-    one's :func:`~detector.refine.common.robust_noise_sigma` (neighbours behind other
-    polarizers differ by the polarization, not only by the noise)."""
-    sigmas = [robust_noise_sigma(mosaic_crop[r::2, c::2]) for r in range(2) for c in range(2)]
-    return float(np.median(sigmas))
 
 
 def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, params: ModelParams | None = None,
@@ -357,24 +340,6 @@ def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]
 
     background = 0.5 * (open_close(f, cv2.MORPH_OPEN, cv2.MORPH_CLOSE) + open_close(f, cv2.MORPH_CLOSE, cv2.MORPH_OPEN))
     return np.where(finite, background, np.nan), (x0, y0)
-
-
-def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -> dict:
-    """The :data:`START_IMAGES` of a mosaic (bilinear demosaic; saturated superpixels NaN)."""
-    from detector.demosaic import any_in_superpixel, demosaic
-    from detector.polarimetry import image_by_name
-    from moldsim.conventions import stokes_from_intensities
-
-    i = demosaic(mosaic, layout, "bilinear")
-    s0, s1, s2 = stokes_from_intensities(i[0], i[45], i[90], i[135])
-    bad = None if saturated is None else any_in_superpixel(np.asarray(saturated, dtype=bool))
-    out = {}
-    for name in START_IMAGES:
-        image = image_by_name(s0, s1, s2, name)
-        if bad is not None:
-            image = np.where(bad, np.nan, image)
-        out[name] = image
-    return out
 
 
 @dataclass
