@@ -87,17 +87,18 @@ def write_text_atomic(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def atomic_leftovers(folder: str | Path, names) -> list[Path]:
+def atomic_leftovers(folder: str | Path, names) -> list[tuple[Path, str | None]]:
     """The temporary files that :func:`atomic_path` (for ``folder / NAME``, each of
     ``names``) and :func:`check_out_folder`'s write probe leave behind when their process
-    is SIGKILLed mid-write (the kill skips their clean-up). A writer holding the folder's
-    :class:`FolderLock` may delete them: no other writer can be at work."""
+    is SIGKILLed mid-write (the kill skips their clean-up), each as ``(path, NAME)``, NAME
+    None for the probe. A writer holding the folder's :class:`FolderLock` may delete them:
+    no other writer can be at work."""
     folder = Path(folder)
-    found = set(folder.glob(".write-test-*"))
+    found = {p: None for p in folder.glob(".write-test-*")}
     for name in names:
         stem, suffix = Path(name).stem, Path(name).suffix
-        found.update(folder.glob(f".{stem}.*.tmp{suffix}"))
-    return sorted(p for p in found if p.is_file())
+        found.update((p, name) for p in folder.glob(f".{stem}.*.tmp{suffix}"))
+    return sorted((p, name) for p, name in found.items() if p.is_file())
 
 
 def remove_dead_writers_folders(parent: str | Path) -> list[Path]:

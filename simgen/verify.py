@@ -115,11 +115,9 @@ def verify_dataset(out: str | Path) -> list[str]:
     for d in sorted((out / fmt.SAMPLES_DIR).glob("*")):
         if d.name not in names:
             problems.append(f"{d}: not a sample of the manifest (a leftover?); remove it")
-    for leftover in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):
-        parts = leftover.name.split(".")  # .STEM.XXXXXXXX.tmp.SUFFIX, or .write-test-XXXXXXXX
-        what = f"{parts[1]}.{parts[-1]}" if len(parts) > 3 else "its test of the folder"
-        problems.append(f"{leftover}: the temporary file of a run killed while it wrote {what}; "
-                        "generate --resume removes it")
+    for leftover, name in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):
+        problems.append(f"{leftover}: the temporary file of a run killed while it wrote "
+                        f"{name or 'its test of the folder'}; generate --resume removes it")
     if not problems:
         ann = out / fmt.ANNOTATIONS
         try:

@@ -135,7 +135,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         count = max(count, old["count"])
     for leftover in samples_dir.glob(".*.tmp-*"):  # unfinished samples of a killed run
         shutil.rmtree(leftover, ignore_errors=True)
-    for leftover in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):  # a JSON killed mid-update
+    for leftover, _ in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):  # a JSON killed mid-update
         leftover.unlink(missing_ok=True)
     existing = sorted(int(d.name) for d in samples_dir.glob("[0-9]*") if d.name.isdigit())
     count = max([count, *(i + 1 for i in existing)])

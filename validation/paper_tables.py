@@ -372,8 +372,9 @@ def table2(dataset: str | Path, out: str | Path, budget: Table2Budget = Table2Bu
     out = Path(out) / "table2"
     cells = [(r, a) for a in augmentations for r in representations]
     # what a cell's result depends on: a result.json of another dataset or budget is retrained
-    settings = {"dataset": str(Path(dataset).resolve()), "annotations_sha256": sha256_file(Path(dataset) / ANNOTATIONS),
-                "budget": dict(budget.__dict__)}
+    # (in its JSON form, as result.json holds it)
+    settings = json.loads(json.dumps({"dataset": str(Path(dataset).resolve()), "budget": dict(budget.__dict__),
+                                      "annotations_sha256": sha256_file(Path(dataset) / ANNOTATIONS)}))
     results = {}
     for rep, aug in tqdm(cells, desc="table 2", unit="model", disable=not progress):
         folder = out / f"{rep}-{aug}"
@@ -422,7 +423,7 @@ def _finished_cell(done: Path, settings: dict) -> dict | None:
         warnings.warn(f"{done}: made before its dataset and budget were recorded; kept (delete it to train the "
                       "cell again)", stacklevel=2)
         return res
-    return res if recorded == json.loads(json.dumps(settings)) else None
+    return res if recorded == settings else None
 
 
 def table2_markdown(t2: dict) -> str:

@@ -107,9 +107,10 @@ def levenberg_marquardt(residual, jacobian, x0, lower, upper, max_nfev: int = 60
             break
         hessian = gram
         if secant and np.any(curvature):
+            augmented = gram + curvature
             try:
-                np.linalg.cholesky(gram + curvature)
-                hessian = gram + curvature
+                np.linalg.cholesky(augmented)
+                hessian = augmented
             except np.linalg.LinAlgError:  # not positive definite: the Gauss-Newton step
                 pass
         # active set: on a bound with the gradient pushing outwards, held for this step

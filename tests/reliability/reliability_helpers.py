@@ -42,13 +42,8 @@ def dataset_digests(out: Path) -> dict[str, str]:
     log and the lock: two datasets are the same bytes where these are equal, and a failed
     ``==`` names the files that differ (a dict of the bytes themselves printed a whole
     dataset into CI's log, and the names were lost in it)."""
-    return tree_digests(out, skip=NOT_DATA)
-
-
-def tree_digests(root: Path, skip=()) -> dict[str, str]:
-    """Every file under ``root`` but those named in ``skip``: relative path -> size and SHA-256."""
-    return {str(p.relative_to(root)): f"{p.stat().st_size} sha256:{hashlib.sha256(p.read_bytes()).hexdigest()}"
-            for p in sorted(root.rglob("*")) if p.is_file() and p.name not in skip}
+    return {str(p.relative_to(out)): f"{p.stat().st_size} sha256:{hashlib.sha256(p.read_bytes()).hexdigest()}"
+            for p in sorted(out.rglob("*")) if p.is_file() and p.name not in NOT_DATA}
 
 
 def generate(scene_file, out, *extra, seed=SEED, count=COUNT):

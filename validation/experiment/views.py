@@ -228,25 +228,26 @@ def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None
             old = meta.get("key")
         except (OSError, ValueError):
             meta, old = None, None
-        scene_json = json.loads(scene.model_dump_json())
-        # the same render where only the sensor's noise model (or a null option) differs:
-        # the measurement takes the noise model from view.json, which is brought up to date
-        same_render = (old is not None and old != key and isinstance(meta.get("scene"), dict)
-                       and render_key(meta["scene"], exp.seed, plan.index) == render_key(scene_json, exp.seed,
-                                                                                          plan.index))
-        if old is not None and old != key and not same_render:
-            raise MoldsimError(f"{final}: rendered from another configuration; use another --out (or delete it)")
-        problem = _mean_e_problem(final, meta) if old is not None else None
-        if old is not None and problem is None:
-            if same_render:
-                meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
-            if same_render or "mean_e_sha256" not in meta:  # a view cached before its hash was kept: adopted
-                meta["mean_e_sha256"] = sha256_file(final / "mean_e.npy")
-                write_json_atomic(final / "view.json", meta)
-            _tally(counts, "updated" if same_render else "cached")
-            return final
-        if problem is not None:  # never measure a damaged render: the same seed renders the same bytes again
-            warnings.warn(f"{final / 'mean_e.npy'}: {problem}; rendering the view again", stacklevel=2)
+        if old is not None and old != key:
+            # the same render where only the sensor's noise model (or a null option) differs:
+            # the measurement takes the noise model from view.json, which is brought up to date
+            scene_json = json.loads(scene.model_dump_json())
+            if not (isinstance(meta.get("scene"), dict) and render_key(meta["scene"], exp.seed, plan.index)
+                    == render_key(scene_json, exp.seed, plan.index)):
+                raise MoldsimError(f"{final}: rendered from another configuration; use another --out (or delete it)")
+        if old is not None:
+            digest, recorded = sha256_file(final / "mean_e.npy"), meta.get("mean_e_sha256")
+            if recorded in (None, digest):  # None: a view cached before its hash was kept, adopted
+                if old != key:
+                    meta.update(key=key, scene=scene_json, sensor=scene.sensor.model_dump())
+                if old != key or recorded is None:
+                    meta["mean_e_sha256"] = digest
+                    write_json_atomic(final / "view.json", meta)
+                _tally(counts, "updated" if old != key else "cached")
+                return final
+            # never measure a damaged render: the same seed renders the same bytes again
+            warnings.warn(f"{final / 'mean_e.npy'}: does not match the sha256 in view.json (truncated or altered); "
+                          "rendering the view again", stacklevel=2)
         shutil.rmtree(final)  # an unreadable view.json or a damaged render: render it again
     from simgen import groundtruth, sensor as sensor_model
     from simgen.instance import build_instance
@@ -283,15 +284,6 @@ def render_view(exp, plan: ViewPlan, views_dir: Path, counts: dict | None = None
         write_json_atomic(tmp / "view.json", meta)
     _tally(counts, "rendered")
     return final
-
-
-def _mean_e_problem(folder: Path, meta: dict) -> str | None:
-    """Why a cached view's ``mean_e.npy`` must not be used (None: it is the render that
-    ``view.json`` recorded, or a view cached before the hash was kept)."""
-    want = meta.get("mean_e_sha256")
-    if want is not None and sha256_file(folder / "mean_e.npy") != want:
-        return "does not match the sha256 in view.json (truncated or altered)"
-    return None
 
 
 def _tally(counts: dict | None, what: str) -> None:
