@@ -113,10 +113,10 @@ class _CentreSettled:
         self.last, self.steps = centre.copy(), [self.steps[-1], step]
         residual = np.asarray(intermediate_result.fun)
         dof = max(residual.size - self.J.shape[1], 1)
-        try:
-            cov = np.linalg.inv(self.J.T @ self.J)[:2, :2] * float(residual @ residual) / dof
-        except np.linalg.LinAlgError:
-            return
+        # pinv, as the fit's reported covariance: a parameter the pixels do not see (an arm
+        # running out of the crop: its Jacobian column made zeros) makes J^T J singular, and
+        # an inverse that failed there let such fits run on to scipy's ftol
+        cov = np.linalg.pinv(self.J.T @ self.J, rcond=1e-12, hermitian=True)[:2, :2] * float(residual @ residual) / dof
         sigma = math.sqrt(max(float(np.trace(cov)), 0.0))
         if max(self.steps) * SETTLE_RATE / (1.0 - SETTLE_RATE) < self.tol * sigma:
             raise StopIteration

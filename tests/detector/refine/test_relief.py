@@ -431,6 +431,38 @@ def test_relief_fit_stops_once_its_centre_has_settled(rng):
     assert checked >= 6 and min(saved) >= 0 and np.median(saved) >= 3
 
 
+def test_relief_fit_stops_when_an_arm_runs_out_of_the_pixels(rng):
+    """The stopping rule where a parameter is unseen: an arm whose end lies beyond the
+    fitted pixels (a full-resolution crop cut by its box) has a Jacobian column of zeros, so
+    ``J^T J`` is singular. The rule must still bound the centre (by the pseudo-inverse, as
+    the reported covariance is); an inverse that failed there let every such fit run on to
+    scipy's ``ftol`` (measured: the full-resolution benchmark frame's DoLP fits 22 and 34
+    evaluations either way). Drawn crosses with the view, pixels within 26 px of the centre
+    (the arm ends 33 px out left out): fewer evaluations than scipy's tolerances alone, the
+    centre within ``CENTRE_TOL_SIGMA`` standard deviations of theirs."""
+    from detector.refine.relief import CENTRE_TOL_SIGMA, ReliefStart, fit_relief
+    from detector.refine.view import BarGeometry
+
+    yy, xx = np.mgrid[:81, :81].astype(np.float64)
+    saved = []
+    for _ in range(6):
+        kwargs, _, p = _relief_case(rng)
+        image = draw_relief_cross(**kwargs) + rng.normal(0.0, 0.03, kwargs["shape"])
+        (cx, cy), phi = kwargs["centre"], math.radians(kwargs["angles_deg"][0])
+        use = np.hypot(xx - cx, yy - cy) < 26.0
+        phis = (phi + 0.01, phi + math.pi / 2 - 0.02)
+        geometry = [BarGeometry(kwargs["bar_width"], kwargs["draft"], float(-p @ [-math.sin(f), math.cos(f)]))
+                    for f in phis]
+        start = ReliefStart(cx + 0.3, cy - 0.2, *phis, 0.7, (33.0, 32.0, 34.0, 31.0))
+        full, settled = (fit_relief(image, use, xx.ravel(), yy.ravel(), start, DIMS, geometry, centre_tol=tol)
+                         for tol in (None, CENTRE_TOL_SIGMA))
+        assert max(full.quality["relief_nfev"], settled.quality["relief_nfev"]) < 60  # both converged
+        sigma = math.sqrt(np.trace(full.cov[:2, :2]))
+        assert math.hypot(*(settled.centre - full.centre)) <= CENTRE_TOL_SIGMA * sigma
+        saved.append(full.quality["relief_nfev"] - settled.quality["relief_nfev"])
+    assert min(saved) >= 0 and np.median(saved) >= 3, saved
+
+
 def test_relief_fit_with_the_analytic_jacobian_finds_what_finite_differences_find(rng):
     """The same fit (centre, p, covariance) whichever Jacobian the optimiser is given: both
     converge to the one least-squares minimum, to within the optimiser's tolerance (ftol
