@@ -88,7 +88,7 @@ DISTINCT_START_PX = 0.3
 START_RADIUS = 0.2
 # The panel's texture (each measured on make demo's six samples, development data, with
 # the others on; docs/refiner.md "On a textured panel"):
-#: a free S0 constant per 2 x 2 cell (projected out: :class:`~detector.refine.relief_model.PixelMap`)
+#: a free S0 constant per 2 x 2 cell (projected out: :class:`~detector.refine.pixel_map.PixelMap`)
 PROJECT_CELLS = True
 #: the side (per-angle px) of the square of :func:`texture_background`, whose S0 is one more
 #: column of the fit with a free amplitude (0: none); wider than a bar's top face and walls

@@ -298,7 +298,7 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         floor is that of the mosaic's pixel (half a per-angle pixel wide).
     cells : None, or per pixel of ``pixels`` (flattened) a group label: each group's mean
         is projected out of the data and of every column (a free constant per group: a
-        mosaic's 2 x 2 cell, :class:`~detector.refine.relief_model.PixelMap`); the S0 plane
+        mosaic's 2 x 2 cell, :class:`~detector.refine.pixel_map.PixelMap`); the S0 plane
         is then not fitted (its constant is projected out, and its slopes within a cell are
         the S1 and S2 planes' pattern).
     fixed_columns : None, or (n,) x k columns per pixel of ``pixels`` that do not depend on

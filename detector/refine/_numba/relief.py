@@ -247,7 +247,7 @@ def relief_columns(xx, yy, cx, cy, phis, s, offsets, d_offsets, heights, d_heigh
 
 @numba.njit(**_JIT)
 def expand_and_project(m, factors, index, weights, root_w, w_sum, grouped, out):
-    """``out = T (blocks of m times factors)``: :meth:`detector.refine.relief_model.PixelMap.apply`
+    """``out = T (blocks of m times factors)``: :meth:`detector.refine.pixel_map.PixelMap.apply`
     of the fitted design matrix ``out[i, b k + c] = factors[i, b] m[i, c]`` (``m`` (n, k),
     ``factors`` (n, B); ones (n, 1) for a plain matrix), its group's weighted mean taken away
     (``index`` (n,) each pixel's group, ``w_sum`` (G,) the groups' weight sums; when
