@@ -286,7 +286,8 @@ def _rate_cell(row: dict, key: str, col: str) -> str:
     v, ci = row.get(f"{key}_{col}"), row.get(f"{key}_ci_{col}")
     if v is None or not math.isfinite(v):
         return "–"
-    return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if ci and all(c is not None and math.isfinite(c) for c in ci) else f"{v:.2f}"
+    finite = ci and all(c is not None and math.isfinite(c) for c in ci)
+    return f"{v:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if finite else f"{v:.2f}"
 
 
 def checks_text(checks: list[dict]) -> list[str]:
@@ -350,7 +351,8 @@ def table3_html(table: dict) -> str:
 
 def table3_text(table: dict) -> str:
     """What `moldsim paper-tables` prints for Table 3."""
-    return (f"\nTable 3 (ours beside the paper's; tolerance {table['tolerance_px']:g} px, {table['n_markers']} markers):\n"
+    return (f"\nTable 3 (ours beside the paper's; tolerance {table['tolerance_px']:g} px, "
+            f"{table['n_markers']} markers):\n"
             + table3_markdown(table) + "\n" + "\n".join(f"  {c}" for c in checks_text(table["checks"]))
             + f"\n\nDiagnostics ({table['average_frames']} frames averaged):\n{table3_diagnostics_markdown(table)}"
             + f"\nfull protocol: {FULL_TABLE3_COMMAND}")
@@ -374,7 +376,8 @@ def write_documents(out: str | Path) -> tuple[Path, Path]:
             html_parts.append(to_html(t) + "<p>Every run's breakdowns and figures: table3_score/report.html</p>")
         else:
             html_parts.append(f"<h2>Table 2: mAP50 on the test split, ours (paper's)</h2><p>Budget: {t['budget']}</p>"
-                              f"{html_table(table2_markdown(t))}<p>Full protocol: <code>{FULL_TABLE2_COMMAND}</code></p>")
+                              f"{html_table(table2_markdown(t))}"
+                              f"<p>Full protocol: <code>{FULL_TABLE2_COMMAND}</code></p>")
     (out / "paper_tables.md").write_text("\n".join(md))
     (out / "index.html").write_text(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>paper tables</title>"
                                     f"<style>{CSS}</style></head><body><h1>The paper's tables in simulation</h1>"

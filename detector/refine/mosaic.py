@@ -326,7 +326,8 @@ def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]
         return None
     margin = TEXTURE_PX + 2
     x0, y0 = max(int(math.floor(box[0])) - margin, 0), max(int(math.floor(box[1])) - margin, 0)
-    x1, y1 = min(int(math.ceil(box[2])) + margin, s0.shape[1] - 1), min(int(math.ceil(box[3])) + margin, s0.shape[0] - 1)
+    x1 = min(int(math.ceil(box[2])) + margin, s0.shape[1] - 1)
+    y1 = min(int(math.ceil(box[3])) + margin, s0.shape[0] - 1)
     crop = np.asarray(s0[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
     finite = np.isfinite(crop)
     if not finite.any():
