@@ -229,7 +229,7 @@ def relief(args) -> None:
     from detector.refine import ModelParams, model, refine_cross
     from detector.refine.relief import relief_kernel
     from detector.refine.view import LocalView, MarkerDims
-    from detector.testing.synthetic import draw_relief_cross
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     print(warm_up_kernels())
     rng = np.random.default_rng(args.seed)

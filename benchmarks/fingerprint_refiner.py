@@ -30,7 +30,8 @@ sys.path.insert(0, str(REPO))
 def fingerprint(out: Path, backend: str) -> None:
     from detector.refine import ModelParams, refine_cross
     from detector.refine.view import LocalView, MarkerDims
-    from detector.testing.synthetic import draw_relief_cross, random_cross_case, random_negative_crop
+    from detector.testing.synthetic import random_cross_case, random_negative_crop
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     rows = []
 

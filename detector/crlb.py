@@ -98,7 +98,7 @@ def cross_crlb(*, contrast: float, noise_sigma: float, blur_sigma: float, bar_wi
 
 def relief_amplitudes(phis, wall_levels, background: float = 0.0) -> np.ndarray:
     """The relief model's intensities (:data:`detector.refine.relief.LINEAR_NAMES`) of a
-    :func:`detector.testing.synthetic.draw_relief_cross` cross with axes ``phis`` (radians, y
+    :func:`detector.testing.synthetic_relief.draw_relief_cross` cross with axes ``phis`` (radians, y
     down): the background, the top face at its level, the walls at ``wall_levels``, each
     end wall at the level of its direction, no halo or mirror."""
     from detector.refine.relief import LINEAR_NAMES
@@ -121,7 +121,7 @@ def relief_crlb(*, noise_sigma: float, blur_sigma: float, bar_width: float, arm_
     ``(x, y, px, py)`` of a relief cross, under the relief model the refiner fits
     (:mod:`detector.refine.relief`), every nuisance parameter included.
 
-    The crosses of :func:`detector.testing.synthetic.draw_relief_cross`: top face ``bar_width``
+    The crosses of :func:`detector.testing.synthetic_relief.draw_relief_cross`: top face ``bar_width``
     wide, ``arm_length`` from centre to tip, at the background's level; base wider by
     ``draft`` on each side and displaced by ``-height_vector``; the walls facing ``+n1,
     -n1, +n2, -n2`` at ``wall_levels`` above the background, each end wall at the level of

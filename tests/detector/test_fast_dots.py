@@ -182,7 +182,7 @@ def test_the_detector_fits_a_dots_top_face_where_it_has_the_view_and_the_frame_i
     from detector.fast import pipeline
     from detector.fast.prep import grid_factor
     from detector.refine.view import LocalView, MarkerDims
-    from detector.testing.synthetic import draw_relief_dot
+    from detector.testing.synthetic_relief import draw_relief_dot
 
     dims = MarkerDims()
     r_top, r_base = 0.5 * dims.dot_diameter_mm, 0.5 * dims.dot_diameter_mm + dims.draft_extension_mm

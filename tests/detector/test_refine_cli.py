@@ -58,7 +58,7 @@ def _relief_sample_folder(tmp_path):
     it off-axis (p from similar triangles, ``view.height_vector``), its meta.json recording
     that camera and panel: ``(folder, top-face centre, view)``."""
     from detector.refine.view import MarkerDims, MarkerView
-    from detector.testing.synthetic import draw_relief_cross
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     f_px, distance, cx, cy = 1811.6, 550.0, -400.0, -300.0  # the crop is a corner of a frame: p ~ (1.3, 1.0) px
     dims = MarkerDims()
@@ -223,7 +223,7 @@ def _panel_capture(tmp_path, rng):
     import yaml
 
     from detector.refine.view import MarkerDims, MarkerView
-    from detector.testing.synthetic import draw_relief_cross
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     dims, (h, w) = MarkerDims(), (750, 1024)
     K = [[1811.6, 0, 511.5], [0, 1811.6, 374.5], [0, 0, 1.0]]

@@ -9,7 +9,8 @@ import pytest
 
 from detector.refine.dot import MAX_CENTRE_SIGMA_PX, refine_dot
 from detector.refine.view import LocalView, MarkerDims
-from detector.testing.synthetic import draw_relief_dot, random_negative_crop
+from detector.testing.synthetic import random_negative_crop
+from detector.testing.synthetic_relief import draw_relief_dot
 
 DIMS = MarkerDims()  # 3 mm dots, 1.5 mm high, 5 degree draft
 R_TOP, R_BASE = 0.5 * DIMS.dot_diameter_mm, 0.5 * DIMS.dot_diameter_mm + DIMS.draft_extension_mm

@@ -3,7 +3,7 @@
 Known answers: the exact ``p`` of a calibrated pinhole view (:class:`MarkerView`, which
 casts rays and projects; no code shared with the field) of a flat panel, straight on and
 tilted; the pooled fit's noise against the least-squares prediction variance; relief
-crosses drawn by ``detector.testing.synthetic.draw_relief_cross`` at the view's ``p``.
+crosses drawn by ``detector.testing.synthetic_relief.draw_relief_cross`` at the view's ``p``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from detector.refine import ModelParams, estimate_panel, refine_cross, refine_cr
 from detector.refine.height_field import (MIN_MARKERS_CONSTANT, MIN_MARKERS_FULL, FieldView, fit_height_field,
                                           fit_panel)
 from detector.refine.view import MarkerDims, MarkerView
-from detector.testing.synthetic import draw_relief_cross
+from detector.testing.synthetic_relief import draw_relief_cross
 
 F_PX, DISTANCE = 1811.6, 550.0
 K = np.array([[F_PX, 0, 511.5], [0, F_PX, 374.5], [0, 0, 1.0]])

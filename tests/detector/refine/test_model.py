@@ -331,7 +331,7 @@ def test_tiny_textured_crosses_never_raise(rng):
     quarter-resolution crop of the detector set 1493), and now as fits, each accepted or
     with a reason."""
     from detector.refine import cross, texture
-    from detector.testing.synthetic import draw_relief_cross
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     # the arm re-estimate itself on a 7 x 7 crop: each bar's profile is shorter than the kernel
     vec = np.zeros(18)

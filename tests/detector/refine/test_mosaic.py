@@ -10,7 +10,7 @@ import pytest
 from detector.refine import refine_cross
 from detector.refine.mosaic import per_angle_images, refine_cross_mosaic, stokes_factors
 from detector.refine.view import LocalView, MarkerDims
-from detector.testing.synthetic import draw_relief_cross
+from detector.testing.synthetic_relief import draw_relief_cross
 
 DIMS = MarkerDims()
 K_SCALE = 3.29  # per-angle px per mm (the default scene at half resolution)

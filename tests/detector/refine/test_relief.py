@@ -2,7 +2,7 @@
 
 Analytic cases: a pinhole camera looking straight down at a flat panel, whose projected
 height vector and bar widths follow from similar triangles; relief crosses drawn by
-``detector.testing.synthetic.draw_relief_cross`` (polygons of the top face and the walls
+``detector.testing.synthetic_relief.draw_relief_cross`` (polygons of the top face and the walls
 rasterised and blurred, no code shared with the model), whose top-face centre is known
 exactly. The slow test renders the clean scene of ``scenes/checks/relief_clean.yaml``.
 """
@@ -20,7 +20,7 @@ import pytest
 
 from detector.refine import ModelParams, refine_cross, refine_crosses
 from detector.refine.view import LocalView, MarkerDims, MarkerView, view_for_capture, view_from_sample_meta
-from detector.testing.synthetic import draw_relief_cross, random_relief_case
+from detector.testing.synthetic_relief import draw_relief_cross, random_relief_case
 from moldsim.errors import ConfigError
 
 F_PX, DISTANCE, CX, CY = 1811.6, 550.0, 511.5, 374.5

@@ -55,7 +55,7 @@ def test_the_start_grid_search_compiled_agrees_with_numpy(rng, with_view):
     from detector.refine.relief import ReliefStart, relief_kernel
     from detector.refine.relief_start import bar_offsets_grid, grid_costs_compiled, least_squares_costs
     from detector.refine.view import BarGeometry, MarkerDims
-    from detector.testing.synthetic import draw_relief_cross
+    from detector.testing.synthetic_relief import draw_relief_cross
 
     kernel = relief_kernel("numba")
     dims, scale = MarkerDims(), 3.29

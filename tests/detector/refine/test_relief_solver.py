@@ -19,7 +19,7 @@ import pytest
 from detector.refine import refine_cross
 from detector.refine.relief_solver import STOPPED, levenberg_marquardt
 from detector.refine.view import LocalView, MarkerDims
-from detector.testing.synthetic import random_relief_case
+from detector.testing.synthetic_relief import random_relief_case
 
 
 def _linear(a, b):
