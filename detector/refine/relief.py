@@ -268,6 +268,11 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                solver: str = "trf") -> ReliefFit | str:
     """Fit the relief model to one crop.
 
+    Called directly (not through :func:`detector.refine.refine_cross`, which does it), run it
+    inside :func:`detector.refine.one_blas_thread`: with OpenBLAS's default two threads on a
+    2-core machine the same fit took 3-4x as long (its small products do not pay for the
+    threads; measured on the full-resolution benchmark frame's crops, session 21).
+
     Parameters
     ----------
     pixels : (h, w) or (n,) float crop; use : the same shape, bool: the pixels to fit (the
