@@ -20,6 +20,10 @@ from moldsim.fsio import atomic_leftovers
 from moldsim.provenance import RUN_ARGS
 from simgen.io import sha256_file
 
+#: the dataset files written atomically (a temporary file, then a rename): a run killed mid-write
+#: leaves that temporary file, which ``verify`` names and ``generate --resume`` removes
+ATOMIC_FILES = (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)
+
 RECOVER = ("delete manifest.json and rerun generate --resume (each sample's meta.json is then checked "
            "against the scenario and seed), or start afresh in an empty --out")
 
@@ -115,7 +119,7 @@ def verify_dataset(out: str | Path) -> list[str]:
     for d in sorted((out / fmt.SAMPLES_DIR).glob("*")):
         if d.name not in names:
             problems.append(f"{d}: not a sample of the manifest (a leftover?); remove it")
-    for leftover, name in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):
+    for leftover, name in atomic_leftovers(out, ATOMIC_FILES):
         problems.append(f"{leftover}: the temporary file of a run killed while it wrote "
                         f"{name or 'its test of the folder'}; generate --resume removes it")
     if not problems:

@@ -35,10 +35,10 @@ from moldsim.dataset_format import DATASET_FORMAT
 from moldsim.errors import MoldsimError
 from moldsim.executor import ExecutorConfig, Resources, TaskFailed, check_resources, run_tasks, threads_per_task
 from moldsim.fsio import LOCK_NAME, FolderLock, atomic_leftovers, check_out_folder
-from moldsim.provenance import RUN_ARGS, package_versions, read_run_args, record_run, write_json_atomic
+from moldsim.provenance import package_versions, read_run_args, record_run, write_json_atomic
 from simgen.io import sha256_file
 from simgen.scenario import Scenario
-from simgen.verify import read_manifest, sample_problem
+from simgen.verify import ATOMIC_FILES, read_manifest, sample_problem
 
 CATEGORIES = [
     {"id": 1, "name": "cross", "supercategory": "marker", "keypoints": ["centre"], "skeleton": []},
@@ -135,7 +135,7 @@ def _generate_locked(scenario, count, seed, out: Path, executor: ExecutorConfig,
         count = max(count, old["count"])
     for leftover in samples_dir.glob(".*.tmp-*"):  # unfinished samples of a killed run
         shutil.rmtree(leftover, ignore_errors=True)
-    for leftover, _ in atomic_leftovers(out, (fmt.MANIFEST, fmt.ANNOTATIONS, RUN_ARGS)):  # a JSON killed mid-update
+    for leftover, _ in atomic_leftovers(out, ATOMIC_FILES):  # a JSON killed mid-update
         leftover.unlink(missing_ok=True)
     existing = sorted(int(d.name) for d in samples_dir.glob("[0-9]*") if d.name.isdigit())
     count = max([count, *(i + 1 for i in existing)])
