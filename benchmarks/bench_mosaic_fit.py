@@ -65,15 +65,16 @@ def main() -> None:
     ap.add_argument("--from-truth", action="store_true")
     ap.add_argument("--plain-first", action="store_true")
     args = ap.parse_args()
-    from detector.refine import mosaic
+    from detector.refine import mosaic, mosaic_images
 
     if args.plain_first:
         mosaic.MOSAIC_PLAIN_FIRST = True
         print("plain fit first: mosaic.MOSAIC_PLAIN_FIRST = True")
 
     for name in args.without:
-        setattr(mosaic, _WITHOUT[name], type(getattr(mosaic, _WITHOUT[name]))(0))
-        print(f"without {name}: mosaic.{_WITHOUT[name]} = {getattr(mosaic, _WITHOUT[name])}")
+        module = mosaic_images if name == "texture" else mosaic  # where the setting is read
+        setattr(module, _WITHOUT[name], type(getattr(module, _WITHOUT[name]))(0))
+        print(f"without {name}: {module.__name__}.{_WITHOUT[name]} = {getattr(module, _WITHOUT[name])}")
     ways = ("mosaic",) if args.mosaic_only else ("dolp", "s0") if args.no_mosaic else ("dolp", "s0", "mosaic")
     params = _model_params(args.param)
     errors = {k: [] for k in ways}

@@ -27,7 +27,6 @@ Convention: pixels
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -56,12 +55,9 @@ def _per_angle_crop(mosaic, layout, box, image: str, black_level: float, saturat
 
 def _shift_view(view, ox: int, oy: int):
     """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
-    if view is None or (ox == 0 and oy == 0) or not hasattr(view, "K"):
-        return view
-    K = view.K.copy()
-    K[0, 2] -= ox
-    K[1, 2] -= oy
-    return dataclasses.replace(view, K=K)
+    from detector.refine.view import shifted_view
+
+    return shifted_view(view, ox, oy)
 
 
 class FastDetector:

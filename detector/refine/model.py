@@ -54,9 +54,12 @@ from detector.refine.view import MarkerDims, MarkerView
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 __all__ = ["ARMS", "BACKENDS", "BX", "BY", "C", "C2", "CX", "CY", "E1", "E2", "EARLY_MIN_CNR", "EXTENDED_NAMES",
-           "EXTENDED_SIZE", "FLAT_RELIEF_PX", "L1M", "L1P", "L2M", "L2P", "PARAM_NAMES", "PHI1", "PHI2",
+           "EXTENDED_SIZE", "FLAT_RELIEF_PX", "L1M", "L1P", "L2M", "L2P", "NONFINITE_REASON", "PARAM_NAMES", "PHI1", "PHI2",
            "PIXEL_AREA_VARIANCE", "PROFILES", "RELIEF_MODES", "RESCUABLE_REASONS", "A", "ModelParams", "S", "W", "W2",
            "across_peak", "evaluate", "kernels", "overlap_extent", "refine_model"]
+
+#: the reason of a crop with more than ``max_nonfinite_fraction`` NaN/inf pixels
+NONFINITE_REASON = "too many non-finite pixels"
 
 RELIEF_MODES = ("view", "image", "off")
 #: below this base offset and draft (px) a view's relief is taken as flat: the 2-D fit is kept
@@ -240,7 +243,7 @@ def refine_model(image: np.ndarray, box, params: ModelParams, view: MarkerView |
     pixels = crop.pixels
     finite = np.isfinite(pixels)
     if not finite.all() and 1.0 - finite.mean() > params.max_nonfinite_fraction:
-        return rejected("too many non-finite pixels", box, "model")
+        return rejected(NONFINITE_REASON, box, "model")
     h, w = pixels.shape
     ref_x, ref_y = (w - 1) / 2.0, (h - 1) / 2.0  # crop-local coordinates are centred
     xx, yy, bx, by = grids(h, w)

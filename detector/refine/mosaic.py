@@ -18,7 +18,9 @@ the same mosaic, accepted or not (:func:`detector.refine.model.refine_model`'s
 ``relief_fits``), each as it is and moved by the view's p, those within
 :data:`START_RADIUS` of the box's centre ranked by the residual there; from the
 best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest residual
-kept. Each is judged on its own: its centre's sigma, its shift from the start, its
+kept. A box too saturated for the per-angle fits is started from its clipped images
+(:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); where every start ended far
+from the box's centre, the box's own start is fitted (:data:`BOX_START`). Each is judged on its own: its centre's sigma, its shift from the start, its
 residuals' robust sigma against the raw pixels' noise, four arms of one strength.
 
 A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
@@ -56,14 +58,16 @@ import numpy as np
 from detector.refine.accept import max_relief_shift, relief_shared_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected
 from detector.refine.cross import PIXEL_AREA_VARIANCE
-from detector.refine.model import ModelParams, refine_model
-from detector.refine.mosaic_images import START_IMAGES, mosaic_noise_sigma, per_angle_images, stokes_factors
+from detector.refine.model import NONFINITE_REASON, ModelParams, refine_model
+from detector.refine.mosaic_images import (START_IMAGES, TEXTURE_PX, box_texture, clipped_start_images,
+                                          mosaic_noise_sigma, per_angle_images, stokes_factors, texture_background)
 from detector.refine.relief import ReliefStart, fit_relief, relief_residuals
-from detector.refine.view import MarkerView
+from detector.refine.relief_start import box_centre_start
+from detector.refine.view import MarkerView, shifted_view
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "per_angle_images", "refine_cross_mosaic",
-           "refine_crosses_mosaic", "stokes_factors"]
+__all__ = ["MOSAIC_MAX_RESIDUAL_SCALE", "START_IMAGES", "TEXTURE_PX", "per_angle_images", "refine_cross_mosaic",
+           "refine_crosses_mosaic", "stokes_factors", "texture_background"]
 
 #: the largest accepted robust (1.4826 MAD) sigma of the fit's residuals over the raw
 #: pixels' noise sigma: set on development data (``benchmarks/bench_mosaic_fit.py`` on
@@ -90,10 +94,8 @@ START_RADIUS = 0.2
 # the others on; docs/refiner.md "On a textured panel"):
 #: a free S0 constant per 2 x 2 cell (projected out: :class:`~detector.refine.pixel_map.PixelMap`)
 PROJECT_CELLS = True
-#: the side (per-angle px) of the square of :func:`texture_background`, whose S0 is one more
-#: column of the fit with a free amplitude (0: none); wider than a bar's top face and walls
-#: (~3 px at the default scene's half resolution), narrower than a tow (~10 px)
-TEXTURE_PX = 5
+# the per-angle S0 without its thin lines, one more column of the fit: TEXTURE_PX and
+# texture_background, in detector.refine.mosaic_images
 #: Cauchy-reweighted refits after the plain one (fireflies, the weave's corners)
 MOSAIC_ROBUST_ROUNDS = 2
 #: hops across the bars (:func:`detector.refine.relief.hop_costs`) after the first
@@ -104,6 +106,15 @@ MOSAIC_HOPS = 3
 #: make demo) the kept fits' were 0.00-0.27; a fit on an analytic cross on a twill, its second
 #: bar on a weave's edge, 3.5 px off, was 7 (tests/detector/refine/test_mosaic.py)
 MAX_SKEW_DEG = 2.0
+#: when to fit from the box's own start (:func:`~detector.refine.relief_start.box_centre_start`):
+#: "far" where no per-angle start lies within START_RADIUS of the box's centre, "rejected"
+#: also where every fit from the per-angle starts was rejected, "off" never; chosen on
+#: ``scenes/paper.yaml``'s seeds 2024, 4049 and 4051 (development data, docs/validation.md)
+BOX_START = "far"
+BOX_START_NAME = "box centre"
+#: where a start image's crop is too saturated for a fit, fit its clipped image instead
+#: (:func:`~detector.refine.mosaic_images.clipped_start_images`; chosen on the same sets)
+CLIPPED_STARTS = True
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 #: run the plain fit first and the texture-tolerant one only where it is rejected (until
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
@@ -161,7 +172,7 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     params = params or ModelParams()
     if per_angle is None:
         per_angle = per_angle_images(mosaic, layout, saturated)
-    starts, reasons = _start_fits(per_angle, box, params, view)
+    starts, reasons, clipped = _start_fits(per_angle, box, params, view, mosaic, layout)
     if not starts:
         return rejected("no relief fit to start from (" + "; ".join(reasons) + ")", box, "model")
     # the texture-tolerant fit (PROJECT_CELLS, TEXTURE_PX, MOSAIC_ROBUST_ROUNDS, MOSAIC_HOPS);
@@ -169,26 +180,44 @@ def _refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle
     # without _TEXTURE_TOLERANT the plain one alone
     best, reason = None, ""
     if MOSAIC_PLAIN_FIRST or not _TEXTURE_TOLERANT:
-        best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False)
+        best, reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=False,
+                                   dolp=per_angle["dolp"])
     if best is None and _TEXTURE_TOLERANT:
         best, tolerant_reason = _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant=True,
-                                            texture=texture_background(per_angle["s0"], box))
+                                            texture=box_texture(per_angle, clipped, box), dolp=per_angle["dolp"])
         reason = f"{reason}; texture-tolerant fit: {tolerant_reason}" if reason else tolerant_reason
     return best if best is not None else rejected(reason, box, "model")
 
 
-def _start_fits(per_angle: dict, box, params: ModelParams, view: MarkerView) -> tuple[list, list]:
+def _start_fits(per_angle: dict, box, params: ModelParams, view: MarkerView, mosaic=None,
+                layout=None) -> tuple[list, list, tuple | None]:
     """The mosaic fit's starts: every relief fit, accepted or not, of the per-angle
     :data:`START_IMAGES` (``per_angle``: :func:`per_angle_images`) in ``box``, each as
-    ``(image name, ReliefFit, crop origin)``, and per image without one its reason."""
-    starts, reasons = [], []
+    ``(image name, ReliefFit, crop origin)``, per image without one its reason, and the
+    clipped images used (or None). Where an image's crop has too many saturated (NaN) pixels
+    for a fit and the ``mosaic`` is given, the start is fitted on its clipped image instead
+    (:func:`clipped_start_images`: measured on ``scenes/paper.yaml``'s seed 4049, development
+    data, 3 of its 4 such markers then within 0.1 px of the top face)."""
+    starts, reasons, clipped = [], [], None
     for name in START_IMAGES:
         sink: list = []
         fit = refine_model(per_angle[name], box, params, view, relief_fits=sink)
+        if not sink and fit.reason == NONFINITE_REASON and mosaic is not None and CLIPPED_STARTS:
+            if clipped is None:
+                clipped = clipped_start_images(mosaic, layout, box, params.margin_px + 2.0)
+            images, (ox, oy) = clipped
+            local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
+            fit = refine_model(images[name], local, params, shifted_view(view, ox, oy), relief_fits=sink)
+            sink = [(f, (origin[0] + ox, origin[1] + oy)) for f, origin in sink]
         starts += [(name, *s) for s in sink]
         if not sink:
             reasons.append(f"{name}: {fit.reason}")
-    return starts, reasons
+    return starts, reasons, clipped
+
+
+def _start_text(name: str) -> str:
+    """How a reason names a start: "the s0 relief fit", ..., or "the box's centre"."""
+    return "the box's centre" if name == BOX_START_NAME else f"the {name} relief fit"
 
 
 def _far_from_box_centre(centre, box) -> bool:
@@ -198,14 +227,27 @@ def _far_from_box_centre(centre, box) -> bool:
     return math.dist(centre, box_centre) > START_RADIUS * min(box[2] - box[0], box[3] - box[1])
 
 
-def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: bool, texture=None):
+def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: bool, texture=None, dolp=None):
     """``(best accepted fit or None, the first reason)`` of the mosaic's fits from
     ``starts``, plain or texture-tolerant (``texture``: its :func:`texture_background`, or
     None). Every distinct start (a per-angle fit may have put the top face on the base or a
     wall: the error is then ~|p|, and the mosaic's fit from there stays there), ranked by
     the residual at the start (one evaluation each), is fitted in that order until
-    :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept."""
+    :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept.
+    Where no start lies within :data:`START_RADIUS` of the box's centre (and, as
+    :data:`BOX_START` says, where every fit was rejected), the box's own start
+    (:func:`~detector.refine.relief_start.box_centre_start` on the per-angle ``dolp``) is fitted."""
     probes, reason, tried, far = [], "", [], 0
+
+    def probe_from(name, start_fit, origin, shift):
+        nonlocal reason
+        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture)
+        probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
+        if isinstance(probe, str):
+            reason = reason or f"mosaic fit from {_start_text(name)}: {probe}"
+        else:
+            probes.append((probe.residual_variance, len(probes), name, prepared))
+
     for name, start_fit, origin, shift in _with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
@@ -214,12 +256,27 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             far += 1
             continue
         tried.append(centre)
-        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture)
-        probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
-        if isinstance(probe, str):
-            reason = reason or f"mosaic fit from the {name} relief fit: {probe}"
+        probe_from(name, start_fit, origin, shift)
+    box_tried = False
+
+    def probe_box():
+        nonlocal box_tried
+        box_tried = True
+        start = box_centre_start(dolp, box, view)
+        if start is not None:
+            probe_from(BOX_START_NAME, start, start.origin, np.zeros(2))
+
+    def judged(name, prepared, outcome, relief):
+        nonlocal reason
+        if isinstance(outcome, CrossFit):
+            outcome.quality["mosaic_start"] = float((*START_IMAGES, BOX_START_NAME).index(name))
+            outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
+            accepted.append((outcome, prepared, relief))
         else:
-            probes.append((probe.residual_variance, len(probes), name, prepared))
+            reason = reason or f"mosaic fit from {_start_text(name)}: {outcome}"
+
+    if not probes and BOX_START != "off" and dolp is not None:  # every start far off: the box's own
+        probe_box()
     accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
     while ranked and len(accepted) < MOSAIC_FITS:
         # the next fits that could complete MOSAIC_FITS, at once, and where fewer are needed
@@ -231,12 +288,13 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
         for (name, prepared), (outcome, relief) in zip(batch, _fit_all(batch, box, view, params)):
             if len(accepted) == MOSAIC_FITS:
                 break  # a fit the one-by-one loop would not have made
-            if isinstance(outcome, CrossFit):
-                outcome.quality["mosaic_start"] = float(START_IMAGES.index(name))
-                outcome.quality["mosaic_texture_tolerant"] = float(prepared.tolerant)
-                accepted.append((outcome, prepared, relief))
-            else:
-                reason = reason or f"mosaic fit from the {name} relief fit: {outcome}"
+            judged(name, prepared, outcome, relief)
+    if not accepted and BOX_START == "rejected" and not box_tried and dolp is not None:
+        n_probes = len(probes)  # every fit from the per-angle starts rejected: the box's own
+        probe_box()
+        if len(probes) > n_probes:
+            name, prepared = probes[-1][2:]
+            judged(name, prepared, *_fit_and_judge(prepared, box, view, params))
     if not probes and far and not reason:
         reason = (f"no start within {START_RADIUS:g} of the box's side of its centre "
                   f"({far} start fit{'s' if far > 1 else ''} further)")
@@ -310,37 +368,6 @@ def _with_shifted(starts, view: MarkerView):
         p = view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1])
         if p is not None and np.all(np.isfinite(p)):
             yield name, fit, origin, np.asarray(p, dtype=np.float64)
-
-
-def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]] | None:
-    """The panel's S0 near ``box`` without the thin lines: the mean of the openings-then-
-    closings and closings-then-openings of the per-angle S0 by a :data:`TEXTURE_PX` square,
-    which remove lines narrower than it (a bar's top face and walls, fireflies) and keep
-    wider regions (a weave's tows) as they are, but for their corners. Returns the
-    (h, w) background and its per-angle ``(x, y)`` origin, or None when ``TEXTURE_PX`` is
-    0. NaN (saturated) pixels are filled with the crop's median for the filtering and
-    stay NaN."""
-    import cv2
-
-    if not TEXTURE_PX:
-        return None
-    margin = TEXTURE_PX + 2
-    x0, y0 = max(int(math.floor(box[0])) - margin, 0), max(int(math.floor(box[1])) - margin, 0)
-    x1 = min(int(math.ceil(box[2])) + margin, s0.shape[1] - 1)
-    y1 = min(int(math.ceil(box[3])) + margin, s0.shape[0] - 1)
-    crop = np.asarray(s0[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
-    finite = np.isfinite(crop)
-    if not finite.any():
-        return None
-    f = np.where(finite, crop, np.median(crop[finite])).astype(np.float32)
-    kernel = np.ones((TEXTURE_PX, TEXTURE_PX), np.uint8)
-
-    def open_close(image, first, second):
-        return cv2.morphologyEx(cv2.morphologyEx(image, first, kernel, borderType=cv2.BORDER_REPLICATE), second,
-                                kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
-
-    background = 0.5 * (open_close(f, cv2.MORPH_OPEN, cv2.MORPH_CLOSE) + open_close(f, cv2.MORPH_CLOSE, cv2.MORPH_OPEN))
-    return np.where(finite, background, np.nan), (x0, y0)
 
 
 @dataclass

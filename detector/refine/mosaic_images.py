@@ -1,5 +1,6 @@
 """The raw-mosaic relief fit's inputs (:mod:`detector.refine.mosaic`): the per-angle images
-its starts are fitted on, the Stokes factors of each raw pixel, the raw pixels' noise.
+its starts are fitted on (clipped ones for a saturated box), the Stokes factors of each raw
+pixel, the raw pixels' noise, the panel's texture as one more column.
 
 Convention: pixels
     From :mod:`moldsim.conventions`, as :mod:`detector.refine.mosaic`: ``layout[row][col]``
@@ -9,15 +10,22 @@ Convention: pixels
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from detector.refine.common import robust_noise_sigma
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["START_IMAGES", "mosaic_noise_sigma", "per_angle_images", "stokes_factors"]
+__all__ = ["START_IMAGES", "TEXTURE_PX", "box_texture", "clipped_start_images", "mosaic_noise_sigma", "per_angle_images",
+           "stokes_factors", "texture_background"]
 
 #: the per-angle images whose relief fits start the mosaic's, in this order
 START_IMAGES = ("s0", "dolp")
+#: the side (per-angle px) of the square of :func:`texture_background`, whose S0 is one more
+#: column of the mosaic's fit with a free amplitude (0: none); wider than a bar's top face and
+#: walls (~3 px at the default scene's half resolution), narrower than a tow (~10 px)
+TEXTURE_PX = 5
 
 
 def stokes_factors(layout, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -52,3 +60,63 @@ def per_angle_images(mosaic: np.ndarray, layout, saturated: np.ndarray | None) -
             image = np.where(bad, np.nan, image)
         out[name] = image
     return out
+
+
+def clipped_start_images(mosaic: np.ndarray, layout, box, margin: float) -> tuple[dict, tuple[int, int]]:
+    """The :data:`START_IMAGES` around ``box`` (per-angle px, grown by ``margin``) with the
+    saturated pixels kept at their clipped values, and the crop's per-angle origin ``(ox, oy)``.
+
+    For the starts of a box mostly saturated (a marker under the ring light's reflection:
+    the panel and the top face clipped, the walls, darker, not; ``scenes/paper.yaml``): there
+    the NaN-masked images leave too few pixels for a start fit, while in the clipped ones the
+    walls still draw the cross. Only the starts use them; the mosaic's fit leaves the
+    saturated pixels out. Cut at even mosaic rows and columns (the layout kept)."""
+    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
+    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
+    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
+    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
+    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
+    return per_angle_images(mosaic[2 * y0:2 * y1, 2 * x0:2 * x1], layout, None), (x0, y0)
+
+
+def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]] | None:
+    """The panel's S0 near ``box`` without the thin lines: the mean of the openings-then-
+    closings and closings-then-openings of the per-angle S0 by a :data:`TEXTURE_PX` square,
+    which remove lines narrower than it (a bar's top face and walls, fireflies) and keep
+    wider regions (a weave's tows) as they are, but for their corners. Returns the
+    (h, w) background and its per-angle ``(x, y)`` origin, or None when ``TEXTURE_PX`` is
+    0. NaN (saturated) pixels are filled with the crop's median for the filtering and
+    stay NaN."""
+    import cv2
+
+    if not TEXTURE_PX:
+        return None
+    margin = TEXTURE_PX + 2
+    x0, y0 = max(int(math.floor(box[0])) - margin, 0), max(int(math.floor(box[1])) - margin, 0)
+    x1 = min(int(math.ceil(box[2])) + margin, s0.shape[1] - 1)
+    y1 = min(int(math.ceil(box[3])) + margin, s0.shape[0] - 1)
+    crop = np.asarray(s0[y0:y1 + 1, x0:x1 + 1], dtype=np.float64)
+    finite = np.isfinite(crop)
+    if not finite.any():
+        return None
+    f = np.where(finite, crop, np.median(crop[finite])).astype(np.float32)
+    kernel = np.ones((TEXTURE_PX, TEXTURE_PX), np.uint8)
+
+    def open_close(image, first, second):
+        return cv2.morphologyEx(cv2.morphologyEx(image, first, kernel, borderType=cv2.BORDER_REPLICATE), second,
+                                kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+
+    background = 0.5 * (open_close(f, cv2.MORPH_OPEN, cv2.MORPH_CLOSE) + open_close(f, cv2.MORPH_CLOSE, cv2.MORPH_OPEN))
+    return np.where(finite, background, np.nan), (x0, y0)
+
+
+def box_texture(per_angle: dict, clipped, box):
+    """The :func:`texture_background` of the box: from the per-angle S0, or where the starts
+    were fitted on the clipped images (a mostly saturated box), from the clipped S0, whose
+    saturated superpixels are not NaN (NaN there would leave the fit the few raw pixels of
+    superpixels with no pixel clipped)."""
+    if clipped is None:
+        return texture_background(per_angle["s0"], box)
+    images, (ox, oy) = clipped
+    texture = texture_background(images["s0"], (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy))
+    return None if texture is None else (texture[0], (texture[1][0] + ox, texture[1][1] + oy))

@@ -74,6 +74,9 @@ _MIN_S = math.sqrt(1.0 / 12.0)  # the pixel's area alone
 #: the relief fit stops once the centre's remaining error, bounded from its last two
 #: steps, is below this fraction of the centre's own standard deviation
 CENTRE_TOL_SIGMA = 0.01
+#: the reason of a fit whose normal equations are singular at some point (e.g. a box whose few
+#: unclipped pixels cannot determine the background's planes)
+SINGULAR_REASON = "the usable pixels do not determine the model (singular normal equations)"
 #: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
 SETTLE_RATE = 0.85
 
@@ -360,99 +363,102 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
         return _Relief(bx, by, data, dims, geometry, view_p, free_top, kernel=relief_kernel(backend),
                        stokes_factors=factors, cells=groups, fixed_columns=fixed, weights=weights)
 
-    model = make_model()
-    q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
-    arms = list(start.arms)
-    min_s = _MIN_S * (0.5 if mosaic else 1.0)
-    if geometry is not None:
-        q0 += arms
-        lower = [-np.inf] * 4 + [min_s] + [2.0] * 4
-    else:
-        q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
-        lower = [-np.inf] * 4 + [min_s] + [2.0] * 2 + [-np.inf] * 2
-    upper = [np.inf] * len(q0)
-    # a rejected 2-D fit's arm may be shorter than the bound
-    q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)
-    if len(shifts) > 1:  # the grid's candidate pairs, judged by the whole model's cost
-        def start_cost(shift):
-            q = q0.copy()
-            q[:2] = [start.cx + shift[0], start.cy + shift[1]]
-            return float(np.sum(model.residual(q) ** 2)), q
+    try:
+        model = make_model()
+        q0 = [start.cx + shifts[0][0], start.cy + shifts[0][1], start.phi1, start.phi2, s0]
+        arms = list(start.arms)
+        min_s = _MIN_S * (0.5 if mosaic else 1.0)
+        if geometry is not None:
+            q0 += arms
+            lower = [-np.inf] * 4 + [min_s] + [2.0] * 4
+        else:
+            q0 += [0.5 * (arms[0] + arms[1]), 0.5 * (arms[2] + arms[3]), *p0]
+            lower = [-np.inf] * 4 + [min_s] + [2.0] * 2 + [-np.inf] * 2
+        upper = [np.inf] * len(q0)
+        # a rejected 2-D fit's arm may be shorter than the bound
+        q0 = np.maximum(np.asarray(q0, dtype=np.float64), np.asarray(lower) + 1e-6)
+        if len(shifts) > 1:  # the grid's candidate pairs, judged by the whole model's cost
+            def start_cost(shift):
+                q = q0.copy()
+                q[:2] = [start.cx + shift[0], start.cy + shift[1]]
+                return float(np.sum(model.residual(q) ** 2)), q
 
-        q0 = min((start_cost(shift) for shift in shifts), key=lambda c: c[0])[1]
-    starts = [q0]
-    if geometry is None and not mosaic and np.any(p0 != 0):
-        q_flat = q0.copy()
-        q_flat[7:9] = 0.0
-        q_flat[:2] = [start.cx, start.cy]
-        starts.append(q_flat)
-    def run(model, q):
-        if jacobian != "analytic":
-            return least_squares(model.residual, q, jac=jacobian, bounds=(lower, upper), method="trf",
-                                 x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
-        settled = _CentreSettled(model.jacobian, q, centre_tol)
-        if solver == "lm":
-            return levenberg_marquardt(model.residual, settled.jacobian, q, lower, upper, max_nfev=max_nfev,
-                                       callback=settled)
-        return least_squares(model.residual, q, jac=settled.jacobian, bounds=(lower, upper), method="trf",
-                             x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10, callback=settled)
+            q0 = min((start_cost(shift) for shift in shifts), key=lambda c: c[0])[1]
+        starts = [q0]
+        if geometry is None and not mosaic and np.any(p0 != 0):
+            q_flat = q0.copy()
+            q_flat[7:9] = 0.0
+            q_flat[:2] = [start.cx, start.cy]
+            starts.append(q_flat)
+        def run(model, q):
+            if jacobian != "analytic":
+                return least_squares(model.residual, q, jac=jacobian, bounds=(lower, upper), method="trf",
+                                     x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+            settled = _CentreSettled(model.jacobian, q, centre_tol)
+            if solver == "lm":
+                return levenberg_marquardt(model.residual, settled.jacobian, q, lower, upper, max_nfev=max_nfev,
+                                           callback=settled)
+            return least_squares(model.residual, q, jac=settled.jacobian, bounds=(lower, upper), method="trf",
+                                 x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10, callback=settled)
 
-    def hop(model, best):
-        for _ in range(hops if geometry is not None else 0):
-            q_hop = _hop_across_bars(model, best.x, 2.0 * best.cost, lower)  # least_squares' cost is half
-            if q_hop is None:
+        def hop(model, best):
+            for _ in range(hops if geometry is not None else 0):
+                q_hop = _hop_across_bars(model, best.x, 2.0 * best.cost, lower)  # least_squares' cost is half
+                if q_hop is None:
+                    break
+                res = run(model, q_hop)
+                if not res.cost < best.cost:
+                    break
+                best = res
+            return best
+
+        best = None
+        for q in starts:
+            res = run(model, q)
+            if best is None or res.cost < best.cost:
+                best = res
+        best = hop(model, best)
+        for _ in range(robust_rounds):
+            # iteratively reweighted: Cauchy weights from the residuals at the fit, their scale
+            # the robust (MAD) sigma of the unweighted residuals
+            unweighted = model.unweighted(model.residual(best.x))
+            scale = _mad_sigma(unweighted)
+            if not scale > 0:
                 break
-            res = run(model, q_hop)
-            if not res.cost < best.cost:
-                break
-            best = res
-        return best
-
-    best = None
-    for q in starts:
-        res = run(model, q)
-        if best is None or res.cost < best.cost:
-            best = res
-    best = hop(model, best)
-    for _ in range(robust_rounds):
-        # iteratively reweighted: Cauchy weights from the residuals at the fit, their scale
-        # the robust (MAD) sigma of the unweighted residuals
-        unweighted = model.unweighted(model.residual(best.x))
-        scale = _mad_sigma(unweighted)
-        if not scale > 0:
-            break
-        model = make_model(1.0 / (1.0 + (unweighted / (CAUCHY * scale)) ** 2))
-        best = run(model, best.x)
-    m, geom = model.design(best.x)
-    coef, residual = model.solve(m)
-    m, _ = model.fitted(m)
-    n_lin = int(np.sum(np.abs(coef[_features(coef.size)]) > 0)) + 3 * model.n_blocks
-    groups = 0 if model.pixel_map is None else model.pixel_map.n_groups
-    dof = max(residual.size - groups - best.x.size - n_lin, 1)
-    residual_variance = float(residual @ residual) / dof
-    jac = best.jac
-    # pinv: a parameter the crop does not constrain (the arm of a hidden cap, say) has a zero
-    # column and must not make the centre's variance undefined
-    cov_q = residual_variance * np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
-    if _centre_unconstrained(jac):  # pinv would give such a centre a variance of 0
-        cov_q[:2, :2] = np.inf
-    cx, cy, phi1, phi2, s, arms_fit, p = model.unpack(best.x)
-    cov = np.zeros((4, 4))
-    cov[:2, :2] = cov_q[:2, :2]
-    if geometry is None:
-        cov[2:, 2:] = cov_q[7:9, 7:9]
-        cov[:2, 2:] = cov_q[:2, 7:9]
-        cov[2:, :2] = cov_q[7:9, :2]
-    amplitudes = dict(zip(model.linear_names(), (float(c) for c in coef)))
-    arm_amplitudes, arm_signals = _arm_figures(model, best.x, m, geom, coef, residual)
-    return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
-                     s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
-                     residual_variance=residual_variance, n_pixels=int(residual.size),
-                     success=bool(best.success or best.status == STOPPED),  # stopped by _CentreSettled
-                     view=geometry is not None,
-                     quality={"relief_nfev": float(best.nfev),
-                              "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},
-                     arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)
+            model = make_model(1.0 / (1.0 + (unweighted / (CAUCHY * scale)) ** 2))
+            best = run(model, best.x)
+        m, geom = model.design(best.x)
+        coef, residual = model.solve(m)
+        m, _ = model.fitted(m)
+        n_lin = int(np.sum(np.abs(coef[_features(coef.size)]) > 0)) + 3 * model.n_blocks
+        groups = 0 if model.pixel_map is None else model.pixel_map.n_groups
+        dof = max(residual.size - groups - best.x.size - n_lin, 1)
+        residual_variance = float(residual @ residual) / dof
+        jac = best.jac
+        # pinv: a parameter the crop does not constrain (the arm of a hidden cap, say) has a zero
+        # column and must not make the centre's variance undefined
+        cov_q = residual_variance * np.linalg.pinv(jac.T @ jac, rcond=1e-12, hermitian=True)
+        if _centre_unconstrained(jac):  # pinv would give such a centre a variance of 0
+            cov_q[:2, :2] = np.inf
+        cx, cy, phi1, phi2, s, arms_fit, p = model.unpack(best.x)
+        cov = np.zeros((4, 4))
+        cov[:2, :2] = cov_q[:2, :2]
+        if geometry is None:
+            cov[2:, 2:] = cov_q[7:9, 7:9]
+            cov[:2, 2:] = cov_q[:2, 7:9]
+            cov[2:, :2] = cov_q[7:9, :2]
+        amplitudes = dict(zip(model.linear_names(), (float(c) for c in coef)))
+        arm_amplitudes, arm_signals = _arm_figures(model, best.x, m, geom, coef, residual)
+        return ReliefFit(centre=np.array([cx, cy]), p=np.asarray(p, dtype=np.float64), cov=cov, phis=(phi1, phi2),
+                         s=float(s), arms=tuple(float(a) for a in arms_fit), geometry=geom, amplitudes=amplitudes,
+                         residual_variance=residual_variance, n_pixels=int(residual.size),
+                         success=bool(best.success or best.status == STOPPED),  # stopped by _CentreSettled
+                         view=geometry is not None,
+                         quality={"relief_nfev": float(best.nfev),
+                                  "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},
+                         arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)
+    except np.linalg.LinAlgError:  # a design the few usable pixels cannot determine (a box all but clipped)
+        return SINGULAR_REASON
 
 
 def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geometry: list[BarGeometry],
@@ -474,7 +480,8 @@ def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geom
     Returns
     -------
     (n,) float residuals on the noise's scale, one per ``use`` pixel (a pixel map's projection
-    undone, :meth:`_Relief.unweighted`), or None where fewer than 40 pixels are used.
+    undone, :meth:`_Relief.unweighted`), or None where fewer than 40 pixels are used or they
+    cannot determine the amplitudes.
     """
     mask = np.asarray(use, dtype=bool).ravel()
     if mask.sum() < 40:
@@ -484,4 +491,7 @@ def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geom
     model = _Relief(xx[mask], yy[mask], pixels.ravel()[mask], dims, geometry, np.asarray(fit.p, np.float64), free_top,
                     kernel=relief_kernel(backend), stokes_factors=factors, cells=groups, fixed_columns=fixed)
     q = np.array([fit.centre[0], fit.centre[1], *fit.phis, fit.s, *fit.arms], dtype=np.float64)
-    return model.unweighted(model.residual(q))
+    try:
+        return model.unweighted(model.residual(q))
+    except np.linalg.LinAlgError:  # these pixels cannot determine the amplitudes
+        return None

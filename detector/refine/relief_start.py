@@ -8,11 +8,16 @@ a view, every base offset), and the best offsets start the 2-D fit. The compiled
 (:func:`detector.refine._numba.relief.bar_grid_costs`) computes the same costs as the
 numpy code here, which is its reference (``tests/detector/refine/test_relief_model.py``).
 
+:func:`box_centre_start` starts the mosaic's fit (:mod:`detector.refine.mosaic`) from the
+box alone where every per-angle fit ended far from the box's centre.
+
 Convention: pixels
     As :mod:`detector.refine.relief`: crop-local pixel-centre coordinates.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -112,3 +117,81 @@ def bar_offsets_grid(xx, yy, data, start, s: float, dims, geometry, candidates: 
         offsets.append([d0 for _, d0, _ in distinct])
         base_offsets.append([b0 for _, _, b0 in distinct])
     return offsets, base_offsets
+
+
+@dataclass(frozen=True)
+class BoxStart:
+    """A relief fit's start from the box alone (:func:`box_centre_start`), in the fields the
+    mosaic's fit reads from a per-angle :class:`~detector.refine.relief.ReliefFit`: the
+    centre (2,) crop-local to ``origin`` (per-angle px), the axes (radians, y down), the
+    blur ``s`` (px, the pixel's area included) and the arms ``(l1+, l1-, l2+, l2-)`` px."""
+
+    centre: np.ndarray
+    phis: tuple[float, float]
+    s: float
+    arms: tuple[float, float, float, float]
+    origin: tuple[float, float]
+
+
+#: the axes' scan of :func:`box_centre_start`: its step (degrees), the lines' offsets from
+#: the box's centre (px: the walls lie a bar's half width and |p| beside the top face's axis)
+#: and the blur (px) of the image before the lines are summed (their width)
+BOX_START_STEP_DEG = 0.5
+BOX_START_OFFSETS = np.arange(-4.0, 4.001, 0.5)
+BOX_START_BLUR = 1.5
+BOX_START_S = 1.0  # the start's blur, px (the pixel's area included)
+
+
+def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
+    """A start at the box's centre, for a marker whose per-angle fits all ended far from it.
+
+    The first bar's direction is the one whose line through the box's centre (at the best
+    of :data:`BOX_START_OFFSETS` beside it), together with the line the view makes
+    perpendicular to it on the panel, collects the most of the blurred ``image`` (DoLP,
+    whose walls are bright); the arms are the marker's half size at the view's scale there.
+    Measured on ``scenes/paper.yaml``'s seed 4049 (development data): the axes within 2.5
+    degrees of the truth where every per-angle start had ended 10-25 px away.
+
+    Parameters
+    ----------
+    image : (H, W) per-angle image (NaN: missing, read as 0).
+    box : ``(x0, y0, x1, y1)`` per-angle px.
+    view : a :class:`~detector.refine.view.MarkerView` (its ``perpendicular``,
+        ``bar_geometry`` and ``dims``).
+
+    Returns
+    -------
+    :class:`BoxStart`, or None where the view's ray misses the panel.
+    """
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    x0, y0, x1, y1 = (float(v) for v in box)
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    half = 0.5 * min(x1 - x0, y1 - y0)
+    pad = half + float(np.max(np.abs(BOX_START_OFFSETS))) + 3.0 * BOX_START_BLUR + 2.0
+    c0, r0 = max(int(np.floor(cx - pad)), 0), max(int(np.floor(cy - pad)), 0)
+    crop = np.asarray(image[r0:int(np.ceil(cy + pad)) + 1, c0:int(np.ceil(cx + pad)) + 1], dtype=np.float64)
+    smooth = gaussian_filter(np.where(np.isfinite(crop), crop, 0.0), BOX_START_BLUR)
+    thetas = np.deg2rad(np.arange(0.0, 180.0, BOX_START_STEP_DEG))
+    t = np.arange(-half, half + 1e-9, 0.5)
+    cos, sin = np.cos(thetas)[:, None, None], np.sin(thetas)[:, None, None]
+    d, t = BOX_START_OFFSETS[None, :, None], t[None, None, :]
+    xs, ys = cx - c0 + t * cos - d * sin, cy - r0 + t * sin + d * cos
+    sums = map_coordinates(smooth, [ys.ravel(), xs.ravel()], order=1, mode="constant").reshape(xs.shape).sum(axis=2)
+    line = sums.max(axis=1)  # per direction, its best line beside the centre
+    best, phis = -np.inf, None
+    for i, theta in enumerate(thetas):
+        other = view.perpendicular(cx, cy, float(theta))
+        if other is None:
+            return None
+        k = int(round(np.rad2deg(other % np.pi) / BOX_START_STEP_DEG)) % len(thetas)
+        if line[i] + line[k] > best:
+            best, phis = line[i] + line[k], (float(theta), float(other))
+    geometry = view.bar_geometry(cx, cy, phis)
+    if geometry is None:
+        return None
+    dims = view.dims
+    arms = [0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry]
+    origin = (float(round(cx)), float(round(cy)))
+    return BoxStart(centre=np.array([cx - origin[0], cy - origin[1]]), phis=phis, s=BOX_START_S,
+                    arms=(arms[0], arms[0], arms[1], arms[1]), origin=origin)

@@ -21,6 +21,7 @@ Convention: pixels
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -298,13 +299,19 @@ def view_for_capture(capture, view_file=None, crop_origin: tuple[int, int] = (0,
         return None  # a sample folder whose meta.json records no camera pose carries no view
     view = view_from_sample_meta(meta, str(source), pose=view_file is None)
     x0, y0 = crop_origin
-    if x0 or y0:  # per-angle pixels are half the sensor's
-        K = view.K.copy()
-        K[0, 2] -= x0 / 2.0
-        K[1, 2] -= y0 / 2.0
-        view = (CameraIntrinsics(K, view.dist, view.dims) if isinstance(view, CameraIntrinsics)
-                else MarkerView(K, view.dist, view.world_to_camera, view.curvature_radius_mm, view.dims))
-    return view
+    return shifted_view(view, x0 / 2.0, y0 / 2.0)  # per-angle pixels are half the sensor's
+
+
+def shifted_view(view, ox: float, oy: float):
+    """The view of a crop whose per-angle pixel ``(0, 0)`` is the image's ``(ox, oy)``: a
+    :class:`MarkerView` or :class:`CameraIntrinsics` with its principal point moved by
+    ``-(ox, oy)``; any other view (None, :class:`LocalView`, the same everywhere) as it is."""
+    if (ox == 0 and oy == 0) or not isinstance(view, (MarkerView, CameraIntrinsics)):
+        return view
+    K = view.K.copy()
+    K[0, 2] -= ox
+    K[1, 2] -= oy
+    return dataclasses.replace(view, K=K)
 
 
 @dataclass(frozen=True)

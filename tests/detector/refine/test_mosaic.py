@@ -325,7 +325,7 @@ def test_the_speculative_fits_beside_the_needed_ones_change_nothing(rng, monkeyp
 
     mosaic, box, c, p = _twill_case(rng, 40.0, 5.0)
     view, params = LocalView(tuple(p), K_SCALE), ModelParams()
-    starts, _ = mosaic_module._start_fits(mosaic_module.per_angle_images(mosaic, LAYOUT, None), box, params, view)
+    starts, _, _ = mosaic_module._start_fits(mosaic_module.per_angle_images(mosaic, LAYOUT, None), box, params, view)
     keys, calls = [], []
 
     def stand_in(prepared, box, view, params):

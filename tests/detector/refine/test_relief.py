@@ -604,3 +604,19 @@ def test_the_shift_limit_at_half_resolution_stays_four_pixels():
     assert max_relief_shift(fit_at(K_SCALE), DIMS, params) == 4.0  # 1.2 mm x 3.29 = 3.95 px < 4
     assert max_relief_shift(fit_at(2 * K_SCALE), DIMS, params) == pytest.approx(1.2 * 2 * K_SCALE)
     assert max_relief_shift(fit_at(1.0), DIMS, params) == 4.0
+
+
+def test_relief_fit_says_why_where_its_pixels_cannot_determine_the_model(rng):
+    """Pixels that cannot determine the model's linear part (here 60 of them at one place,
+    so the background plane's slopes are the constant's multiples; in the renders, a box
+    all but clipped by the ring light's reflection) give a reason, not a LinAlgError from
+    the singular normal equations: a failed fit returns a reason, it does not raise."""
+    from detector.refine.relief import SINGULAR_REASON, ReliefStart, fit_relief
+    from detector.refine.view import BarGeometry
+
+    n = 60
+    xx, yy = np.full(n, 40.0), np.full(n, 40.0)
+    pixels = 1.0 + rng.normal(0.0, 0.01, n)
+    geometry = [BarGeometry(1.6, 0.4, 0.5), BarGeometry(1.6, 0.4, -0.3)]
+    start = ReliefStart(40.2, 39.9, 0.3, 0.3 + math.pi / 2, 0.7, (30.0, 30.0, 30.0, 30.0))
+    assert fit_relief(pixels, np.ones(n, bool), xx, yy, start, DIMS, geometry) == SINGULAR_REASON
