@@ -19,9 +19,11 @@ the same mosaic, accepted or not (:func:`detector.refine.model.refine_model`'s
 :data:`START_RADIUS` of the box's centre ranked by the residual there; from the
 best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest residual
 kept. A box too saturated for the per-angle fits is started from its clipped images
-(:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); where every start ended far
-from the box's centre, the box's own start is fitted (:data:`BOX_START`). Each is judged on its own: its centre's sigma, its shift from the start, its
-residuals' robust sigma against the raw pixels' noise, four arms of one strength.
+(:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); the box's own start
+(:data:`BOX_START`, off by default: measured, not adopted) can be fitted where every start
+ended far from the box's centre. Each is judged on its own: its centre's sigma, its shift
+from the start, its residuals' robust sigma against the raw pixels' noise, four arms of one
+strength.
 
 A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
 relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md);
@@ -108,9 +110,11 @@ MOSAIC_HOPS = 3
 MAX_SKEW_DEG = 2.0
 #: when to fit from the box's own start (:func:`~detector.refine.relief_start.box_centre_start`):
 #: "far" where no per-angle start lies within START_RADIUS of the box's centre, "rejected"
-#: also where every fit from the per-angle starts was rejected, "off" never; chosen on
-#: ``scenes/paper.yaml``'s seeds 2024, 4049 and 4051 (development data, docs/validation.md)
-BOX_START = "far"
+#: also where every fit from the per-angle starts was rejected, "off" never. Measured on
+#: ``scenes/paper.yaml``'s seeds 2024, 4049 and 4051 (development data, docs/validation.md):
+#: "far" put 1 of its 3 such markers within 0.5 px and kept 2 at 0.76-0.78 px; "rejected"
+#: gained on ground-truth boxes (whose centre is the answer) and nothing on a detector's
+BOX_START = "off"
 BOX_START_NAME = "box centre"
 #: where a start image's crop is too saturated for a fit, fit its clipped image instead
 #: (:func:`~detector.refine.mosaic_images.clipped_start_images`; chosen on the same sets)
@@ -234,8 +238,8 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     wall: the error is then ~|p|, and the mosaic's fit from there stays there), ranked by
     the residual at the start (one evaluation each), is fitted in that order until
     :data:`MOSAIC_FITS` are accepted; the accepted fit that explains the pixels best is kept.
-    Where no start lies within :data:`START_RADIUS` of the box's centre (and, as
-    :data:`BOX_START` says, where every fit was rejected), the box's own start
+    With :data:`BOX_START` "far", where no start lies within :data:`START_RADIUS` of the
+    box's centre (with "rejected", also where every fit was rejected), the box's own start
     (:func:`~detector.refine.relief_start.box_centre_start` on the per-angle ``dolp``) is fitted."""
     probes, reason, tried, far = [], "", [], 0
 

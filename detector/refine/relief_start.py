@@ -148,7 +148,8 @@ def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
     The first bar's direction is the one whose line through the box's centre (at the best
     of :data:`BOX_START_OFFSETS` beside it), together with the line the view makes
     perpendicular to it on the panel, collects the most of the blurred ``image`` (DoLP,
-    whose walls are bright); the arms are the marker's half size at the view's scale there.
+    whose walls are bright); the arms are the marker's half size at the view's scale along
+    each bar (the scale across the other bar).
     Measured on ``scenes/paper.yaml``'s seed 4049 (development data): the axes within 2.5
     degrees of the truth where every per-angle start had ended 10-25 px away.
 
@@ -191,7 +192,8 @@ def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
     if geometry is None:
         return None
     dims = view.dims
-    arms = [0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry]
+    # along bar j the scale is the one across the other bar (its top face's width)
+    arms = [0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry[::-1]]
     origin = (float(round(cx)), float(round(cy)))
     return BoxStart(centre=np.array([cx - origin[0], cy - origin[1]]), phis=phis, s=BOX_START_S,
                     arms=(arms[0], arms[0], arms[1], arms[1]), origin=origin)

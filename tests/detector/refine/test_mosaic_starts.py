@@ -65,12 +65,14 @@ def test_the_box_centre_start_finds_the_bars_directions(rng):
 
 @pytest.mark.parametrize("theta", [15.0, 52.0])
 def test_where_every_start_ended_far_off_the_box_centre_start_finds_the_cross(rng, monkeypatch, theta):
-    """Where every per-angle fit ended far from the box's centre (on a weave's edge, in the
-    renders; made so here by calling every start far), the fit from the box's own start
-    lands on the top face's centre (within 0.1 px); without it the cross is rejected."""
+    """BOX_START "far" (not the default: measured, not adopted, docs/validation.md): where
+    every per-angle fit ended far from the box's centre (on a weave's edge, in the renders;
+    made so here by calling every start far), the fit from the box's own start lands on the
+    top face's centre (within 0.1 px); without it (the default) the cross is rejected."""
     mosaic, box, c, p = _mosaic_case(rng, theta=theta)
     view = LocalView(tuple(p), K_SCALE)
     monkeypatch.setattr(mosaic_module, "_far_from_box_centre", lambda centre, box: True)
+    monkeypatch.setattr(mosaic_module, "BOX_START", "far")
     fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     assert fit.accepted, fit.reason
     assert fit.quality["mosaic_start"] == len(mosaic_module.START_IMAGES)  # the box's start
