@@ -17,8 +17,8 @@ import numpy as np
 from detector.refine.common import robust_noise_sigma
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
-__all__ = ["START_IMAGES", "TEXTURE_PX", "box_texture", "clipped_start_images", "mosaic_noise_sigma", "per_angle_images",
-           "stokes_factors", "texture_background"]
+__all__ = ["START_IMAGES", "TEXTURE_PX", "box_texture", "clipped_start_images", "mosaic_noise_sigma",
+           "per_angle_images", "stokes_factors", "texture_background"]
 
 #: the per-angle images whose relief fits start the mosaic's, in this order
 START_IMAGES = ("s0", "dolp")
