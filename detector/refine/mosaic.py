@@ -64,7 +64,7 @@ from detector.refine.model import NONFINITE_REASON, ModelParams, refine_model
 from detector.refine.mosaic_images import (START_IMAGES, TEXTURE_PX, box_texture, clipped_start_images,
                                           mosaic_noise_sigma, per_angle_images, stokes_factors, texture_background)
 from detector.refine.relief import ReliefStart, fit_relief, relief_residuals
-from detector.refine.relief_start import box_centre_start
+from detector.refine.relief_start import box_centre_start, with_view_arms
 from detector.refine.view import MarkerView, shifted_view
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
@@ -119,6 +119,11 @@ BOX_START_NAME = "box centre"
 #: where a start image's crop is too saturated for a fit, fit its clipped image instead
 #: (:func:`~detector.refine.mosaic_images.clipped_start_images`; chosen on the same sets)
 CLIPPED_STARTS = True
+#: where every fit is rejected, fit the near starts again with the view's arms
+#: (:func:`~detector.refine.relief_start.with_view_arms`): a per-angle fit run off the cross
+#: leaves arms at the 2 px bound or of 1e2-1e9 px, and the band laid along them misses an arm
+#: or spans the crop (docs/validation.md, session 22)
+VIEW_ARMS_RETRY = True
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 #: run the plain fit first and the texture-tolerant one only where it is rejected (until
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
@@ -241,7 +246,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     With :data:`BOX_START` "far", where no start lies within :data:`START_RADIUS` of the
     box's centre (with "rejected", also where every fit was rejected), the box's own start
     (:func:`~detector.refine.relief_start.box_centre_start` on the per-angle ``dolp``) is fitted."""
-    probes, reason, tried, far = [], "", [], 0
+    probes, reason, tried, far, near = [], "", [], 0, []
 
     def probe_from(name, start_fit, origin, shift):
         nonlocal reason
@@ -260,6 +265,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
             far += 1
             continue
         tried.append(centre)
+        near.append((name, start_fit, origin, shift))
         probe_from(name, start_fit, origin, shift)
     box_tried = False
 
@@ -281,18 +287,30 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
 
     if not probes and BOX_START != "off" and dolp is not None:  # every start far off: the box's own
         probe_box()
-    accepted, ranked = [], [item[2:] for item in sorted(probes, key=lambda item: item[:2])]
-    while ranked and len(accepted) < MOSAIC_FITS:
-        # the next fits that could complete MOSAIC_FITS, at once, and where fewer are needed
-        # than there are threads, the next-ranked ones beside them (speculatively: a result is
-        # used only while MOSAIC_FITS are not yet accepted, in rank order), so the outcome is
-        # the one-by-one loop's, to the bit (tested)
-        width = max(MOSAIC_FITS - len(accepted), MOSAIC_FIT_THREADS)
-        batch, ranked = ranked[:width], ranked[width:]
-        for (name, prepared), (outcome, relief) in zip(batch, _fit_all(batch, box, view, params)):
-            if len(accepted) == MOSAIC_FITS:
-                break  # a fit the one-by-one loop would not have made
-            judged(name, prepared, outcome, relief)
+
+    def fit_ranked(candidates):
+        ranked = [item[2:] for item in sorted(candidates, key=lambda item: item[:2])]
+        while ranked and len(accepted) < MOSAIC_FITS:
+            # the next fits that could complete MOSAIC_FITS, at once, and where fewer are needed
+            # than there are threads, the next-ranked ones beside them (speculatively: a result
+            # is used only while MOSAIC_FITS are not yet accepted, in rank order), so the outcome
+            # is the one-by-one loop's, to the bit (tested)
+            width = max(MOSAIC_FITS - len(accepted), MOSAIC_FIT_THREADS)
+            batch, ranked = ranked[:width], ranked[width:]
+            for (name, prepared), (outcome, relief) in zip(batch, _fit_all(batch, box, view, params)):
+                if len(accepted) == MOSAIC_FITS:
+                    break  # a fit the one-by-one loop would not have made
+                judged(name, prepared, outcome, relief)
+
+    accepted = []
+    fit_ranked(probes)
+    if not accepted and VIEW_ARMS_RETRY:  # every fit rejected: the near starts again, the view's arms
+        n_probes = len(probes)
+        for name, start_fit, origin, shift in near:
+            start = with_view_arms(start_fit, origin, view)
+            if start is not None:
+                probe_from(name, start, origin, shift)
+        fit_ranked(probes[n_probes:])
     if not accepted and BOX_START == "rejected" and not box_tried and dolp is not None:
         n_probes = len(probes)  # every fit from the per-angle starts rejected: the box's own
         probe_box()

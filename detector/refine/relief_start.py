@@ -120,11 +120,12 @@ def bar_offsets_grid(xx, yy, data, start, s: float, dims, geometry, candidates: 
 
 
 @dataclass(frozen=True)
-class BoxStart:
-    """A relief fit's start from the box alone (:func:`box_centre_start`), in the fields the
-    mosaic's fit reads from a per-angle :class:`~detector.refine.relief.ReliefFit`: the
-    centre (2,) crop-local to ``origin`` (per-angle px), the axes (radians, y down), the
-    blur ``s`` (px, the pixel's area included) and the arms ``(l1+, l1-, l2+, l2-)`` px."""
+class GivenStart:
+    """A relief fit's start given field by field (:func:`box_centre_start`, a per-angle start
+    with the view's arms: :func:`with_view_arms`), in the fields the mosaic's fit reads from a
+    per-angle :class:`~detector.refine.relief.ReliefFit`: the centre (2,) crop-local to
+    ``origin`` (per-angle px), the axes (radians, y down), the blur ``s`` (px, the pixel's
+    area included) and the arms ``(l1+, l1-, l2+, l2-)`` px."""
 
     centre: np.ndarray
     phis: tuple[float, float]
@@ -142,7 +143,7 @@ BOX_START_BLUR = 1.5
 BOX_START_S = 1.0  # the start's blur, px (the pixel's area included)
 
 
-def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
+def box_centre_start(image: np.ndarray, box, view) -> GivenStart | None:
     """A start at the box's centre, for a marker whose per-angle fits all ended far from it.
 
     The first bar's direction is the one whose line through the box's centre (at the best
@@ -162,7 +163,7 @@ def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
 
     Returns
     -------
-    :class:`BoxStart`, or None where the view's ray misses the panel.
+    :class:`GivenStart`, or None where the view's ray misses the panel.
     """
     from scipy.ndimage import gaussian_filter, map_coordinates
 
@@ -188,12 +189,34 @@ def box_centre_start(image: np.ndarray, box, view) -> BoxStart | None:
         k = int(round(np.rad2deg(other % np.pi) / BOX_START_STEP_DEG)) % len(thetas)
         if line[i] + line[k] > best:
             best, phis = line[i] + line[k], (float(theta), float(other))
-    geometry = view.bar_geometry(cx, cy, phis)
+    arms = view_arms(view, cx, cy, phis)
+    if arms is None:
+        return None
+    origin = (float(round(cx)), float(round(cy)))
+    return GivenStart(centre=np.array([cx - origin[0], cy - origin[1]]), phis=phis, s=BOX_START_S, arms=arms,
+                      origin=origin)
+
+
+def view_arms(view, x: float, y: float, phis) -> tuple[float, float, float, float] | None:
+    """The arms ``(l1+, l1-, l2+, l2-)`` (px) of a cross at ``(x, y)`` (per-angle px) with
+    axes ``phis``: the marker's half size at the view's scale along each bar (the scale across
+    the other bar: its top face's width over the bar width); None where the ray misses."""
+    geometry = view.bar_geometry(x, y, phis)
     if geometry is None:
         return None
     dims = view.dims
-    # along bar j the scale is the one across the other bar (its top face's width)
-    arms = [0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry[::-1]]
-    origin = (float(round(cx)), float(round(cy)))
-    return BoxStart(centre=np.array([cx - origin[0], cy - origin[1]]), phis=phis, s=BOX_START_S,
-                    arms=(arms[0], arms[0], arms[1], arms[1]), origin=origin)
+    l1, l2 = (0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry[::-1])
+    return (l1, l1, l2, l2)
+
+
+def with_view_arms(start, origin, view) -> GivenStart | None:
+    """A per-angle start (``start``: its ``centre`` crop-local to ``origin``, ``phis``) with
+    the view's arms (:func:`view_arms`) and the blur :data:`BOX_START_S`: where a per-angle
+    fit ran off the cross its arms are 2 px (the bound) or 1e2-1e9 px, and the mosaic's band,
+    laid along them, then misses an arm or spans the whole crop. None where the ray misses."""
+    centre = np.asarray(start.centre, dtype=np.float64)
+    arms = view_arms(view, origin[0] + centre[0], origin[1] + centre[1], start.phis)
+    if arms is None:
+        return None
+    return GivenStart(centre=centre, phis=tuple(start.phis), s=BOX_START_S, arms=arms,
+                      origin=(float(origin[0]), float(origin[1])))

@@ -96,6 +96,7 @@ def test_where_every_fit_was_rejected_the_box_centre_start_is_tried(rng, monkeyp
     start = ReliefFit(centre=off, p=np.zeros(2), cov=np.zeros((4, 4)), phis=wrong, s=0.8, arms=(30.0,) * 4,
                       geometry=[], amplitudes={}, residual_variance=1.0, n_pixels=0, success=True, view=True)
     monkeypatch.setattr(mosaic_module, "_start_fits", lambda *args: ([("s0", start, (0.0, 0.0))], [], None))
+    monkeypatch.setattr(mosaic_module, "VIEW_ARMS_RETRY", False)
     monkeypatch.setattr(mosaic_module, "BOX_START", "far")
     far = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     assert not far.accepted, (far.x - c[0], far.y - c[1])
@@ -103,4 +104,27 @@ def test_where_every_fit_was_rejected_the_box_centre_start_is_tried(rng, monkeyp
     fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     assert fit.accepted, fit.reason
     assert fit.quality["mosaic_start"] == len(mosaic_module.START_IMAGES)
+    assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
+
+
+@pytest.mark.parametrize("arms", [(30.0, 31.0, 2.0, 2.0), (2.0, 29.0, 1e7, 30.0)])
+def test_a_start_whose_arms_ran_off_is_fitted_again_with_the_views_arms(rng, monkeypatch, arms):
+    """A per-angle start at the right place and axes whose arms ran off (one bar's at the
+    2 px bound, or one of 1e7 px and one of 2: seen in the renders) lays the mosaic's band
+    along those arms, and its fit is rejected (made so here; checked); where every fit is
+    rejected the near starts are fitted again with the view's arms (VIEW_ARMS_RETRY), which
+    lands on the top face's centre (within 0.1 px)."""
+    from detector.refine.relief import ReliefFit
+
+    mosaic, box, c, p, phis = _mosaic_case(rng, theta=25.0, with_axes=True, weave=True)
+    view = LocalView(tuple(p), K_SCALE)
+    start = ReliefFit(centre=c + 0.3, p=np.zeros(2), cov=np.zeros((4, 4)), phis=phis, s=0.8, arms=arms,
+                      geometry=[], amplitudes={}, residual_variance=1.0, n_pixels=0, success=True, view=True)
+    monkeypatch.setattr(mosaic_module, "_start_fits", lambda *args: ([("dolp", start, (0.0, 0.0))], [], None))
+    monkeypatch.setattr(mosaic_module, "VIEW_ARMS_RETRY", False)
+    before = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    assert not before.accepted, (before.x - c[0], before.y - c[1])
+    monkeypatch.setattr(mosaic_module, "VIEW_ARMS_RETRY", True)
+    fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    assert fit.accepted, fit.reason
     assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
