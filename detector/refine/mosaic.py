@@ -18,8 +18,10 @@ the same mosaic, accepted or not (:func:`detector.refine.model.refine_model`'s
 ``relief_fits``), each as it is and moved by the view's p, those within
 :data:`START_RADIUS` of the box's centre ranked by the residual there; from the
 best-ranked until :data:`MOSAIC_FITS` are accepted, the one with the smallest residual
-kept. A box too saturated for the per-angle fits is started from its clipped images
-(:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); the box's own start
+kept; where every fit is rejected, the same starts are fitted again with the view's arms
+(:data:`VIEW_ARMS_RETRY`: a per-angle fit run off the cross leaves its arms at the bound or
+far beyond the marker). A box too saturated for the per-angle fits is started from its
+clipped images (:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); the box's own start
 (:data:`BOX_START`, off by default: measured, not adopted) can be fitted where every start
 ended far from the box's centre. Each is judged on its own: its centre's sigma, its shift
 from the start, its residuals' robust sigma against the raw pixels' noise, four arms of one
