@@ -67,7 +67,9 @@ def command(captures, model_path, camera_path, out_path, score_threshold, refine
     the fast detector fits dots too (top-face centre; the box becomes the fitted outline's,
     the network's kept as "network_bbox"; --no-fit-dots: box centres). Pixels at the
     camera's maximum DN (in any frame of a burst) are left out of the refinement, as
-    `moldsim score` leaves them: a mostly clipped box is rejected, saying so. The old form
+    `moldsim score` leaves them (on the raw mosaic a mostly clipped box's fit is started
+    from the clipped images and fits the unclipped walls; on DoLP or S0 it is rejected,
+    saying so). The old form
     `moldsim detect MODEL.pt CAPTURE...` still works.
     """
     import json
