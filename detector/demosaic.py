@@ -110,6 +110,19 @@ def any_in_superpixel(mask: np.ndarray) -> np.ndarray:
     return mask[0::2, 0::2] | mask[0::2, 1::2] | mask[1::2, 0::2] | mask[1::2, 1::2]
 
 
+def crop_mosaic(mosaic: np.ndarray, box, margin: float = 0.0):
+    """The raw mosaic's superpixels of ``box`` (per-angle px, grown by ``margin`` on every
+    side, clipped to the image): ``(sub (2h, 2w) view, (ox, oy))`` with ``(ox, oy)`` the
+    per-angle position of its superpixel (0, 0). Cut at even mosaic rows and columns, so
+    the crop keeps the mosaic's layout."""
+    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
+    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
+    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
+    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
+    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
+    return mosaic[2 * y0: 2 * y1, 2 * x0: 2 * x1], (x0, y0)
+
+
 def saturated_as_nan(image: np.ndarray, saturated: np.ndarray | None) -> np.ndarray:
     """A per-angle ``image`` (H/2, W/2) with NaN where :func:`any_in_superpixel` of the
     mosaic's (H, W) ``saturated`` mask is set (the refiners treat NaN pixels as missing), or

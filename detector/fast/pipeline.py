@@ -53,13 +53,6 @@ def _per_angle_crop(mosaic, layout, box, image: str, black_level: float, saturat
     return saturated_as_nan(crop, saturated_crop), (ox, oy), (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
 
 
-def _shift_view(view, ox: int, oy: int):
-    """A :class:`detector.refine.view.MarkerView` for a crop at per-angle ``(ox, oy)``."""
-    from detector.refine.view import shifted_view
-
-    return shifted_view(view, ox, oy)
-
-
 class FastDetector:
     """A loaded fast detector (:func:`detector.fast.net.load_fast`).
 
@@ -307,6 +300,7 @@ class FastDetector:
         the frame's per-angle px, or ``fallback`` with the refiner's reason for rejecting it;
         ``saturated`` (the mosaic's shape, or None) left out."""
         from detector.refine import refine_cross
+        from detector.refine.view import shifted_view
 
         sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
         if image == "mosaic":  # the relief fit on the raw pixels of the box (detector.refine.mosaic)
@@ -315,10 +309,10 @@ class FastDetector:
             sub, (ox, oy) = crop_mosaic(mosaic, box, REFINE_MARGIN_PX)
             local = (box[0] - ox, box[1] - oy, box[2] - ox, box[3] - oy)
             fit = refine_cross_mosaic(np.asarray(sub, dtype=np.float64) - black_level, layout, local,
-                                      _shift_view(view, ox, oy), saturated=sat)
+                                      shifted_view(view, ox, oy), saturated=sat)
         else:
             crop, (ox, oy), local = _per_angle_crop(mosaic, layout, box, image, black_level, sat)
-            fit = refine_cross(crop, local, method=method, view=_shift_view(view, ox, oy))
+            fit = refine_cross(crop, local, method=method, view=shifted_view(view, ox, oy))
         if fit.accepted and np.isfinite(fit.x) and np.isfinite(fit.y):
             return np.array([fit.x + ox, fit.y + oy]), True, ""
         return fallback, False, fit.reason or "rejected (the refiner gave no reason)"
@@ -330,11 +324,12 @@ class FastDetector:
         DoLP (S0 where ``image`` is "s0"; the raw mosaic has no dot fit) and the fitted
         silhouette's box (per-angle xyxy), or ``fallback``, the reason and None."""
         from detector.refine.dot import refine_dot
+        from detector.refine.view import shifted_view
 
         sat = None if saturated is None else crop_mosaic(saturated, box, REFINE_MARGIN_PX)[0]
         crop, (ox, oy), local = _per_angle_crop(mosaic, layout, box, "s0" if image == "s0" else "dolp", black_level,
                                                 sat)
-        fit = refine_dot(np.asarray(crop, dtype=np.float64), local, _shift_view(view, ox, oy))
+        fit = refine_dot(np.asarray(crop, dtype=np.float64), local, shifted_view(view, ox, oy))
         if fit.accepted:
             sb = fit.silhouette_box
             outline = np.array([sb[0] + ox, sb[1] + oy, sb[2] + ox, sb[3] + oy])

@@ -32,6 +32,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from detector.demosaic import crop_mosaic
 from moldsim.conventions import check_layout
 
 #: Sensor distance between the centres of two grid pixels of the network input (mm):
@@ -147,19 +148,6 @@ def network_input(mosaic: np.ndarray, layout, factor: int, black_level: float = 
 def grid_to_per_angle(xy, factor: int) -> np.ndarray:
     """Grid coordinates -> per-angle coordinates: ``f (x + 0.5) - 0.5`` (see Convention)."""
     return float(factor) * (np.asarray(xy, dtype=np.float64) + 0.5) - 0.5
-
-
-def crop_mosaic(mosaic: np.ndarray, box, margin: float = 0.0):
-    """The raw mosaic's superpixels of ``box`` (per-angle px, grown by ``margin`` on every
-    side, clipped to the image): ``(sub (2h, 2w) view, (ox, oy))`` with ``(ox, oy)`` the
-    per-angle position of its superpixel (0, 0). Cut at even mosaic rows and columns, so
-    the crop keeps the mosaic's layout."""
-    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
-    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
-    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
-    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
-    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
-    return mosaic[2 * y0: 2 * y1, 2 * x0: 2 * x1], (x0, y0)
 
 
 def crop_image(mosaic: np.ndarray, layout, box, name: str = "dolp", black_level: float = 0.0,

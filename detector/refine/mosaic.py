@@ -316,9 +316,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     if not accepted and BOX_START == "rejected" and not box_tried and dolp is not None:
         n_probes = len(probes)  # every fit from the per-angle starts rejected: the box's own
         probe_box()
-        if len(probes) > n_probes:
-            name, prepared = probes[-1][2:]
-            judged(name, prepared, *_fit_and_judge(prepared, box, view, params))
+        fit_ranked(probes[n_probes:])
     if not probes and far and not reason:
         reason = (f"no start within {START_RADIUS:g} of the box's side of its centre "
                   f"({far} start fit{'s' if far > 1 else ''} further)")

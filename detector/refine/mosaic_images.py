@@ -70,13 +70,12 @@ def clipped_start_images(mosaic: np.ndarray, layout, box, margin: float) -> tupl
     the panel and the top face clipped, the walls, darker, not; ``scenes/paper.yaml``): there
     the NaN-masked images leave too few pixels for a start fit, while in the clipped ones the
     walls still draw the cross. Only the starts use them; the mosaic's fit leaves the
-    saturated pixels out. Cut at even mosaic rows and columns (the layout kept)."""
-    h, w = mosaic.shape[0] // 2, mosaic.shape[1] // 2
-    x0 = int(np.clip(np.floor(box[0] - margin), 0, w - 1))
-    y0 = int(np.clip(np.floor(box[1] - margin), 0, h - 1))
-    x1 = int(np.clip(np.ceil(box[2] + margin) + 1, x0 + 1, w))
-    y1 = int(np.clip(np.ceil(box[3] + margin) + 1, y0 + 1, h))
-    return per_angle_images(mosaic[2 * y0:2 * y1, 2 * x0:2 * x1], layout, None), (x0, y0)
+    saturated pixels out. Cut at even mosaic rows and columns (the layout kept:
+    :func:`detector.demosaic.crop_mosaic`)."""
+    from detector.demosaic import crop_mosaic
+
+    sub, origin = crop_mosaic(mosaic, box, margin)
+    return per_angle_images(sub, layout, None), origin
 
 
 def texture_background(s0: np.ndarray, box) -> tuple[np.ndarray, tuple[int, int]] | None:
