@@ -126,6 +126,12 @@ CLIPPED_STARTS = True
 #: leaves arms at the 2 px bound or of 1e2-1e9 px, and the band laid along them misses an arm
 #: or spans the crop (docs/validation.md, session 22)
 VIEW_ARMS_RETRY = True
+#: the arms' signal-to-noise test against the smaller of the raw pixels' noise (first
+#: differences, :func:`mosaic_noise_sigma`) and the fit's residuals' robust sigma: in a box
+#: mostly saturated (the ring light's reflection on the panel and the top face) the pixels
+#: left are the walls, whose edges the differences read as noise, 2-4.5x the residuals' sigma
+#: (``scenes/paper.yaml``, development data, docs/validation.md, session 23)
+ARM_NOISE_FROM_RESIDUALS = True
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 #: run the plain fit first and the texture-tolerant one only where it is rejected (until
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
@@ -549,4 +555,12 @@ def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: floa
     scale = fit.quality["relief_residual_mad_sigma"]
     chi2 = (scale / noise) ** 2 if noise > 0 else math.inf
     offset = (fit.centre[0] - centre_box[0], fit.centre[1] - centre_box[1])
-    return relief_shared_reason(fit, offset, half_extent, chi2, MOSAIC_MAX_RESIDUAL_SCALE ** 2, noise, params, view)
+    # the arms' signal over the noise: where the residuals' sigma (per degree of freedom: a
+    # cell's free constant takes one of its few unclipped pixels' four) is below the
+    # differences' estimate, theirs (ARM_NOISE_FROM_RESIDUALS)
+    dof = fit.quality.get("relief_dof", 0.0)
+    residual_noise = scale * math.sqrt(fit.n_pixels / dof) if dof > 0 else math.inf
+    arm_noise = min(noise, residual_noise) if ARM_NOISE_FROM_RESIDUALS and residual_noise > 0 else noise
+    fit.quality["mosaic_arm_noise"] = arm_noise
+    return relief_shared_reason(fit, offset, half_extent, chi2, MOSAIC_MAX_RESIDUAL_SCALE ** 2, arm_noise, params,
+                                view)

@@ -455,7 +455,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                          success=bool(best.success or best.status == STOPPED),  # stopped by _CentreSettled
                          view=geometry is not None,
                          quality={"relief_nfev": float(best.nfev),
-                                  "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual))},
+                                  "relief_residual_mad_sigma": _mad_sigma(model.unweighted(residual)),
+                                  "relief_dof": float(dof)},
                          arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)
     except np.linalg.LinAlgError:  # a design the few usable pixels cannot determine (a box all but clipped)
         return SINGULAR_REASON

@@ -42,6 +42,35 @@ def test_a_box_saturated_but_for_the_walls_is_fitted_from_its_clipped_images(rng
     assert not before.accepted and before.reason.startswith("no relief fit to start from"), before.reason
 
 
+def test_in_a_box_saturated_but_for_the_walls_the_arms_are_judged_against_the_pixels_noise(rng, monkeypatch):
+    """Where a box is saturated but for its walls, the raw pixels' first differences
+    (:func:`mosaic_noise_sigma`) read the walls' edges as noise (1.5-2x the drawn noise
+    here); the arms' signal-to-noise test uses the fit's residuals' sigma per degree of
+    freedom instead, which is the drawn noise (1.05-1.11x measured on these cases; bounds
+    0.85-1.2), and the crosses are kept, within 0.1 px; the differences' estimate rejects
+    some as "an arm is too faint" (two of the three when this was written; checked)."""
+    from detector.refine.mosaic_images import mosaic_noise_sigma
+
+    noise_dn, rejected_before = 20.0, 0
+    for _ in range(3):
+        clean, box, c, p = _mosaic_case(rng, noise_dn=0.0, theta=30.0)
+        panel = float(np.median(clean))  # walls at half the contrast, then the noise
+        clipped, mask = _saturate_panel(panel + 0.5 * (clean - panel) + rng.normal(0.0, noise_dn, clean.shape))
+        assert mask.mean() > 0.9
+        rows, cols = slice(int(2 * box[1]), int(2 * box[3])), slice(int(2 * box[0]), int(2 * box[2]))
+        assert mosaic_noise_sigma(np.where(mask, np.nan, clipped)[rows, cols]) > 1.4 * noise_dn
+        view = LocalView(tuple(p), K_SCALE)
+        monkeypatch.setattr(mosaic_module, "ARM_NOISE_FROM_RESIDUALS", True)
+        fit = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+        assert fit.accepted, fit.reason
+        assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
+        assert 0.85 * noise_dn <= fit.quality["mosaic_arm_noise"] <= 1.2 * noise_dn
+        monkeypatch.setattr(mosaic_module, "ARM_NOISE_FROM_RESIDUALS", False)
+        before = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+        rejected_before += (not before.accepted) and before.reason.endswith("an arm is too faint")
+    assert rejected_before >= 1
+
+
 def test_the_box_centre_start_finds_the_bars_directions(rng):
     """On a drawn cross (DoLP-like: bright walls on a dark panel, off-axis p) at a known
     angle, the box's start has its centre at the box's centre and its axes within 1 degree
