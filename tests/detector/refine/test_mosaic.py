@@ -9,59 +9,9 @@ import pytest
 
 from detector.refine import refine_cross
 from detector.refine.mosaic import per_angle_images, refine_cross_mosaic, stokes_factors
-from detector.refine.view import LocalView, MarkerDims
-from detector.testing.synthetic_relief import draw_relief_cross
+from detector.refine.view import LocalView
+from detector.testing.synthetic_mosaic import K_SCALE, LAYOUT, mosaic_cross_case
 
-DIMS = MarkerDims()
-K_SCALE = 3.29  # per-angle px per mm (the default scene at half resolution)
-LAYOUT = ((90, 45), (135, 0))
-
-
-def _twill(shape, tow_px: float, angle_deg: float, levels, rng) -> np.ndarray:
-    """A 2/2 twill weave's S0 on the mosaic's grid: tows ``tow_px`` wide along the weave's two
-    directions at ``angle_deg``, warp on top where ``(i - j) mod 4 < 2`` (the stair steps of
-    a twill), each tow's level one of two ``levels``, edges sharp at the pixel."""
-    rows, cols = np.mgrid[:shape[0], :shape[1]].astype(np.float64)
-    a = math.radians(angle_deg)
-    u = (cols * math.cos(a) + rows * math.sin(a)) / tow_px + rng.uniform(0, 4)
-    v = (-cols * math.sin(a) + rows * math.cos(a)) / tow_px + rng.uniform(0, 4)
-    warp = np.mod(np.floor(u) - np.floor(v), 4) < 2
-    return np.where(warp, levels[0], levels[1])
-
-
-def _mosaic_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: bool = False, theta=None,
-                 weave_angle=None):
-    """A molded cross drawn on the mosaic's own grid (each pixel at its own place, twice the
-    per-angle resolution): S0 with dark walls, S1 and S2 with walls polarized across their
-    direction, mixed per pixel by its polarizer, plus Gaussian noise. Returns the mosaic,
-    the per-angle box, the per-angle top-face centre and p."""
-    c = np.array([40.0, 40.0]) + rng.uniform(-0.5, 0.5, 2)  # per-angle px
-    theta = rng.uniform(0, 90) if theta is None else theta
-    p = rng.uniform(-1.5, 1.5, 2)
-    # each wall (facing +n1, -n1, +n2, -n2) polarized along its own direction in the image
-    normals = [theta + 90, theta - 90, theta + 180, theta]
-    strength = rng.uniform(150.0, 300.0, 4)
-    s1_walls = strength * np.cos(np.deg2rad(2 * np.array(normals)))
-    s2_walls = strength * np.sin(np.deg2rad(2 * np.array(normals)))
-    common = dict(shape=(162, 162), centre=2 * c + 0.5, angles_deg=(theta, theta + 90), bar_width=2 * 0.5 * K_SCALE,
-                  arm_length=2 * 10 * K_SCALE, draft=2 * DIMS.draft_extension_mm * K_SCALE, height_vector=2 * p,
-                  blur_sigma=0.3)
-    s0 = draw_relief_cross(background=2000.0, wall_levels=-rng.uniform(300.0, 700.0, 4), **common)
-    s1 = draw_relief_cross(background=30.0, wall_levels=s1_walls, **common)
-    s2 = draw_relief_cross(background=-10.0, wall_levels=s2_walls, **common)
-    if weave:  # the panel's weave beside the cross (its polarization a few percent), not on it
-        panel = draw_relief_cross(background=0.0, wall_levels=np.ones(4), top_level=1.0, **common) < 1e-3
-        weave_angle = rng.uniform(-10, 10) if weave_angle is None else weave_angle
-        weave_s0 = _twill((162, 162), 20.0, weave_angle, (-400.0, 400.0), rng)
-        s0 = s0 + np.where(panel, weave_s0, 0.0)
-        s1 = s1 + np.where(panel, 0.02 * weave_s0, 0.0)
-    rows, cols = np.mgrid[:162, :162]
-    f = stokes_factors(LAYOUT, rows.ravel(), cols.ravel()).reshape(162, 162, 3)
-    mosaic = f[..., 0] * s0 + f[..., 1] * s1 + f[..., 2] * s2 + rng.normal(0.0, noise_dn, (162, 162))
-    box = (c[0] - 36, c[1] - 36, c[0] + 36, c[1] + 36)
-    if with_axes:  # and the bars' axes, radians in (x, y-down) pixels (theta is counter-clockwise as seen)
-        return mosaic, box, c, p, (-math.radians(theta), -math.radians(theta + 90))
-    return mosaic, box, c, p
 
 
 def test_stokes_factors_give_malus_law():
@@ -82,7 +32,7 @@ def test_mosaic_fit_finds_the_top_face_centre_better_than_the_demosaiced_dolp(rn
     same mosaic (whose false polarization at the walls it fits)."""
     errors, dolp_errors = [], []
     for _ in range(2):  # ~5 s each on one core
-        mosaic, box, c, p = _mosaic_case(rng)
+        mosaic, box, c, p = mosaic_cross_case(rng)
         view = LocalView(tuple(p), K_SCALE)
         fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
         assert fit.accepted, fit.reason
@@ -101,7 +51,7 @@ def test_mosaic_fit_reports_the_scatter_of_its_centre(rng):
     says (the RMS of the standardised errors about their mean, 22 degrees of freedom, within
     0.55-1.5: outside it with probability 1.4e-3 for a right covariance: 6.8e-4 each side). ~40 s."""
     base = np.random.default_rng(11)
-    mosaic0, box, c, p = _mosaic_case(base, noise_dn=0.0)
+    mosaic0, box, c, p = mosaic_cross_case(base, noise_dn=0.0)
     view = LocalView(tuple(p), K_SCALE)
     centres, sigmas = [], []
     for _ in range(12):
@@ -121,7 +71,7 @@ def _twill_case(rng, theta: float, weave_angle: float):
     polarization 2 %; the walls 300-700 DN dark) with 0.3 % of the raw pixels fireflies
     (+3000 DN): the weave's tows are in every raw pixel of the band and not in the relief
     model."""
-    mosaic, box, c, p = _mosaic_case(rng, weave=True, theta=theta, weave_angle=weave_angle)
+    mosaic, box, c, p = mosaic_cross_case(rng, weave=True, theta=theta, weave_angle=weave_angle)
     return mosaic + 3000.0 * (rng.random(mosaic.shape) < 0.003), box, c, p
 
 
@@ -162,7 +112,7 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
     from detector.refine import mosaic as mosaic_module
     from detector.refine.model import ModelParams
 
-    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    mosaic, box, c, p, phis = mosaic_cross_case(rng, with_axes=True)
     view = LocalView(tuple(p), K_SCALE)
     origin = (round(c[0]), round(c[1]))
     across = 2.0 * np.array([-math.sin(phis[0]), math.cos(phis[0])])
@@ -203,7 +153,7 @@ def test_relief_residuals_are_the_fits_own_and_least_at_the_fit(rng, monkeypatch
 
     from detector.refine.relief import relief_residuals
 
-    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    mosaic, box, c, p, phis = mosaic_cross_case(rng, with_axes=True)
     view = LocalView(tuple(p), K_SCALE)
     _, prepared, relief = _fit_started(mosaic, box, view, c, phis, 0.0, 32.9, monkeypatch)
 
@@ -231,7 +181,7 @@ def test_of_two_accepted_fits_the_one_explaining_their_common_band_is_kept(rng, 
     from detector.refine import mosaic as mosaic_module
     from detector.refine.model import ModelParams
 
-    mosaic, box, c, p, phis = _mosaic_case(rng, with_axes=True)
+    mosaic, box, c, p, phis = mosaic_cross_case(rng, with_axes=True)
     view = LocalView(tuple(p), K_SCALE)
     right = _fit_started(mosaic, box, view, c, phis, 0.0, 32.9, monkeypatch, tolerant)
     wrong = _fit_started(mosaic, box, view, c, phis, 2.0, 32.9, monkeypatch, tolerant)
@@ -248,7 +198,7 @@ def test_the_fast_detectors_mosaic_refine_is_the_mosaic_fit_on_the_boxs_raw_pixe
     so the optimum is the same to the optimiser's tolerance)."""
     from detector.fast.pipeline import FastDetector
 
-    mosaic, box, c, p = _mosaic_case(rng)
+    mosaic, box, c, p = mosaic_cross_case(rng)
     view = LocalView(tuple(p), K_SCALE)
     whole = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     centre, ok, reason = FastDetector._refine(mosaic + 64.0, LAYOUT, np.array(box), 64.0, "mosaic", "model", view,
@@ -306,7 +256,7 @@ def test_the_mosaic_fits_on_two_threads_are_those_made_one_by_one(rng, monkeypat
 
     from detector.refine import mosaic as mosaic_module
 
-    for mosaic, box, c, p in (_twill_case(rng, 40.0, 5.0), _mosaic_case(rng)):
+    for mosaic, box, c, p in (_twill_case(rng, 40.0, 5.0), mosaic_cross_case(rng)):
         fits = []
         for threads in (1, 2):
             monkeypatch.setattr(mosaic_module, "MOSAIC_FIT_THREADS", threads)
@@ -368,7 +318,7 @@ def test_the_mosaic_fit_runs_blas_on_one_thread_and_gives_it_back(rng, monkeypat
         return fit_relief(*args, **kwargs)
 
     monkeypatch.setattr(mosaic_module, "fit_relief", spy)
-    mosaic, box, c, p = _mosaic_case(rng)
+    mosaic, box, c, p = mosaic_cross_case(rng)
     with threadpool_limits(limits=2, user_api="blas"):  # as on a 2-core machine by default
         before = blas_threads()
         fit = refine_cross_mosaic(mosaic, LAYOUT, box, LocalView(tuple(p), K_SCALE))
@@ -396,7 +346,7 @@ def test_saturated_pixels_are_left_out_of_the_noise_estimate_too(rng):
     pulled the median absolute difference down (to 0 where most of a box is clipped: a
     reduced chi^2 of inf rejected every such cross of the detector's full-resolution set
     1491) -- so the noise it reports is the one without the glint."""
-    mosaic, box, c, p = _mosaic_case(rng)
+    mosaic, box, c, p = mosaic_cross_case(rng)
     view = LocalView(tuple(p), K_SCALE)
     clean = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     clipped, mask = _clip_corner(mosaic, box, 4000.0)
@@ -420,7 +370,7 @@ def test_the_fast_detector_leaves_saturated_pixels_out_as_score_does(rng, image)
     from detector.demosaic import any_in_superpixel
     from detector.fast.pipeline import FastDetector
 
-    mosaic, box, c, p = _mosaic_case(rng)
+    mosaic, box, c, p = mosaic_cross_case(rng)
     view = LocalView(tuple(p), K_SCALE)
     clipped, mask = _clip_corner(mosaic, box, 4000.0)
     centre, ok, reason = FastDetector._refine(clipped + 64.0, LAYOUT, np.array(box), 64.0, image, "model", view,
@@ -446,7 +396,7 @@ def test_the_mosaic_fit_is_the_texture_tolerant_one_on_a_plain_panel_too(rng, mo
     as the plain fit (MOSAIC_PLAIN_FIRST) is."""
     import detector.refine.mosaic as mosaic_module
 
-    mosaic, box, c, p = _mosaic_case(rng)
+    mosaic, box, c, p = mosaic_cross_case(rng)
     view = LocalView(tuple(p), K_SCALE)
     tolerant = refine_cross_mosaic(mosaic, LAYOUT, box, view)
     monkeypatch.setattr(mosaic_module, "MOSAIC_PLAIN_FIRST", True)

@@ -13,7 +13,7 @@ from detector.refine.mosaic import refine_cross_mosaic
 from detector.refine.relief_start import box_centre_start
 from detector.refine.view import LocalView
 from detector.testing.synthetic_relief import draw_relief_cross
-from tests.detector.refine.test_mosaic import K_SCALE, LAYOUT, _mosaic_case
+from detector.testing.synthetic_mosaic import K_SCALE, LAYOUT, mosaic_cross_case
 
 
 def _saturate_panel(mosaic):
@@ -30,7 +30,7 @@ def test_a_box_saturated_but_for_the_walls_is_fitted_from_its_clipped_images(rng
     images leave too few pixels for a start (rejected: no relief fit to start from); started
     from the clipped images, the mosaic's fit of the walls' unclipped pixels lands on the top
     face's centre (within 0.1 px: the clean case's accuracy, test_mosaic.py)."""
-    mosaic, box, c, p = _mosaic_case(rng, theta=theta)
+    mosaic, box, c, p = mosaic_cross_case(rng, theta=theta)
     clipped, mask = _saturate_panel(mosaic)
     assert mask.mean() > 0.5
     view = LocalView(tuple(p), K_SCALE)
@@ -53,7 +53,7 @@ def test_in_a_box_saturated_but_for_the_walls_the_arms_are_judged_against_the_pi
 
     noise_dn, rejected_before = 20.0, 0
     for _ in range(3):
-        clean, box, c, p = _mosaic_case(rng, noise_dn=0.0, theta=30.0)
+        clean, box, c, p = mosaic_cross_case(rng, noise_dn=0.0, theta=30.0)
         panel = float(np.median(clean))  # walls at half the contrast, then the noise
         clipped, mask = _saturate_panel(panel + 0.5 * (clean - panel) + rng.normal(0.0, noise_dn, clean.shape))
         assert mask.mean() > 0.9
@@ -98,7 +98,7 @@ def test_where_every_start_ended_far_off_the_box_centre_start_finds_the_cross(rn
     every per-angle fit ended far from the box's centre (on a weave's edge, in the renders;
     made so here by calling every start far), the fit from the box's own start lands on the
     top face's centre (within 0.1 px); without it (the default) the cross is rejected."""
-    mosaic, box, c, p = _mosaic_case(rng, theta=theta)
+    mosaic, box, c, p = mosaic_cross_case(rng, theta=theta)
     view = LocalView(tuple(p), K_SCALE)
     monkeypatch.setattr(mosaic_module, "_far_from_box_centre", lambda centre, box: True)
     monkeypatch.setattr(mosaic_module, "BOX_START", "far")
@@ -118,7 +118,7 @@ def test_where_every_fit_was_rejected_the_box_centre_start_is_tried(rng, monkeyp
     is fitted too and lands on the top face's centre (within 0.1 px)."""
     from detector.refine.relief import ReliefFit
 
-    mosaic, box, c, p, phis = _mosaic_case(rng, theta=30.0, with_axes=True)
+    mosaic, box, c, p, phis = mosaic_cross_case(rng, theta=30.0, with_axes=True)
     view = LocalView(tuple(p), K_SCALE)
     wrong = tuple(phi + math.radians(20.0) for phi in phis)
     off = c + 5.0 * np.array([math.cos(phis[0] + math.pi / 4), math.sin(phis[0] + math.pi / 4)])
@@ -145,7 +145,7 @@ def test_a_start_whose_arms_ran_off_is_fitted_again_with_the_views_arms(rng, mon
     lands on the top face's centre (within 0.1 px)."""
     from detector.refine.relief import ReliefFit
 
-    mosaic, box, c, p, phis = _mosaic_case(rng, theta=25.0, with_axes=True, weave=True)
+    mosaic, box, c, p, phis = mosaic_cross_case(rng, theta=25.0, with_axes=True, weave=True)
     view = LocalView(tuple(p), K_SCALE)
     start = ReliefFit(centre=c + 0.3, p=np.zeros(2), cov=np.zeros((4, 4)), phis=phis, s=0.8, arms=arms,
                       geometry=[], amplitudes={}, residual_variance=1.0, n_pixels=0, success=True, view=True)
