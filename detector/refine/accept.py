@@ -355,3 +355,38 @@ def relief_shared_reason(fit, offset, half_extent, chi2: float, max_chi2: float,
             if min(arm, edge) < need:
                 return "an arm is missing or too short"
     return ""
+
+
+def unseen_arm_reason(fit, seen, xx, yy, box_centre, half_extent, dims, params, min_fraction: float) -> str:
+    """'' where each arm of the relief ``fit`` is seen, else the reason: of the pixels on its
+    walls (where ``fit.geometry``, the view's, puts them, widened by the blur) on the outer half
+    of ``params.min_arm_ratio`` of the view's arm length (half the CAD's ``dims.size_mm`` at the
+    fit's scale; or of the way to the crop's edge), at least ``min_fraction`` are ``seen``
+    (bool, per pixel of ``xx, yy``, crop-local like ``fit.centre``; ``box_centre`` and
+    ``half_extent`` the crop's). A clipped pixel is left out of a fit, so it cannot refute an
+    arm: in a box clipped but for its walls, an arm that is not there (its place as bright as
+    the clipped panel) is no data, and the fit runs it on across the crop (measured: a drawn
+    cross with one arm erased, accepted without this test). A real arm's walls are darker than
+    the panel, and seen."""
+    seen = np.asarray(seen, dtype=bool)
+    if seen.all():
+        return ""
+    dx, dy = xx - fit.centre[0], yy - fit.centre[1]
+    widen = 1.5 * fit.s + 0.5
+    for j, (phi, g) in enumerate(zip(fit.phis, fit.geometry)):
+        expected = 0.5 * dims.size_mm * fit.geometry[1 - j].width / dims.bar_width_mm
+        t = dx * math.cos(phi) + dy * math.sin(phi)
+        d = -dx * math.sin(phi) + dy * math.cos(phi)
+        # the walls: between the top face's edges (+-w/2) and the base's (offset +- (w/2 + draft))
+        half = 0.5 * g.width
+        lo, hi = min(g.offset - half - g.draft, -half), max(g.offset + half + g.draft, half)
+        walls = ((d >= lo - widen) & (d <= -half + widen)) | ((d >= half - widen) & (d <= hi + widen))
+        for sign in (1.0, -1.0):
+            edge = distance_to_edge((fit.centre[0] - box_centre[0], fit.centre[1] - box_centre[1]),
+                                    (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
+            need = max(min(params.min_arm_ratio * expected, edge - 1.0), params.min_arm_px)
+            on = walls & (sign * t >= max(params.min_arm_px, 0.5 * need)) & (sign * t <= need)
+            if on.any() and seen[on].mean() < min_fraction:
+                return (f"an arm is not seen: {100 * seen[on].mean():.0f} % of its walls' pixels unclipped "
+                        f"(< {100 * min_fraction:.0f} %)")
+    return ""

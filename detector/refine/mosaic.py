@@ -59,7 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from detector.refine.accept import max_relief_shift, relief_shared_reason
+from detector.refine.accept import max_relief_shift, relief_shared_reason, unseen_arm_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected
 from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import NONFINITE_REASON, ModelParams, refine_model
@@ -132,6 +132,13 @@ VIEW_ARMS_RETRY = True
 #: left are the walls, whose edges the differences read as noise, 2-4.5x the residuals' sigma
 #: (``scenes/paper.yaml``, development data, docs/validation.md, session 23)
 ARM_NOISE_FROM_RESIDUALS = True
+#: reject a fit with an arm not seen in unclipped pixels to the view's length
+#: (:func:`~detector.refine.accept.unseen_arm_reason`)
+ARMS_SEEN = True
+#: the smallest fraction of an arm's wall pixels that must be unclipped: 0.23-0.35 on the
+#: saturated markers of ``scenes/paper.yaml`` (seed 4057, development data), 0.01 for a drawn
+#: arm erased in a clipped box (tests/detector/refine/test_mosaic_starts.py)
+MIN_SEEN_FRACTION = 0.08
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 #: run the plain fit first and the texture-tolerant one only where it is rejected (until
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
@@ -507,6 +514,9 @@ def _fit_and_judge(prepared: _Start, box, view: MarkerView, params: ModelParams)
     noise = mosaic_noise_sigma(prepared.values)
     cx, cy = prepared.centre
     reason = _judge(fit, (cx, cy), view, params, noise, prepared.box_centre, prepared.half_extent, prepared.origin)
+    if not reason and ARMS_SEEN:
+        reason = unseen_arm_reason(fit, np.isfinite(prepared.pixels), prepared.xx, prepared.yy, prepared.box_centre,
+                                   prepared.half_extent, view.dims, params, MIN_SEEN_FRACTION)
     if reason:
         return reason, fit
     ox, oy = prepared.origin

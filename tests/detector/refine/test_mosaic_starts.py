@@ -71,6 +71,30 @@ def test_in_a_box_saturated_but_for_the_walls_the_arms_are_judged_against_the_pi
     assert rejected_before >= 1
 
 
+def test_in_a_box_saturated_but_for_the_walls_a_cross_with_an_arm_erased_is_rejected(rng, monkeypatch):
+    """The same box (panel and top face clipped, walls at half contrast, noise 20 DN) with one
+    arm erased beyond 6 px of the centre (its place as bright as the panel, so clipped): the
+    clipped pixels are left out of the fit and cannot refute the arm, which the fit runs on
+    across the crop, accepted (checked, with ARMS_SEEN off); the test that an arm's walls be
+    seen in unclipped pixels (1 % of them here, 23-35 % on the renders' saturated markers)
+    rejects it."""
+    clean, box, c, p = mosaic_cross_case(rng, noise_dn=0.0, theta=30.0)
+    panel = float(np.median(clean))
+    image = panel + 0.5 * (clean - panel)
+    rows, cols = np.mgrid[:image.shape[0], :image.shape[1]]
+    x, y = (cols - 0.5) / 2.0 - c[0], (rows - 0.5) / 2.0 - c[1]  # per-angle px from the centre
+    u = (math.cos(math.radians(30.0)), -math.sin(math.radians(30.0)))  # the first bar's arm, y down
+    along, across = x * u[0] + y * u[1], -x * u[1] + y * u[0]
+    image = np.where((along > 6.0) & (np.abs(across) < 8.0), panel, image)
+    clipped, mask = _saturate_panel(image + rng.normal(0.0, 20.0, image.shape))
+    view = LocalView(tuple(p), K_SCALE)
+    fit = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+    assert not fit.accepted, (fit.x - c[0], fit.y - c[1])
+    monkeypatch.setattr(mosaic_module, "ARMS_SEEN", False)
+    without = refine_cross_mosaic(clipped, LAYOUT, box, view, saturated=mask)
+    assert without.accepted, without.reason
+
+
 def test_the_box_centre_start_finds_the_bars_directions(rng):
     """On a drawn cross (DoLP-like: bright walls on a dark panel, off-axis p) at a known
     angle, the box's start has its centre at the box's centre and its axes within 1 degree
