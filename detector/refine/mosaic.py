@@ -25,7 +25,7 @@ clipped images (:data:`CLIPPED_STARTS`: the walls, darker, are not clipped); the
 (:data:`BOX_START`, off by default: measured, not adopted) can be fitted where every start
 ended far from the box's centre. Each is judged on its own: its centre's sigma, its shift
 from the start, its residuals' robust sigma against the raw pixels' noise, four arms of one
-strength.
+strength, each seen in unclipped pixels (:data:`ARMS_SEEN`).
 
 A textured panel (a twill weave's tows, in every raw pixel of the band and not in the
 relief model) is met four ways, each measured on ``make demo``'s renders (docs/refiner.md);

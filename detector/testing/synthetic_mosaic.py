@@ -44,7 +44,7 @@ def draw_twill(shape, tow_px: float, angle_deg: float, levels, rng) -> np.ndarra
 
 
 def mosaic_cross_case(rng, noise_dn: float = 4.0, weave: bool = False, with_axes: bool = False, theta=None,
-                 weave_angle=None):
+                      weave_angle=None):
     """A molded cross drawn on the mosaic's own grid (each pixel at its own place, twice the
     per-angle resolution): S0 with dark walls, S1 and S2 with walls polarized across their
     direction, mixed per pixel by its polarizer, plus Gaussian noise. Returns the mosaic,
