@@ -418,7 +418,7 @@ class _Start:
     """One start of the mosaic's fit, prepared once for its probe and its fit: the box's
     raw pixels (flattened, crop-local per-angle ``xx, yy`` to ``origin``), which of them the
     fit uses, their Stokes factors, the start and the view's bar geometry there, and the
-    box's centre and half extent (crop-local)."""
+    box's centre and half extent (crop-local), and whether the start was moved by p."""
 
     origin: tuple
     centre: tuple
@@ -433,9 +433,9 @@ class _Start:
     cells: np.ndarray | None
     fixed: np.ndarray | None
     tolerant: bool
-    shifted: bool = False
     box_centre: tuple
     half_extent: tuple
+    shifted: bool = False  # its centre moved by the view's p (SHIFTED_STARTS)
 
 
 def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift, tolerant: bool = False,
