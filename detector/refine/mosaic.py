@@ -139,9 +139,6 @@ ARMS_SEEN = True
 #: saturated markers of ``scenes/paper.yaml`` (seed 4057, development data), 0.01 for a drawn
 #: arm erased in a clipped box (tests/detector/refine/test_mosaic_starts.py)
 MIN_SEEN_FRACTION = 0.08
-#: the starts moved by the view's p: "always" fitted beside the starts as they are (ranked
-#: with them), or "fallback", only where no fit from a start as it is was accepted
-SHIFTED_STARTS = "always"
 _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark's comparison)
 #: run the plain fit first and the texture-tolerant one only where it is rejected (until
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
@@ -321,12 +318,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
                 judged(name, prepared, outcome, relief)
 
     accepted = []
-    if SHIFTED_STARTS == "fallback":  # the starts moved by p only where no start as it is was kept
-        fit_ranked([probe for probe in probes if not probe[3].shifted])
-        if not accepted:
-            fit_ranked([probe for probe in probes if probe[3].shifted])
-    else:
-        fit_ranked(probes)
+    fit_ranked(probes)
     if not accepted and VIEW_ARMS_RETRY:  # every fit rejected: the near starts again, the view's arms
         n_probes = len(probes)
         for name, start_fit, origin, shift in near:
@@ -418,7 +410,7 @@ class _Start:
     """One start of the mosaic's fit, prepared once for its probe and its fit: the box's
     raw pixels (flattened, crop-local per-angle ``xx, yy`` to ``origin``), which of them the
     fit uses, their Stokes factors, the start and the view's bar geometry there, and the
-    box's centre and half extent (crop-local), and whether the start was moved by p."""
+    box's centre and half extent (crop-local)."""
 
     origin: tuple
     centre: tuple
@@ -435,7 +427,6 @@ class _Start:
     tolerant: bool
     box_centre: tuple
     half_extent: tuple
-    shifted: bool = False  # its centre moved by the view's p (SHIFTED_STARTS)
 
 
 def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift, tolerant: bool = False,
@@ -489,7 +480,7 @@ def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin
         alone = np.bincount(cells[use] - cells.min(), minlength=cells.max() - cells.min() + 1)[cells - cells.min()] < 2
         use &= ~alone
     return _Start(origin=(ox, oy), centre=(cx, cy), values=values, pixels=pixels, xx=xx, yy=yy, use=use, cells=cells,
-                  fixed=fixed, tolerant=tolerant, shifted=bool(np.any(np.asarray(shift) != 0)),
+                  fixed=fixed, tolerant=tolerant,
                   factors=stokes_factors(layout, rows, cols), start=ReliefStart(cx, cy, *start_fit.phis, s,
                                                                                   start_fit.arms),
                   geometry=geometry, box_centre=(0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy),
