@@ -23,6 +23,7 @@ from detector.refine.common import quantile
 from detector.refine.cross import (BX, BY, C2, CX, CY, E1, L1M, L1P, L2M, L2P, PHI1, PHI2, PIXEL_AREA_VARIANCE, A, C,
                                    S, W, W2, _bar, across_peak, axis_separation_deg, bar_peak, contrasts,
                                    overlap_extent, widths)
+from detector.refine.view import view_arm_lengths
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 EARLY_MIN_CNR = 1.5  # the plain fit's early speed gate on the binned fit's contrast-to-noise
@@ -343,18 +344,23 @@ def relief_shared_reason(fit, offset, half_extent, chi2: float, max_chi2: float,
             return "an arm is too faint"
     expected = None
     if view is not None:  # the arm length the view predicts: half the marker's size, seen at the centre
-        g = fit.geometry
-        expected = [0.5 * view.dims.size_mm * g[1 - j].width / view.dims.bar_width_mm for j in range(2)]
+        expected = view_arm_lengths(fit.geometry, view.dims)
     for j, phi in enumerate(fit.phis):
         for sign, arm in zip((1.0, -1.0), fit.arms[2 * j:2 * j + 2]):
             edge = distance_to_edge(tuple(offset), (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
             longest = expected[j] if expected is not None else max(fit.arms)
             # an arm cut by the crop must reach its edge, and show at least min_arm_ratio of itself
             # or of the crop's extent beyond the centre, never less than min_arm_px
-            need = max(min(params.min_arm_ratio * longest, edge - 1.0), params.min_arm_px)
-            if min(arm, edge) < need:
+            if min(arm, edge) < arm_need(longest, edge, params):
                 return "an arm is missing or too short"
     return ""
+
+
+def arm_need(longest: float, edge: float, params) -> float:
+    """How far (px) an arm must reach beyond the centre: ``params.min_arm_ratio`` of the
+    ``longest`` (the view's arm length, or the longest fitted), or, where the crop's ``edge``
+    cuts it sooner, to 1 px of that edge; never less than ``params.min_arm_px``."""
+    return max(min(params.min_arm_ratio * longest, edge - 1.0), params.min_arm_px)
 
 
 def unseen_arm_reason(fit, seen, xx, yy, box_centre, half_extent, dims, params, min_fraction: float) -> str:
@@ -373,8 +379,7 @@ def unseen_arm_reason(fit, seen, xx, yy, box_centre, half_extent, dims, params, 
         return ""
     dx, dy = xx - fit.centre[0], yy - fit.centre[1]
     widen = 1.5 * fit.s + 0.5
-    for j, (phi, g) in enumerate(zip(fit.phis, fit.geometry)):
-        expected = 0.5 * dims.size_mm * fit.geometry[1 - j].width / dims.bar_width_mm
+    for phi, g, expected in zip(fit.phis, fit.geometry, view_arm_lengths(fit.geometry, dims)):
         t = dx * math.cos(phi) + dy * math.sin(phi)
         d = -dx * math.sin(phi) + dy * math.cos(phi)
         # the walls: between the top face's edges (+-w/2) and the base's (offset +- (w/2 + draft))
@@ -384,7 +389,7 @@ def unseen_arm_reason(fit, seen, xx, yy, box_centre, half_extent, dims, params, 
         for sign in (1.0, -1.0):
             edge = distance_to_edge((fit.centre[0] - box_centre[0], fit.centre[1] - box_centre[1]),
                                     (sign * math.cos(phi), sign * math.sin(phi)), half_extent)
-            need = max(min(params.min_arm_ratio * expected, edge - 1.0), params.min_arm_px)
+            need = arm_need(expected, edge, params)
             on = walls & (sign * t >= max(params.min_arm_px, 0.5 * need)) & (sign * t <= need)
             if on.any() and seen[on].mean() < min_fraction:
                 return (f"an arm is not seen: {100 * seen[on].mean():.0f} % of its walls' pixels unclipped "

@@ -55,8 +55,8 @@ from moldsim import conventions  # noqa: F401  (the pixel convention cited above
 
 __all__ = ["ARMS", "BACKENDS", "BX", "BY", "C", "C2", "CX", "CY", "E1", "E2", "EARLY_MIN_CNR", "EXTENDED_NAMES",
            "EXTENDED_SIZE", "FLAT_RELIEF_PX", "L1M", "L1P", "L2M", "L2P", "NONFINITE_REASON", "PARAM_NAMES", "PHI1",
-           "PHI2", "PIXEL_AREA_VARIANCE", "PROFILES", "RELIEF_MODES", "RESCUABLE_REASONS", "A", "ModelParams", "S", "W", "W2",
-           "across_peak", "evaluate", "kernels", "overlap_extent", "refine_model"]
+           "PHI2", "PIXEL_AREA_VARIANCE", "PROFILES", "RELIEF_MODES", "RESCUABLE_REASONS", "A", "ModelParams", "S", "W",
+           "W2", "across_peak", "evaluate", "kernels", "overlap_extent", "refine_model"]
 
 #: the reason of a crop with more than ``max_nonfinite_fraction`` NaN/inf pixels
 NONFINITE_REASON = "too many non-finite pixels"

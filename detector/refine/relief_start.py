@@ -23,6 +23,7 @@ import numpy as np
 
 from detector.refine import _dual as dual
 from detector.refine.relief_model import _bar_coordinates, _wall_and_halo_strips, _wall_reaches
+from detector.refine.view import view_arm_lengths
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
 
 GRID_MAX_COND = 1e10  # the grid's costs by the normal equations up to this condition number, else lstsq
@@ -204,8 +205,7 @@ def view_arms(view, x: float, y: float, phis) -> tuple[float, float, float, floa
     geometry = view.bar_geometry(x, y, phis)
     if geometry is None:
         return None
-    dims = view.dims
-    l1, l2 = (0.5 * dims.size_mm * g.width / dims.bar_width_mm for g in geometry[::-1])
+    l1, l2 = view_arm_lengths(geometry, view.dims)
     return (l1, l1, l2, l2)
 
 

@@ -64,6 +64,13 @@ class BarGeometry:
     offset: float
 
 
+def view_arm_lengths(geometry, dims: MarkerDims) -> tuple[float, float]:
+    """Each bar's arm length (px, centre to tip) that the marker's CAD gives at the scale of
+    ``geometry`` (the two bars' :class:`BarGeometry`): half of ``dims.size_mm``, scaled along
+    bar ``j`` by the other bar's top-face width over ``dims.bar_width_mm``."""
+    return tuple(0.5 * dims.size_mm * geometry[1 - j].width / dims.bar_width_mm for j in range(2))
+
+
 @dataclass(frozen=True)
 class MarkerView:
     """A calibrated view of a panel with relief markers (see module docstring).
