@@ -146,6 +146,7 @@ def _from_truth(capture, per_angle, box, view, top) -> str:
     """The texture-tolerant mosaic fits from the box's start fits (those within the start
     radius) moved onto ``top``: "distance px / residual" each, or the rejection."""
     from detector.refine import mosaic
+    from detector.refine.mosaic_band import prepare_start
     from detector.refine.model import ModelParams
 
     params, out = ModelParams(), []
@@ -154,8 +155,8 @@ def _from_truth(capture, per_angle, box, view, top) -> str:
         start = np.add(origin, start_fit.centre)
         if mosaic._far_from_box_centre(start, box):
             continue
-        prepared = mosaic._prepare(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
-                                   np.subtract(top, start), True, texture)
+        prepared = prepare_start(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
+                                np.subtract(top, start), True, texture, mosaic.PROJECT_CELLS)
         fit = prepared if isinstance(prepared, str) else mosaic._fit_from(prepared, box, view, params)
         out.append(f"{name} {fit[:40]}" if isinstance(fit, str) else
                    f"{name} {math.hypot(fit.x - top[0], fit.y - top[1]):.3f} / {fit.residual_variance:.4g}")

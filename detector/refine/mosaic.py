@@ -55,17 +55,17 @@ Convention: pixels
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from detector.refine.accept import max_relief_shift, relief_shared_reason, unseen_arm_reason
 from detector.refine.common import CrossFit, check_box, direction_deg, one_blas_thread, rejected
-from detector.refine.cross import PIXEL_AREA_VARIANCE
 from detector.refine.model import NONFINITE_REASON, ModelParams, refine_model
+from detector.refine.mosaic_band import (PIXEL_AREA_MOSAIC, MosaicStart, costs_on_common_band, prepare_start,
+                                        skew_deg, with_shifted)
 from detector.refine.mosaic_images import (START_IMAGES, TEXTURE_PX, box_texture, clipped_start_images,
                                           mosaic_noise_sigma, per_angle_images, stokes_factors, texture_background)
-from detector.refine.relief import ReliefStart, fit_relief, relief_residuals
+from detector.refine.relief import fit_relief
 from detector.refine.relief_start import box_centre_start, with_view_arms
 from detector.refine.view import MarkerView, shifted_view
 from moldsim import conventions  # noqa: F401  (the pixel convention cited above)
@@ -106,7 +106,7 @@ MOSAIC_ROBUST_ROUNDS = 2
 #: (unweighted) fit, at most this many
 MOSAIC_HOPS = 3
 #: the largest accepted angle (degrees) between the fit's second bar and the perpendicular,
-#: on the panel, to its first (:func:`_skew_deg`): on the development renders (relief_clean,
+#: on the panel, to its first (:func:`~detector.refine.mosaic_band.skew_deg`): on the development renders (relief_clean,
 #: make demo) the kept fits' were 0.00-0.27; a fit on an analytic cross on a twill, its second
 #: bar on a weave's edge, 3.5 px off, was 7 (tests/detector/refine/test_mosaic.py)
 MAX_SKEW_DEG = 2.0
@@ -144,7 +144,6 @@ _TEXTURE_TOLERANT = True  # False: the plain fit only (the tests' and benchmark'
 #: session 16; docs/fast_detector.md): on lightly textured panels the plain fit passes its
 #: residual test 0.2-0.8 px off where the tolerant fit lands within 0.1 px
 MOSAIC_PLAIN_FIRST = False
-_PIXEL_AREA_MOSAIC = PIXEL_AREA_VARIANCE / 4.0  # a mosaic pixel's, in per-angle px^2 (half as wide)
 
 
 def refine_cross_mosaic(mosaic: np.ndarray, layout, box, view: MarkerView, params: ModelParams | None = None,
@@ -265,14 +264,15 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
 
     def probe_from(name, start_fit, origin, shift):
         nonlocal reason
-        prepared = _prepare(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture)
+        prepared = prepare_start(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture,
+                                 PROJECT_CELLS)
         probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):
             reason = reason or f"mosaic fit from {_start_text(name)}: {probe}"
         else:
             probes.append((probe.residual_variance, len(probes), name, prepared))
 
-    for name, start_fit, origin, shift in _with_shifted(starts, view):
+    for name, start_fit, origin, shift in with_shifted(starts, view):
         centre = np.add(origin, start_fit.centre) + shift
         if any(math.dist(centre, c) < DISTINCT_START_PX for c in tried):
             continue
@@ -337,7 +337,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
 
 
 def _fit_all(batch: list, box, view: MarkerView, params: ModelParams) -> list:
-    """:func:`_fit_and_judge` of each ``(name, _Start)`` of ``batch``, on up to
+    """:func:`_fit_and_judge` of each ``(name, MosaicStart)`` of ``batch``, on up to
     :data:`MOSAIC_FIT_THREADS` threads (the compiled relief kernel and BLAS release the GIL;
     each fit has its own model, so they share nothing but the read-only pixels)."""
     if MOSAIC_FIT_THREADS < 2 or len(batch) < 2:
@@ -349,37 +349,11 @@ def _fit_all(batch: list, box, view: MarkerView, params: ModelParams) -> list:
 
 
 def _best_fit(accepted: list, view: MarkerView, params: ModelParams) -> CrossFit | None:
-    """Of the accepted fits ``(CrossFit, _Start, ReliefFit)``, the one whose model explains
-    the union of their bands best (:func:`_costs_on_common_band`), or None."""
+    """Of the accepted fits ``(CrossFit, MosaicStart, ReliefFit)``, the one whose model explains
+    the union of their bands best (:func:`~detector.refine.mosaic_band.costs_on_common_band`), or None."""
     if len(accepted) < 2:
         return accepted[0][0] if accepted else None
-    return accepted[int(np.argmin(_costs_on_common_band(accepted, view, params)))][0]
-
-
-def _costs_on_common_band(accepted, view: MarkerView, params: ModelParams) -> list[float]:
-    """The cost each accepted fit ``(CrossFit, _Start, ReliefFit)`` minimised, evaluated on the
-    union of their bands at its own parameters (:func:`~detector.refine.relief.relief_residuals`):
-    the sum of squares for plain fits; for texture-tolerant ones (Cauchy-reweighted) the
-    Cauchy loss at one scale for all, the median of their residuals' robust sigmas there.
-
-    Each fit's own residual is over its own band, laid round its start: a start on a weave's
-    edge 12 px off gets a larger band, more of it plain panel that any model explains, so a
-    lower mean residual (found on the detector's held-out set ``fast_heldout_half_1492``,
-    development data for this, sample 17: the fit 12.7 px off kept over one 0.4 px off, 2018
-    against 2485 on 10353 and 7508 pixels). All starts share the box, so their pixels are one
-    list and the bands' union one mask."""
-    from detector.refine.relief import _mad_sigma  # the fits' own scale (robust_rounds)
-    from detector.refine.texture import CAUCHY
-
-    use = np.logical_or.reduce([prepared.use for _, prepared, _ in accepted])
-    residuals = [relief_residuals(prepared.pixels, use, prepared.xx, prepared.yy, relief, view.dims,
-                                  prepared.geometry, params.relief_free_top, params.backend, prepared.factors,
-                                  prepared.cells, prepared.fixed) for _, prepared, relief in accepted]
-    if not accepted[0][1].tolerant:
-        return [math.inf if r is None else float(r @ r) for r in residuals]
-    scale = float(np.median([_mad_sigma(r) for r in residuals if r is not None] or [math.nan]))
-    return [math.inf if r is None or not scale > 0 else float(np.sum(np.log1p((r / (CAUCHY * scale)) ** 2)))
-            for r in residuals]
+    return accepted[int(np.argmin(costs_on_common_band(accepted, view, params)))][0]
 
 
 def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, params: ModelParams | None = None,
@@ -393,111 +367,17 @@ def refine_crosses_mosaic(mosaic: np.ndarray, layout, boxes, view: MarkerView, p
     return [refine_cross_mosaic(mosaic, layout, box, view, params, saturated, per_angle) for box in boxes]
 
 
-def _with_shifted(starts, view: MarkerView):
-    """Each start ``(name, fit, origin)`` as it is and moved by the view's p (shift (2,)):
-    a per-angle fit that put the top face on the base is off by -p, and the mosaic's fit
-    from there stays there (measured: held-out relief render, straight, one of seven)."""
-    for name, fit, origin in starts:
-        yield name, fit, origin, np.zeros(2)
-    for name, fit, origin in starts:
-        p = view.height_vector(origin[0] + fit.centre[0], origin[1] + fit.centre[1])
-        if p is not None and np.all(np.isfinite(p)):
-            yield name, fit, origin, np.asarray(p, dtype=np.float64)
-
-
-@dataclass
-class _Start:
-    """One start of the mosaic's fit, prepared once for its probe and its fit: the box's
-    raw pixels (flattened, crop-local per-angle ``xx, yy`` to ``origin``), which of them the
-    fit uses, their Stokes factors, the start and the view's bar geometry there, and the
-    box's centre and half extent (crop-local)."""
-
-    origin: tuple
-    centre: tuple
-    values: np.ndarray
-    pixels: np.ndarray
-    xx: np.ndarray
-    yy: np.ndarray
-    use: np.ndarray
-    factors: np.ndarray
-    start: ReliefStart
-    geometry: list
-    cells: np.ndarray | None
-    fixed: np.ndarray | None
-    tolerant: bool
-    box_centre: tuple
-    half_extent: tuple
-
-
-def _prepare(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift, tolerant: bool = False,
-             texture=None) -> _Start | str:
-    """The :class:`_Start` from one per-angle relief fit (crop-local to ``origin``), its
-    centre moved by ``shift`` (2,), for the plain or the texture-tolerant fit (``texture``:
-    its :func:`texture_background`, or None), or a reason string."""
-    ox, oy = origin
-    x0, y0, x1, y1 = box
-    # the mosaic pixels whose per-angle place lies in the box
-    r0, r1 = max(math.ceil(2 * y0 + 0.5), 0), min(math.floor(2 * y1 + 0.5), mosaic.shape[0] - 1)
-    c0, c1 = max(math.ceil(2 * x0 + 0.5), 0), min(math.floor(2 * x1 + 0.5), mosaic.shape[1] - 1)
-    if r1 - r0 < 8 or c1 - c0 < 8:
-        return "box too small"
-    rows, cols = np.mgrid[r0:r1 + 1, c0:c1 + 1]
-    # the pixels cell by cell (each 2 x 2 cell's four in a row: the fit's per-cell sums)
-    cells = (rows // 2) * (mosaic.shape[1] // 2) + cols // 2
-    order = np.argsort(cells.ravel(), kind="stable")
-    rows, cols, cells = rows.ravel()[order], cols.ravel()[order], cells.ravel()[order]
-    xx, yy = (cols - 0.5) / 2.0 - ox, (rows - 0.5) / 2.0 - oy
-    values = mosaic[r0:r1 + 1, c0:c1 + 1]
-    if saturated is not None:  # missing, for the noise's estimate too (a clipped crop's differences are 0)
-        values = np.where(np.asarray(saturated, dtype=bool)[r0:r1 + 1, c0:c1 + 1], np.nan, values)
-    pixels = values.ravel()[order]
-    usable = np.isfinite(pixels)
-    cx, cy = (float(v) for v in start_fit.centre + shift)
-    geometry = view.bar_geometry(ox + cx, oy + cy, start_fit.phis)
-    if geometry is None:
-        return "the view's ray misses the panel"
-    band = np.zeros(xx.size, dtype=bool)  # the bars' band, as the per-angle fit's
-    for j, phi in enumerate(start_fit.phis):
-        g = geometry[j]
-        t = (xx - cx) * math.cos(phi) + (yy - cy) * math.sin(phi)
-        d = -(xx - cx) * math.sin(phi) + (yy - cy) * math.cos(phi)
-        half = 2.0 * abs(g.offset) + g.draft + 0.5 * g.width + 2.5 * start_fit.s + 4.0
-        band |= (np.abs(d) <= half) & (t <= start_fit.arms[2 * j] + 6.0) & (t >= -start_fit.arms[2 * j + 1] - 6.0)
-    s = math.sqrt(max(start_fit.s ** 2 - PIXEL_AREA_VARIANCE, 0.0) + _PIXEL_AREA_MOSAIC)
-    use = band & usable
-    fixed = None
-    if tolerant and texture is not None:  # the texture's S0 at each raw pixel's place, times its S0 factor 1/2
-        from scipy.ndimage import map_coordinates
-
-        image, (tx, ty) = texture
-        fixed = 0.5 * map_coordinates(image, [(rows - 0.5) / 2.0 - ty, (cols - 0.5) / 2.0 - tx], order=1,
-                                      mode="nearest")
-        use &= np.isfinite(fixed)
-        fixed = np.where(np.isfinite(fixed), fixed, 0.0)[:, None]
-    if not (tolerant and PROJECT_CELLS):
-        cells = None
-    else:
-        alone = np.bincount(cells[use] - cells.min(), minlength=cells.max() - cells.min() + 1)[cells - cells.min()] < 2
-        use &= ~alone
-    return _Start(origin=(ox, oy), centre=(cx, cy), values=values, pixels=pixels, xx=xx, yy=yy, use=use, cells=cells,
-                  fixed=fixed, tolerant=tolerant,
-                  factors=stokes_factors(layout, rows, cols), start=ReliefStart(cx, cy, *start_fit.phis, s,
-                                                                                  start_fit.arms),
-                  geometry=geometry, box_centre=(0.5 * (x0 + x1) - ox, 0.5 * (y0 + y1) - oy),
-                  half_extent=((c1 - c0) / 4.0 + 0.25, (r1 - r0) / 4.0 + 0.25))
-
-
-def _fit_from(prepared: _Start, box, view: MarkerView, params: ModelParams, probe: bool = False):
-    """The mosaic's relief fit from a :class:`_Start`: an accepted :class:`CrossFit`, or a
-    reason string; with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit`
+def _fit_from(prepared: MosaicStart, box, view: MarkerView, params: ModelParams, probe: bool = False):
+    """The mosaic's relief fit from a :class:`MosaicStart`: an accepted :class:`CrossFit`,
+    or a reason string; with ``probe``, the unjudged :class:`~detector.refine.relief.ReliefFit`
     after one evaluation (its residual is the start's)."""
     if probe:
         return _relief_from(prepared, view, params, probe=True)
     return _fit_and_judge(prepared, box, view, params)[0]
 
 
-def _relief_from(prepared: _Start, view: MarkerView, params: ModelParams, probe: bool = False):
-    """The :class:`~detector.refine.relief.ReliefFit` (or a reason string) from a :class:`_Start`."""
+def _relief_from(prepared: MosaicStart, view: MarkerView, params: ModelParams, probe: bool = False):
+    """The :class:`~detector.refine.relief.ReliefFit` (or a reason string) from a :class:`MosaicStart`."""
     return fit_relief(prepared.pixels, prepared.use, prepared.xx, prepared.yy, prepared.start, view.dims,
                      prepared.geometry, params.relief_free_top, max_nfev=1 if probe else 60, backend=params.backend,
                      hops=MOSAIC_HOPS if prepared.tolerant and not probe else 0,
@@ -506,8 +386,8 @@ def _relief_from(prepared: _Start, view: MarkerView, params: ModelParams, probe:
                      solver=params.relief_solver)
 
 
-def _fit_and_judge(prepared: _Start, box, view: MarkerView, params: ModelParams):
-    """``(accepted CrossFit or a reason string, the ReliefFit or None)`` from a :class:`_Start`."""
+def _fit_and_judge(prepared: MosaicStart, box, view: MarkerView, params: ModelParams):
+    """``(accepted CrossFit or a reason string, the ReliefFit or None)`` from a :class:`MosaicStart`."""
     fit = _relief_from(prepared, view, params)
     if isinstance(fit, str):
         return fit, None
@@ -527,22 +407,9 @@ def _fit_and_judge(prepared: _Start, box, view: MarkerView, params: ModelParams)
                    relief_shift_px=math.hypot(fit.centre[0] - cx, fit.centre[1] - cy), mosaic=1.0)
     return CrossFit(float(x), float(y), True, "", angles, fit.cov[:2, :2].copy(), "model", tuple(box),
                     height_vector=(float(p[0]), float(p[1])), base_centre=(float(x - p[0]), float(y - p[1])),
-                    relief_cov=fit.cov, view=True, blur_sigma=math.sqrt(max(fit.s ** 2 - _PIXEL_AREA_MOSAIC, 0.0)),
+                    relief_cov=fit.cov, view=True, blur_sigma=math.sqrt(max(fit.s ** 2 - PIXEL_AREA_MOSAIC, 0.0)),
                     profile="mosaic", noise_sigma=noise, residual_variance=fit.residual_variance,
                     reduced_chi2=quality["relief_reduced_chi2"], quality=quality), fit
-
-
-def _skew_deg(fit, view: MarkerView, origin) -> float:
-    """How far (degrees) the fit's second bar is from perpendicular, on the panel, to its
-    first one, as the view sees them (:meth:`MarkerView.perpendicular`): a molded cross's
-    bars are perpendicular (the CAD), so a fit whose second bar follows a weave's edge is
-    not the cross. inf when the view's ray misses the panel."""
-    x, y = origin[0] + fit.centre[0], origin[1] + fit.centre[1]
-    other = view.perpendicular(x, y, fit.phis[0])
-    if other is None:
-        return math.inf
-    difference = (fit.phis[1] - other) % math.pi
-    return math.degrees(min(difference, math.pi - difference))
 
 
 def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: float, centre_box, half_extent,
@@ -550,7 +417,7 @@ def _judge(fit, start_centre, view: MarkerView, params: ModelParams, noise: floa
     """The first failed test of the mosaic's relief fit, or '': the bars perpendicular on the
     panel (:data:`MAX_SKEW_DEG`), then the per-angle relief fit's tests
     (:func:`detector.refine.accept.judge_relief`) on the mosaic's figures."""
-    skew = _skew_deg(fit, view, origin)
+    skew = skew_deg(fit, view, origin)
     fit.quality["mosaic_skew_deg"] = skew
     if not skew <= MAX_SKEW_DEG:
         return f"bars {skew:.1f} deg from perpendicular on the panel (> {MAX_SKEW_DEG:g})"

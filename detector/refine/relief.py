@@ -469,7 +469,7 @@ def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geom
 
     Two fits of one crop made from different starts were each judged on their own pixels
     (the bars' band round the start); to say which explains the crop better, both are
-    evaluated here on one set (:func:`detector.refine.mosaic._costs_on_common_band`). The
+    evaluated here on one set (:func:`detector.refine.mosaic_band.costs_on_common_band`). The
     linear amplitudes are solved again on ``use``, without robust weights.
 
     Parameters

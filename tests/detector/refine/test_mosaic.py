@@ -9,6 +9,7 @@ import pytest
 
 from detector.refine import refine_cross
 from detector.refine.mosaic import per_angle_images, refine_cross_mosaic, stokes_factors
+from detector.refine.mosaic_band import prepare_start
 from detector.refine.view import LocalView
 from detector.testing.synthetic_mosaic import K_SCALE, LAYOUT, mosaic_cross_case
 
@@ -121,7 +122,7 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
     for hops in (0, mosaic_module.MOSAIC_HOPS):
         monkeypatch.setattr(mosaic_module, "MOSAIC_HOPS", hops)
         # the texture-tolerant fit (cells, reweighting; no texture column: the panel is plain)
-        prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant=True)
+        prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant=True)
         fit = mosaic_module._fit_from(prepared, box, view, ModelParams())
         errors[hops] = math.hypot(fit.x - c[0], fit.y - c[1]) if not isinstance(fit, str) else fit
     assert errors[mosaic_module.MOSAIC_HOPS] <= 0.01, errors
@@ -130,7 +131,7 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
 
 def _fit_started(mosaic, box, view, c, phis, across_px: float, arms: float, monkeypatch, tolerant: bool = False):
     """The mosaic fit (plain or texture-tolerant, no hops) started ``across_px`` across bar 1
-    from the top face: ``(CrossFit or reason, _Start, ReliefFit)``."""
+    from the top face: ``(CrossFit or reason, MosaicStart, ReliefFit)``."""
     from types import SimpleNamespace
 
     from detector.refine import mosaic as mosaic_module
@@ -140,7 +141,7 @@ def _fit_started(mosaic, box, view, c, phis, across_px: float, arms: float, monk
     origin = (round(c[0]), round(c[1]))
     across = across_px * np.array([-math.sin(phis[0]), math.cos(phis[0])])
     start = SimpleNamespace(centre=np.subtract(c, origin) + across, phis=phis, arms=(arms,) * 4, s=0.8)
-    prepared = mosaic_module._prepare(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant)
+    prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant)
     outcome, relief = mosaic_module._fit_and_judge(prepared, box, view, ModelParams())
     return outcome, prepared, relief
 
