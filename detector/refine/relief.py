@@ -77,6 +77,12 @@ CENTRE_TOL_SIGMA = 0.01
 #: the reason of a fit whose normal equations are singular at some point (e.g. a box whose few
 #: unclipped pixels cannot determine the background's planes)
 SINGULAR_REASON = "the usable pixels do not determine the model (singular normal equations)"
+OPTIMISER_REASON = "the optimiser failed"
+
+
+class _OptimiserFailed(Exception):
+    """scipy's least_squares raised on a fit's numbers (not on its arguments): the fit is
+    rejected with :data:`OPTIMISER_REASON`, it does not raise out of the refiner."""
 #: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
 SETTLE_RATE = 0.85
 
@@ -331,7 +337,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
 
     Returns
     -------
-    :class:`ReliefFit`, or a reason string when the crop cannot be fitted.
+    :class:`ReliefFit`, or a reason string when the crop cannot be fitted (too few pixels,
+    singular normal equations, or scipy's optimiser raising on the fit's numbers).
     """
     if solver not in ("lm", "trf"):
         raise ValueError(f"solver must be 'trf' or 'lm', not {solver!r}")
@@ -391,6 +398,17 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
             q_flat[:2] = [start.cx, start.cy]
             starts.append(q_flat)
         def run(model, q):
+            try:
+                return run_optimiser(model, q)
+            except np.linalg.LinAlgError:  # a ValueError too: the singular design, said below
+                raise
+            except ValueError as error:
+                # trf's "`x` is not within the trust region" (scipy.optimize._lsq.common): met on a
+                # textured render's crop with four reweighting rounds (scenes/paper.yaml seed 4071,
+                # session 24); the numbers of one fit, so that fit is rejected, not the run
+                raise _OptimiserFailed(str(error)) from error
+
+        def run_optimiser(model, q):
             if jacobian != "analytic":
                 return least_squares(model.residual, q, jac=jacobian, bounds=(lower, upper), method="trf",
                                      x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
@@ -460,6 +478,8 @@ def fit_relief(pixels, use, xx, yy, start: ReliefStart, dims: MarkerDims,
                          arm_amplitudes=arm_amplitudes, arm_signals=arm_signals)
     except np.linalg.LinAlgError:  # a design the few usable pixels cannot determine (a box all but clipped)
         return SINGULAR_REASON
+    except _OptimiserFailed as error:
+        return f"{OPTIMISER_REASON} ({error})"
 
 
 def relief_residuals(pixels, use, xx, yy, fit: ReliefFit, dims: MarkerDims, geometry: list[BarGeometry],

@@ -406,3 +406,23 @@ def test_the_mosaic_fit_is_the_texture_tolerant_one_on_a_plain_panel_too(rng, mo
     assert tolerant.quality["mosaic_texture_tolerant"] == 1.0 and plain.quality["mosaic_texture_tolerant"] == 0.0
     for fit in (tolerant, plain):  # measured 0.01-0.04 px each (the drawn cross is not exactly either model)
         assert math.hypot(fit.x - c[0], fit.y - c[1]) <= 0.1
+
+
+def test_an_optimiser_raising_on_a_fits_numbers_rejects_that_fit_not_the_run(rng, monkeypatch):
+    """scipy's trf raised "`x` is not within the trust region" out of ``moldsim score`` (a
+    textured render's crop, four reweighting rounds; session 24): a ValueError from the
+    optimiser now rejects that relief fit with a reason, so the mosaic fit, and the per-angle
+    fit, come back rejected saying so instead of raising."""
+    from detector.refine import relief as relief_module
+
+    def failing(*args, **kwargs):
+        raise ValueError("`x` is not within the trust region.")
+
+    mosaic, box, c, p = mosaic_cross_case(rng)
+    view = LocalView(tuple(p), K_SCALE)
+    monkeypatch.setattr(relief_module, "least_squares", failing)
+    fit = refine_cross_mosaic(mosaic, LAYOUT, box, view)
+    assert not fit.accepted and relief_module.OPTIMISER_REASON in fit.reason, fit.reason
+    dolp = per_angle_images(mosaic, LAYOUT, None)["dolp"]
+    per_angle = refine_cross(dolp, box, view=view)
+    assert not per_angle.accepted
