@@ -231,7 +231,12 @@ def refine_dot(image: np.ndarray, box, view) -> DotFit:
     lo = [x0 - m, y0 - m, BLUR_BOUNDS_PX[0]]
     hi = [x1 + m, y1 + m, BLUR_BOUNDS_PX[1]]
     theta0 = np.clip([start[0], start[1], START_BLUR_PX], np.add(lo, 1e-6), np.subtract(hi, 1e-6))
-    sol = least_squares(fun, theta0, bounds=(lo, hi), x_scale=[1.0, 1.0, 0.5], method="trf", max_nfev=200)
+    try:
+        sol = least_squares(fun, theta0, bounds=(lo, hi), x_scale=[1.0, 1.0, 0.5], method="trf", max_nfev=200)
+    except np.linalg.LinAlgError:  # a ValueError too: the few pixels cannot determine the intensities
+        return DotFit(reason="singular fit")
+    except ValueError as error:  # trf on the fit's numbers ("`x` is not within the trust region"), as the relief fit
+        return DotFit(reason=f"the optimiser failed ({error})")
     a, coef, res = model.solve(sol.x)
     dof = max(1, res.size - a.shape[1] - 3)
     s2 = float(res @ res) / dof

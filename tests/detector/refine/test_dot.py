@@ -117,3 +117,20 @@ def test_what_cannot_be_fitted_says_why():
     assert not fit.accepted and fit.reason == "the view misses the panel" and math.isnan(fit.x)
     with pytest.raises(ValueError, match="2-D"):
         refine_dot(np.ones((3, 30, 30)), (10.0, 10.0, 20.0, 20.0), view)
+
+
+def test_an_optimiser_raising_on_the_fits_numbers_rejects_the_dot_with_a_reason(rng, monkeypatch):
+    """scipy's trf can raise on a fit's numbers ("`x` is not within the trust region", met by
+    the relief fit, session 24): the dot comes back rejected saying so, NaN, not raising."""
+    import scipy.optimize
+
+    def failing(*args, **kwargs):
+        raise ValueError("`x` is not within the trust region.")
+
+    centre, jac, p = np.array([30.3, 29.6]), 4.0 * np.eye(2), np.array([0.8, -0.4])
+    image = _draw(centre, jac, p, rng, noise=0.01)
+    box = _silhouette_box(centre, jac, p, (0.6, 0.4))
+    assert refine_dot(image, box, AffineView(p, jac)).accepted  # the drawn dot itself is fitted
+    monkeypatch.setattr(scipy.optimize, "least_squares", failing)  # imported where it is used
+    fit = refine_dot(image, box, AffineView(p, jac))
+    assert not fit.accepted and fit.reason.startswith("the optimiser failed") and math.isnan(fit.x)
