@@ -46,7 +46,8 @@ import numpy as np  # noqa: E402
 
 
 #: ``--without`` names: the module constant of detector.refine.mosaic set to 0 / False
-_WITHOUT = {"tolerant": "_TEXTURE_TOLERANT", "cells": "PROJECT_CELLS", "texture": "TEXTURE_PX", "robust": "MOSAIC_ROBUST_ROUNDS", "hops": "MOSAIC_HOPS"}
+_WITHOUT = {"tolerant": "_TEXTURE_TOLERANT", "cells": "PROJECT_CELLS", "texture": "TEXTURE_PX",
+            "robust": "MOSAIC_ROBUST_ROUNDS", "hops": "MOSAIC_HOPS"}
 
 
 def main() -> None:
@@ -146,8 +147,8 @@ def _from_truth(capture, per_angle, box, view, top) -> str:
     """The texture-tolerant mosaic fits from the box's start fits (those within the start
     radius) moved onto ``top``: "distance px / residual" each, or the rejection."""
     from detector.refine import mosaic
-    from detector.refine.mosaic_band import prepare_start
     from detector.refine.model import ModelParams
+    from detector.refine.mosaic_band import prepare_start
 
     params, out = ModelParams(), []
     texture = mosaic.texture_background(per_angle["s0"], box)
