@@ -157,7 +157,7 @@ def _from_truth(capture, per_angle, box, view, top) -> str:
         if mosaic._far_from_box_centre(start, box):
             continue
         prepared = prepare_start(capture.mosaic, capture.layout, capture.saturated, box, view, start_fit, origin,
-                                np.subtract(top, start), True, texture, mosaic.PROJECT_CELLS)
+                                np.subtract(top, start), True, texture, project_cells=mosaic.PROJECT_CELLS)
         fit = prepared if isinstance(prepared, str) else mosaic._fit_from(prepared, box, view, params)
         out.append(f"{name} {fit[:40]}" if isinstance(fit, str) else
                    f"{name} {math.hypot(fit.x - top[0], fit.y - top[1]):.3f} / {fit.residual_variance:.4g}")

@@ -265,7 +265,7 @@ def _fit_starts(mosaic, layout, saturated, box, view, params, starts, tolerant: 
     def probe_from(name, start_fit, origin, shift):
         nonlocal reason
         prepared = prepare_start(mosaic, layout, saturated, box, view, start_fit, origin, shift, tolerant, texture,
-                                 PROJECT_CELLS)
+                                 project_cells=PROJECT_CELLS)
         probe = prepared if isinstance(prepared, str) else _fit_from(prepared, box, view, params, probe=True)
         if isinstance(probe, str):
             reason = reason or f"mosaic fit from {_start_text(name)}: {probe}"

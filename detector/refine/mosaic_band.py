@@ -59,7 +59,7 @@ class MosaicStart:
 
 
 def prepare_start(mosaic, layout, saturated, box, view: MarkerView, start_fit, origin, shift, tolerant: bool = False,
-                  texture=None, project_cells: bool = True) -> MosaicStart | str:
+                  texture=None, *, project_cells: bool) -> MosaicStart | str:
     """The :class:`MosaicStart` from one per-angle relief fit (crop-local to ``origin``), its
     centre moved by ``shift`` (2,), for the plain or the texture-tolerant fit (``texture``:
     its :func:`~detector.refine.mosaic_images.texture_background`, or None), or a reason

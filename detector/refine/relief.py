@@ -77,14 +77,15 @@ CENTRE_TOL_SIGMA = 0.01
 #: the reason of a fit whose normal equations are singular at some point (e.g. a box whose few
 #: unclipped pixels cannot determine the background's planes)
 SINGULAR_REASON = "the usable pixels do not determine the model (singular normal equations)"
+#: the reason (its start; scipy's message follows) of a fit on whose numbers scipy's optimiser raised
 OPTIMISER_REASON = "the optimiser failed"
+#: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
+SETTLE_RATE = 0.85
 
 
 class _OptimiserFailed(Exception):
     """scipy's least_squares raised on a fit's numbers (not on its arguments): the fit is
     rejected with :data:`OPTIMISER_REASON`, it does not raise out of the refiner."""
-#: the slowest rate of convergence assumed by that extrapolation (measured 0.5-0.85)
-SETTLE_RATE = 0.85
 
 
 class _CentreSettled:

@@ -122,7 +122,8 @@ def test_hops_across_the_bars_bring_a_top_face_put_on_a_wall_back(rng, monkeypat
     for hops in (0, mosaic_module.MOSAIC_HOPS):
         monkeypatch.setattr(mosaic_module, "MOSAIC_HOPS", hops)
         # the texture-tolerant fit (cells, reweighting; no texture column: the panel is plain)
-        prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant=True)
+        prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant=True,
+                                 project_cells=mosaic_module.PROJECT_CELLS)
         fit = mosaic_module._fit_from(prepared, box, view, ModelParams())
         errors[hops] = math.hypot(fit.x - c[0], fit.y - c[1]) if not isinstance(fit, str) else fit
     assert errors[mosaic_module.MOSAIC_HOPS] <= 0.01, errors
@@ -141,7 +142,8 @@ def _fit_started(mosaic, box, view, c, phis, across_px: float, arms: float, monk
     origin = (round(c[0]), round(c[1]))
     across = across_px * np.array([-math.sin(phis[0]), math.cos(phis[0])])
     start = SimpleNamespace(centre=np.subtract(c, origin) + across, phis=phis, arms=(arms,) * 4, s=0.8)
-    prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant)
+    prepared = prepare_start(mosaic, LAYOUT, None, box, view, start, origin, np.zeros(2), tolerant,
+                             project_cells=mosaic_module.PROJECT_CELLS)
     outcome, relief = mosaic_module._fit_and_judge(prepared, box, view, ModelParams())
     return outcome, prepared, relief
 
@@ -425,4 +427,4 @@ def test_an_optimiser_raising_on_a_fits_numbers_rejects_that_fit_not_the_run(rng
     assert not fit.accepted and relief_module.OPTIMISER_REASON in fit.reason, fit.reason
     dolp = per_angle_images(mosaic, LAYOUT, None)["dolp"]
     per_angle = refine_cross(dolp, box, view=view)
-    assert not per_angle.accepted
+    assert not per_angle.accepted and relief_module.OPTIMISER_REASON in per_angle.reason, per_angle.reason
