@@ -41,3 +41,9 @@ render:
   spp: 16
   max_depth: 4
   resolution_scale: 1.0
+  # the markers' windows at 1024 spp (the default is 64): the walls are lit mostly by light the
+  # panel reflects into them, which a path tracer finds in rare bright samples, and that noise is
+  # the same in every frame of a burst (a camera has none); at 64 spp it moved Table 3's raw-mosaic
+  # rate 0.76 -> 0.86 on five sets and caused half the centres kept off (docs/validation.md,
+  # session 25); generation ~1.6x slower
+  marker_spp: 1024
