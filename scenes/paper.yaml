@@ -43,7 +43,7 @@ render:
   resolution_scale: 1.0
   # the markers' windows at 1024 spp (the default is 64): the walls are lit mostly by light the
   # panel reflects into them, which a path tracer finds in rare bright samples, and that noise is
-  # the same in every frame of a burst (a camera has none); at 64 spp it moved Table 3's raw-mosaic
-  # rate 0.76 -> 0.86 on five sets and caused half the centres kept off (docs/validation.md,
+  # the same in every frame of a burst (a camera has none): with 1024 instead of 64, Table 3's
+  # raw-mosaic rate read 0.78 -> 0.88 on six sets, kept-off centres 23 -> 10 (docs/validation.md,
   # session 25); generation ~1.6x slower
   marker_spp: 1024
